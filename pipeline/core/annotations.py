@@ -1,0 +1,132 @@
+"""COCOA / UOAIS / KINS-COCO annotation records built from masks and scene facts.
+
+One record carries every name the common amodal tools read (REFERENCE.md section 4):
+``segmentation`` (amodal), ``visible_mask``, ``occluded_mask``, ``occlude_rate`` for
+COCOA-cls loaders; ``visible_bbox``, ``occluded_rate`` for UOAIS; ``inmodal_seg``,
+``inmodal_bbox`` for AISFormer and KINS-COCO code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .masks import ObjectMasks, occluders
+from .rle import encode_rle, mask_bbox
+
+__all__ = ["ObjectFacts", "CATEGORY", "annotation_id", "build_annotations", "build_image_record",
+           "build_coco"]
+
+CATEGORY = {"id": 1, "name": "object", "supercategory": "object"}
+MAX_OBJECTS_PER_IMAGE = 1000  # annotation ids are image_id * 1000 + pass index
+
+
+@dataclass(frozen=True)
+class ObjectFacts:
+    """What the scene knows about one object, beyond its masks.
+
+    Attributes:
+        pass_index: the object's Object Index in the render (1-based).
+        asset: model name; ``mesh_file`` is its mesh relative to the dataset root.
+        family: procedural family or "user".
+        material: material kind.
+        R_cam: (3, 3) rotation, object to camera (OpenCV axes).
+        t_cam: (3,) translation, object to camera, metres.
+        truncated: the amodal silhouette reaches past the image border.
+    """
+
+    pass_index: int
+    asset: str
+    family: str
+    mesh_file: str
+    material: str
+    R_cam: np.ndarray
+    t_cam: np.ndarray
+    truncated: bool
+
+
+def annotation_id(image_id: int, pass_index: int) -> int:
+    """Stable, globally unique id: the same object keeps its id across reruns and shards."""
+    return image_id * MAX_OBJECTS_PER_IMAGE + pass_index
+
+
+def build_annotations(image_id: int, instance_ids: np.ndarray, masks: list[ObjectMasks],
+                      facts: list[ObjectFacts], min_visible_px: int = 1) -> list[dict]:
+    """COCO annotation dicts for one image, nearest object first in ``order``.
+
+    Objects with fewer than ``min_visible_px`` visible pixels are left out, so are
+    objects entirely outside the image (empty amodal mask).
+    """
+    keep = [(m, f) for m, f in zip(masks, facts)
+            if m.amodal.any() and int(m.visible.sum()) >= max(min_visible_px, 0)]
+    depth_rank = {f.pass_index: r + 1 for r, (_, f) in
+                  enumerate(sorted(keep, key=lambda mf: (float(mf[1].t_cam[2]), mf[1].pass_index)))}
+    kept_ids = {f.pass_index for _, f in keep}
+    records = []
+    for m, f in keep:
+        front, bin_px = occluders(instance_ids, m, f.pass_index)
+        amodal_rle, visible_rle = encode_rle(m.amodal), encode_rle(m.visible)
+        visible_bbox, rate = mask_bbox(m.visible), m.occlusion_rate
+        records.append({
+            "id": annotation_id(image_id, f.pass_index),
+            "image_id": image_id,
+            "category_id": CATEGORY["id"],
+            "iscrowd": 0,
+            "segmentation": amodal_rle,
+            "area": int(m.amodal.sum()),
+            "bbox": mask_bbox(m.amodal),
+            "visible_mask": visible_rle,
+            "visible_bbox": visible_bbox,
+            "visible_area": int(m.visible.sum()),
+            "occluded_mask": encode_rle(m.occluded),
+            "occluded_area": int(m.occluded.sum()),
+            "occlude_rate": rate,
+            "occluded_rate": rate,
+            "inmodal_seg": visible_rle,
+            "inmodal_bbox": visible_bbox,
+            "order": depth_rank[f.pass_index],
+            "occluded_by": [annotation_id(image_id, i) for i in front if i in kept_ids],
+            "occluded_by_bin_px": bin_px,
+            "truncated": bool(f.truncated),
+            "pass_index": f.pass_index,
+            "asset": f.asset,
+            "family": f.family,
+            "mesh_file": f.mesh_file,
+            "material": f.material,
+            "pose": {"R_cam": np.asarray(f.R_cam, float).round(9).tolist(),
+                     "t_cam": np.asarray(f.t_cam, float).round(9).tolist()},
+        })
+    for r in records:
+        r["occludes"] = sorted(o["id"] for o in records if r["id"] in o["occluded_by"])
+    return records
+
+
+def build_image_record(image_id: int, split: str, file_name: str, width: int, height: int,
+                       K: np.ndarray, cam_R_world_from_cam: np.ndarray, cam_position: np.ndarray,
+                       depth_file: str, depth_scale_mm: float, seed: int,
+                       annotations: list[dict]) -> dict:
+    """The COCO ``images`` entry, with camera, depth file, seed and COCOA's depth constraints."""
+    pairs = sorted({(a["order"], b["order"]) for b in annotations for a in annotations
+                    if a["id"] in b["occluded_by"]})
+    return {
+        "id": image_id,
+        "file_name": file_name,
+        "width": int(width),
+        "height": int(height),
+        "split": split,
+        "K": np.asarray(K, float).round(9).tolist(),
+        "cam_R_world_from_cam": np.asarray(cam_R_world_from_cam, float).round(9).tolist(),
+        "cam_position": np.asarray(cam_position, float).round(9).tolist(),
+        "depth_file": depth_file,
+        "depth_scale_mm": depth_scale_mm,
+        "seed": int(seed),
+        "depth_constraint": ",".join(f"{a}-{b}" for a, b in pairs),
+    }
+
+
+def build_coco(images: list[dict], annotations: list[dict], info: dict) -> dict:
+    """A whole split file that stock pycocotools loads (``info`` keeps ``loadRes`` working)."""
+    return {"info": info, "licenses": [], "categories": [CATEGORY],
+            "images": sorted(images, key=lambda r: r["id"]),
+            "annotations": sorted(annotations, key=lambda r: r["id"])}

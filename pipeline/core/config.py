@@ -1,0 +1,353 @@
+"""Typed scene and dataset configuration, loaded strictly from TOML presets.
+
+One frozen dataclass tree describes everything a run needs. Presets are partial:
+a key left out keeps the default below, so ``presets/default.toml`` documents every
+field while ``quick.toml`` lists only what it changes. Loading is strict: an unknown
+key, a wrong type or an out-of-range value raises :class:`ConfigError` naming the
+file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+import typing
+from dataclasses import dataclass, field
+
+__all__ = [
+    "ConfigError", "Range", "IntRange", "BinConfig", "ObjectsConfig", "PhysicsConfig",
+    "CameraConfig", "LightingConfig", "RenderConfig", "OutputConfig", "SceneConfig",
+    "load_preset", "config_from_dict", "config_to_dict", "dump_toml", "FAMILIES",
+    "HDRI_NAMES", "MATERIAL_KINDS",
+]
+
+# Procedural object families (see pipeline/core/assets.py) and the studio-light HDRIs
+# that ship inside every Blender build and bpy wheel.
+FAMILIES = ("can", "bottle", "box", "jar", "mug", "cup", "tube", "pouch")
+HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
+MATERIAL_KINDS = ("plastic", "metal", "cardboard", "wood", "rubber")
+
+
+class ConfigError(ValueError):
+    """A preset or override is invalid; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Range:
+    """A closed interval sampled uniformly; TOML ``[lo, hi]`` or a single number."""
+
+    lo: float
+    hi: float
+
+    def sample(self, rng) -> float:
+        return float(self.lo if self.lo == self.hi else rng.uniform(self.lo, self.hi))
+
+
+@dataclass(frozen=True)
+class IntRange:
+    """An inclusive integer interval; TOML ``[lo, hi]`` or a single integer."""
+
+    lo: int
+    hi: int
+
+    def sample(self, rng) -> int:
+        return int(rng.integers(self.lo, self.hi + 1))
+
+
+def _f(default, doc: str, lo=None, hi=None, choices=None, each=None):
+    """A dataclass field with its unit/doc and its validation bounds."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "each": each}
+    if isinstance(default, (list, dict)):
+        raise TypeError("use tuples for defaults")
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class BinConfig:
+    inner_length_m: Range = _f(Range(0.42, 0.50), "inner size along the camera's x axis, m", 0.05, 5.0)
+    inner_width_m: Range = _f(Range(0.32, 0.40), "inner size along the camera's y axis, m", 0.05, 5.0)
+    wall_height_m: Range = _f(Range(0.12, 0.18), "height of the walls above the floor, m", 0.01, 2.0)
+    wall_thickness_m: float = _f(0.012, "thickness of the walls and floor, m", 0.001, 0.2)
+    materials: tuple = _f(("plastic", "cardboard", "metal"), "material kinds drawn at random for the bin",
+                          each=MATERIAL_KINDS)
+
+
+@dataclass(frozen=True)
+class ObjectsConfig:
+    count: IntRange = _f(IntRange(15, 20), "objects dropped per bin (inclusive range)", 1, 200)
+    families: tuple = _f(FAMILIES, "procedural families to draw from; empty for user meshes only",
+                         each=FAMILIES)
+    models_per_family: int = _f(6, "distinct models per family and split; train and val are disjoint",
+                                1, 1000)
+    mesh_dir: str = _f("", "folder of user meshes (obj, stl, ply, glb, off), relative to the preset; "
+                           "empty for none")
+    mesh_size_m: Range = _f(Range(0.06, 0.16), "user meshes are scaled so their longest side is in this "
+                                               "range, m", 0.005, 2.0)
+    val_fraction: float = _f(0.3, "share of user meshes reserved for the validation split", 0.0, 0.9)
+    collision: str = _f("convex_hull", "collision shape for convex items: convex_hull or mesh",
+                        choices=("convex_hull", "mesh"))
+    concave_collision: str = _f("convex_hull", "collision shape for concave items (mugs, cups): "
+                                               "convex_hull or mesh", choices=("convex_hull", "mesh"))
+    min_visible_px: int = _f(1, "objects with fewer visible pixels are left out of the annotations",
+                             0, 10**7)
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    drop_height_m: Range = _f(Range(0.05, 0.25), "height of the lowest spawn layer above the rim, m",
+                              0.0, 5.0)
+    spawn_spacing_m: float = _f(0.005, "extra clearance between spawned objects' bounding spheres, m",
+                                0.0, 1.0)
+    fps: int = _f(60, "simulation frames per second", 10, 1000)
+    substeps: int = _f(4, "rigid-body substeps per frame", 1, 100)
+    solver_iterations: int = _f(10, "constraint solver iterations per substep", 1, 200)
+    max_frames: int = _f(400, "frame limit if objects never settle", 2, 100000)
+    settle_frames: int = _f(8, "consecutive slow frames that count as settled", 1, 1000)
+    linear_threshold_m_s: float = _f(0.01, "speed below which an object counts as at rest, m/s",
+                                     0.0, 10.0)
+    angular_threshold_rad_s: float = _f(0.2, "angular speed below which an object counts as at rest, "
+                                             "rad/s", 0.0, 100.0)
+    friction: Range = _f(Range(0.4, 0.8), "surface friction coefficient", 0.0, 10.0)
+    restitution: Range = _f(Range(0.0, 0.2), "bounciness (0 = none)", 0.0, 1.0)
+    density_kg_m3: Range = _f(Range(300.0, 1200.0), "object density, kg/m^3", 1.0, 30000.0)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    height_m: Range = _f(Range(0.85, 1.0), "camera height above the bin floor, m", 0.05, 50.0)
+    xy_jitter_m: float = _f(0.02, "camera offset from the bin centre, uniform in each axis, m", 0.0, 5.0)
+    tilt_jitter_deg: float = _f(3.0, "deviation of the optical axis from straight down, deg", 0.0, 45.0)
+    roll_deg: Range = _f(Range(-5.0, 5.0), "rotation about the optical axis, deg", -360.0, 360.0)
+    focal_length_mm: Range = _f(Range(30.0, 35.0), "lens focal length, mm", 1.0, 1000.0)
+    sensor_width_mm: float = _f(36.0, "sensor width, mm (square pixels)", 1.0, 200.0)
+    width_px: int = _f(640, "image width, px", 8, 16384)
+    height_px: int = _f(480, "image height, px", 8, 16384)
+
+
+@dataclass(frozen=True)
+class LightingConfig:
+    hdris: tuple = _f(HDRI_NAMES, "studio-light HDRIs shipped with Blender, drawn at random; empty for "
+                                  "a plain grey world", each=HDRI_NAMES)
+    hdri_strength: Range = _f(Range(0.3, 1.0), "world light strength", 0.0, 100.0)
+    area_lights: IntRange = _f(IntRange(1, 3), "area lights above the bin (inclusive range)", 0, 16)
+    area_power_w: Range = _f(Range(40.0, 200.0), "power per area light, W", 0.0, 1e6)
+    area_size_m: Range = _f(Range(0.2, 0.8), "edge length of each square area light, m", 0.001, 50.0)
+    area_height_m: Range = _f(Range(0.8, 1.6), "area light height above the bin floor, m", 0.05, 50.0)
+    area_offset_m: float = _f(0.6, "area light horizontal offset from the bin centre, uniform, m",
+                              0.0, 50.0)
+    color_temperature_k: Range = _f(Range(3500.0, 7500.0), "area light colour temperature, K",
+                                    1000.0, 40000.0)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    samples: int = _f(64, "Cycles samples per pixel for the photoreal image", 1, 100000)
+    adaptive_threshold: float = _f(0.02, "Cycles adaptive-sampling noise threshold; 0 disables it",
+                                   0.0, 1.0)
+    denoise: bool = _f(True, "run OpenImageDenoise on the photoreal image")
+    max_bounces: int = _f(8, "maximum light bounces for the photoreal image", 0, 1024)
+    device: str = _f("auto", "auto (GPU where Blender finds one), cpu or gpu",
+                     choices=("auto", "cpu", "gpu"))
+    threads: int = _f(0, "CPU render threads; 0 = all cores", 0, 1024)
+    amodal_method: str = _f("single_pass", "single_pass (all amodal masks from one extra render) or "
+                                           "per_object (one render per object, the reference)",
+                            choices=("single_pass", "per_object"))
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    num_train: int = _f(4, "images in the train split", 0, 10**7)
+    num_val: int = _f(2, "images in the val split", 0, 10**7)
+    seed: int = _f(0, "master seed; the same preset and seed give the same dataset", 0, 2**63 - 1)
+    depth_scale_mm: float = _f(0.1, "depth PNG unit: stored value * depth_scale_mm = depth in mm",
+                               0.001, 100.0)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The whole run: every section of a preset."""
+
+    bin: BinConfig = field(default_factory=BinConfig)
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lighting: LightingConfig = field(default_factory=LightingConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+    def replace(self, **sections) -> "SceneConfig":
+        """A copy with ``section={field: value}`` overrides applied and validated."""
+        data = config_to_dict(self)
+        for name, values in sections.items():
+            data.setdefault(name, {}).update(values)
+        return config_from_dict(data, source="<override>")
+
+
+def _hints(cls):
+    return typing.get_type_hints(cls)
+
+
+def _convert(value, hint, meta, where: str):
+    """Check one TOML value against a field's type and bounds; return the typed value."""
+    def bad(msg):
+        raise ConfigError(f"{where}: {msg}")
+
+    def number(v, integral):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            bad(f"expected a number, got {type(v).__name__} {v!r}")
+        if integral and not (isinstance(v, int) or float(v).is_integer()):
+            bad(f"expected an integer, got {v!r}")
+        if not integral and not math.isfinite(v):
+            bad(f"expected a finite number, got {v!r}")
+        v = int(v) if integral else float(v)
+        if meta.get("lo") is not None and v < meta["lo"]:
+            bad(f"{v} is below the minimum {meta['lo']}")
+        if meta.get("hi") is not None and v > meta["hi"]:
+            bad(f"{v} is above the maximum {meta['hi']}")
+        return v
+
+    if hint in (Range, IntRange):
+        integral = hint is IntRange
+        if isinstance(value, (list, tuple)):
+            if len(value) != 2:
+                bad(f"expected [min, max], got {value!r}")
+            lo, hi = (number(v, integral) for v in value)
+        else:
+            lo = hi = number(value, integral)
+        if lo > hi:
+            bad(f"min {lo} > max {hi}")
+        return hint(lo, hi)
+    if hint is bool:
+        if not isinstance(value, bool):
+            bad(f"expected true or false, got {value!r}")
+        return value
+    if hint in (int, float):
+        return number(value, hint is int)
+    if hint is str:
+        if not isinstance(value, str):
+            bad(f"expected a string, got {type(value).__name__} {value!r}")
+        if meta.get("choices") and value not in meta["choices"]:
+            bad(f"{value!r} is not one of {', '.join(meta['choices'])}")
+        return value
+    if hint is tuple:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            bad(f"expected a list of strings, got {value!r}")
+        for v in value:
+            if meta.get("each") and v not in meta["each"]:
+                bad(f"{v!r} is not one of {', '.join(meta['each'])}")
+        if len(set(value)) != len(value):
+            bad(f"duplicate entries in {list(value)!r}")
+        return tuple(value)
+    raise TypeError(f"unsupported field type {hint!r}")
+
+
+def config_from_dict(data: dict, source: str = "<dict>", base_dir: str | None = None) -> SceneConfig:
+    """Build a validated :class:`SceneConfig` from nested plain data (a parsed preset).
+
+    Args:
+        data: ``{section: {key: value}}``; missing keys keep their defaults.
+        source: the file name used in error messages.
+        base_dir: folder that relative paths (``objects.mesh_dir``) are resolved against.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a table of sections")
+    sections = {}
+    top = _hints(SceneConfig)
+    for name, values in data.items():
+        if name not in top:
+            raise ConfigError(f"{source}: unknown section [{name}] (expected one of {', '.join(top)})")
+        cls = top[name]
+        if not isinstance(values, dict):
+            raise ConfigError(f"{source}: [{name}] must be a table")
+        hints = _hints(cls)
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in values.items():
+            if key not in fields:
+                raise ConfigError(f"{source}: unknown key '{key}' in [{name}] "
+                                  f"(expected one of {', '.join(fields)})")
+            kwargs[key] = _convert(value, hints[key], fields[key].metadata, f"{source}: [{name}] {key}")
+        sections[name] = cls(**kwargs)
+    obj = sections.get("objects")
+    if obj is not None and obj.mesh_dir:
+        path = os.path.join(base_dir or ".", obj.mesh_dir)  # join keeps an absolute mesh_dir as is
+        if not os.path.isdir(path):
+            raise ConfigError(f"{source}: [objects] mesh_dir: folder {path!r} does not exist")
+        sections["objects"] = dataclasses.replace(obj, mesh_dir=os.path.abspath(path))
+    cfg = SceneConfig(**sections)
+    _check_cross_fields(cfg, source)
+    return cfg
+
+
+def _check_cross_fields(cfg: SceneConfig, source: str) -> None:
+    obj = cfg.objects
+    if not obj.families and not obj.mesh_dir:
+        raise ConfigError(f"{source}: [objects] families is empty and no mesh_dir is set: nothing to drop")
+    if cfg.output.num_train + cfg.output.num_val == 0:
+        raise ConfigError(f"{source}: [output] num_train and num_val are both 0: nothing to render")
+
+
+def load_preset(path: str) -> SceneConfig:
+    """Read a TOML preset strictly; relative paths in it are relative to the file."""
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: preset file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a preset file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return config_from_dict(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)))
+
+
+def config_to_dict(cfg: SceneConfig) -> dict:
+    """Nested plain data (lists, numbers, strings) that :func:`config_from_dict` reads back."""
+    out = {}
+    for sec in dataclasses.fields(cfg):
+        section = getattr(cfg, sec.name)
+        values = {}
+        for f in dataclasses.fields(section):
+            v = getattr(section, f.name)
+            if isinstance(v, (Range, IntRange)):
+                v = [v.lo, v.hi]
+            elif isinstance(v, tuple):
+                v = list(v)
+            values[f.name] = v
+        out[sec.name] = values
+    return out
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dump_toml(cfg: SceneConfig, header: str = "") -> str:
+    """The config as a commented TOML preset that :func:`load_preset` reads back exactly."""
+    lines = [f"# {line}" for line in header.splitlines()]
+    data = config_to_dict(cfg)
+    for sec in dataclasses.fields(cfg):
+        lines.append(f"\n[{sec.name}]")
+        for f in dataclasses.fields(getattr(cfg, sec.name)):
+            lines.append(f"{f.name} = {_toml_value(data[sec.name][f.name])}  # {f.metadata['doc']}")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def field_docs() -> dict:
+    """``{(section, key): (doc, lo, hi, choices)}`` for UIs that build widgets from the schema."""
+    docs = {}
+    for sec in dataclasses.fields(SceneConfig):
+        for f in dataclasses.fields(_hints(SceneConfig)[sec.name]):
+            m = f.metadata
+            docs[(sec.name, f.name)] = (m["doc"], m["lo"], m["hi"], m["choices"] or m["each"])
+    return docs

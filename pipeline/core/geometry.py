@@ -1,0 +1,107 @@
+"""Camera geometry in the OpenCV convention (x right, y down, z forward), pure numpy.
+
+Poses and intrinsics in the annotations use this convention, as BOP does, so that
+``K @ (R @ X + t)`` projects a mesh vertex ``X`` (object coordinates, metres) to pixel
+coordinates whose integer values are pixel centres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["intrinsics", "look_down_rotation", "rotation_about", "quaternion_to_matrix",
+           "random_quaternion", "world_to_camera", "project", "rasterize_silhouette",
+           "BLENDER_FROM_CV"]
+
+# Blender cameras look down -z with +y up; OpenCV cameras look down +z with +y down.
+BLENDER_FROM_CV = np.diag([1.0, -1.0, -1.0])
+
+
+def intrinsics(focal_mm: float, sensor_width_mm: float, width: int, height: int) -> np.ndarray:
+    """(3, 3) K for a Blender camera with horizontal sensor fit (``sensor_fit = "HORIZONTAL"``).
+
+    Blender puts the principal point at the image centre in continuous coordinates,
+    which is ``W / 2 - 0.5`` once pixel centres sit on integers.
+    """
+    f_px = focal_mm / sensor_width_mm * width
+    return np.array([[f_px, 0.0, width / 2.0 - 0.5],
+                     [0.0, f_px, height / 2.0 - 0.5],
+                     [0.0, 0.0, 1.0]])
+
+
+def rotation_about(axis, angle_rad: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_rad`` about ``axis`` (Rodrigues)."""
+    a = np.asarray(axis, float)
+    a = a / np.linalg.norm(a)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * k + (1 - np.cos(angle_rad)) * (k @ k)
+
+
+def look_down_rotation(tilt_rad: float, tilt_dir_rad: float, roll_rad: float) -> np.ndarray:
+    """World-from-camera rotation (OpenCV axes) of a camera looking straight down, then tilted.
+
+    Image x runs along world +x and image y along world -y for zero roll and tilt.
+    """
+    base = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # columns: cam x, y, z
+    tilt_axis = np.array([np.cos(tilt_dir_rad), np.sin(tilt_dir_rad), 0.0])
+    return rotation_about(tilt_axis, tilt_rad) @ base @ rotation_about([0, 0, 1], roll_rad)
+
+
+def quaternion_to_matrix(q) -> np.ndarray:
+    """(3, 3) rotation from a unit quaternion (w, x, y, z)."""
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def random_quaternion(rng) -> np.ndarray:
+    """A rotation drawn uniformly from SO(3), as (w, x, y, z)."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def world_to_camera(cam_R_world_from_cam: np.ndarray, cam_position: np.ndarray):
+    """(R, t) mapping world points into the camera frame: ``x_cam = R @ x_world + t``."""
+    R = np.asarray(cam_R_world_from_cam).T
+    return R, -R @ np.asarray(cam_position, float)
+
+
+def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel coordinates of (N, 3) camera-frame points (z > 0)."""
+    p = points_cam @ K.T
+    return p[:, :2] / p[:, 2:3]
+
+
+def rasterize_silhouette(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray,
+                         height: int, width: int) -> np.ndarray:
+    """(H, W) bool: pixels whose centre falls inside any projected triangle.
+
+    An independent check of the rendered amodal masks: no Blender, no depth test.
+    Triangles with a vertex behind the camera are skipped (never the case for bin scenes).
+    """
+    out = np.zeros((height, width), bool)
+    v = np.asarray(vertices_cam, float)
+    front = v[:, 2] > 1e-6
+    uv = np.zeros((len(v), 2))
+    uv[front] = project(v[front], K)
+    for f in np.asarray(faces):
+        if not front[f].all():
+            continue
+        (x0, y0), (x1, y1), (x2, y2) = uv[f]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if abs(area) < 1e-12:
+            continue
+        u_lo, u_hi = max(int(np.ceil(min(x0, x1, x2))), 0), min(int(np.floor(max(x0, x1, x2))), width - 1)
+        v_lo, v_hi = max(int(np.ceil(min(y0, y1, y2))), 0), min(int(np.floor(max(y0, y1, y2))), height - 1)
+        if u_lo > u_hi or v_lo > v_hi:
+            continue
+        xs, ys = np.meshgrid(np.arange(u_lo, u_hi + 1), np.arange(v_lo, v_hi + 1))
+        w0 = ((x1 - xs) * (y2 - ys) - (x2 - xs) * (y1 - ys)) / area
+        w1 = ((x2 - xs) * (y0 - ys) - (x0 - xs) * (y2 - ys)) / area
+        inside = (w0 >= 0) & (w1 >= 0) & (1 - w0 - w1 >= 0)
+        out[v_lo:v_hi + 1, u_lo:u_hi + 1] |= inside
+    return out
