@@ -1,0 +1,146 @@
+"""Load MAE / timm ViT weights (or a trainer checkpoint) from a local file.
+
+Files are read with ``torch.load(..., weights_only=True)``: a checkpoint is data, never code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .vit import ViTEncoder, interpolate_pos_embed
+
+# Keys of MAE / timm checkpoints that a ViTA-Seg encoder has no use for.
+_IGNORED_PREFIXES = ("head.", "fc_norm.", "decoder_", "mask_token")
+
+
+@dataclass
+class LoadReport:
+    """What a weight load did.
+
+    Attributes:
+        loaded: keys copied into the model.
+        missing: model keys the file did not provide.
+        unexpected: file keys the model has no place for.
+        mismatched: keys present in both with incompatible shapes (not loaded).
+        adapted: keys that were converted (4th channel added, pos_embed interpolated).
+    """
+
+    loaded: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    unexpected: list[str] = field(default_factory=list)
+    mismatched: list[str] = field(default_factory=list)
+    adapted: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        """One human-readable line per non-empty category."""
+        lines = [f"loaded {len(self.loaded)} tensors"]
+        for name in ("missing", "unexpected", "mismatched", "adapted"):
+            keys = getattr(self, name)
+            if keys:
+                shown = ", ".join(keys[:8]) + (" ..." if len(keys) > 8 else "")
+                lines.append(f"{name} ({len(keys)}): {shown}")
+        return "\n".join(lines)
+
+
+def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
+    """Read a state dict from MAE (``{"model": sd}``), timm (bare ``sd``) or trainer files.
+
+    Raises:
+        FileNotFoundError: naming the path.
+        ValueError: when the file holds no tensor dictionary.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    for key in ("model", "state_dict"):
+        if isinstance(obj, dict) and isinstance(obj.get(key), dict):
+            obj = obj[key]
+            break
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise ValueError(f"{path}: no state dict of tensors found (keys: {list(obj)[:5]})")
+    return {k.removeprefix("module."): v for k, v in obj.items()}
+
+
+def adapt_patch_embed(weight: torch.Tensor, in_chans: int) -> torch.Tensor:
+    """Give a 3-channel patch projection extra input channels equal to the RGB mean.
+
+    Args:
+        weight: (D, 3, p, p) RGB projection.
+        in_chans: channels wanted (4 = RGB + visible mask).
+
+    Returns:
+        (D, in_chans, p, p); channels beyond 3 are the mean of the RGB channels.
+    """
+    extra = weight.mean(dim=1, keepdim=True).expand(-1, in_chans - weight.shape[1], -1, -1)
+    return torch.cat([weight, extra], dim=1)
+
+
+def load_encoder_weights(encoder: ViTEncoder, path: str | Path) -> LoadReport:
+    """Load MAE or timm ViT weights into ``encoder``.
+
+    A 3-channel ``patch_embed.proj.weight`` gains a 4th channel equal to the RGB mean;
+    ``pos_embed`` is interpolated bicubically when the patch grid differs. Keys of a full
+    ViTA-Seg checkpoint (``encoder.*``) are accepted too.
+
+    Returns:
+        The load report; ``missing`` lists encoder keys the file lacked.
+    """
+    sd = read_state_dict(path)
+    if any(k.startswith("encoder.") for k in sd):
+        sd = {k.removeprefix("encoder."): v for k, v in sd.items() if k.startswith("encoder.")}
+    report = LoadReport()
+    own = encoder.state_dict()
+    grid = encoder.spec.img_size // encoder.spec.patch_size
+    new = {}
+    for key, value in sd.items():
+        if key not in own:
+            if not key.startswith(_IGNORED_PREFIXES):
+                report.unexpected.append(key)
+            continue
+        if key == "patch_embed.proj.weight" and value.shape[1] < own[key].shape[1]:
+            value = adapt_patch_embed(value, own[key].shape[1])
+            report.adapted.append(key)
+        if key == "pos_embed" and value.shape != own[key].shape:
+            value = interpolate_pos_embed(value, (grid, grid))
+            report.adapted.append(key)
+        if value.shape != own[key].shape:
+            report.mismatched.append(f"{key} {tuple(value.shape)} vs {tuple(own[key].shape)}")
+            continue
+        new[key] = value
+    encoder.load_state_dict(new, strict=False)
+    report.loaded = sorted(new)
+    report.missing = sorted(set(own) - set(new))
+    return report
+
+
+def load_matching_weights(model: nn.Module, path: str | Path) -> LoadReport:
+    """Initialise ``model`` from another ViTA-Seg checkpoint (transfer learning).
+
+    Copies every tensor whose name and shape match (so a single-head checkpoint seeds the
+    encoder of a dual-head model); ``pos_embed`` is interpolated when the crop size differs.
+    """
+    sd = read_state_dict(path)
+    own = model.state_dict()
+    report = LoadReport()
+    new = {}
+    for key, value in sd.items():
+        if key not in own:
+            report.unexpected.append(key)
+            continue
+        if key.endswith("pos_embed") and value.shape != own[key].shape:
+            side = int(round((own[key].shape[1] - 1) ** 0.5))
+            value = interpolate_pos_embed(value, (side, side))
+            report.adapted.append(key)
+        if value.shape != own[key].shape:
+            report.mismatched.append(f"{key} {tuple(value.shape)} vs {tuple(own[key].shape)}")
+            continue
+        new[key] = value
+    model.load_state_dict(new, strict=False)
+    report.loaded = sorted(new)
+    report.missing = sorted(set(own) - set(new))
+    return report
