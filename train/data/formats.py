@@ -1,0 +1,172 @@
+"""Readers for amodal annotation files, all producing one ``AmodalSet``.
+
+Formats (REFERENCE.md section 4):
+
+- ``amodal_studio``: this project's export, ``DIR/annotations/<split>.json``; the UOAIS-style
+  schema plus ``occlude_rate`` and ``inmodal_seg`` / ``inmodal_bbox`` aliases.
+- ``uoais``: ``segmentation`` (amodal RLE), ``visible_mask``, ``occluded_mask``,
+  ``occluded_rate``, ``bbox``, ``visible_bbox``.
+- ``cocoa_cls``: ``COCO_amodal_*_with_classes.json``; ``segmentation`` (amodal RLE or polygons),
+  ``visible_mask`` (RLE; absent when not occluded), ``occlude_rate``, ``bbox`` (amodal).
+- ``kins2020``: ``update_*_2020.json``; ``a_segm`` / ``i_segm`` polygons, ``a_bbox`` / ``i_bbox``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .rle import decode_mask, rle_area, rle_bbox, to_rle
+
+FORMATS = ("amodal_studio", "uoais", "cocoa_cls", "kins2020")
+
+
+@dataclass(frozen=True)
+class ImageInfo:
+    """One image: ``path`` on disk and its size in pixels."""
+
+    id: int
+    path: Path
+    height: int
+    width: int
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One annotated object.
+
+    Attributes:
+        ann_id: annotation id in the source file.
+        image_id: id of its ``ImageInfo``.
+        category_id: source category.
+        amodal: compressed RLE (bytes counts) of the whole object.
+        visible: compressed RLE of the visible part.
+        visible_bbox: ``(x, y, w, h)`` of the visible mask, pixels.
+        amodal_bbox: ``(x, y, w, h)`` of the amodal mask, pixels.
+    """
+
+    ann_id: int
+    image_id: int
+    category_id: int
+    amodal: dict
+    visible: dict
+    visible_bbox: tuple
+    amodal_bbox: tuple
+
+
+@dataclass
+class AmodalSet:
+    """Images and instances of one split, whatever file format they came from."""
+
+    name: str
+    format: str
+    images: dict[int, ImageInfo]
+    instances: list[Instance]
+
+    def masks(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(amodal, visible) full-image ``(H, W) bool`` masks of instance ``i``."""
+        inst = self.instances[i]
+        return decode_mask(inst.amodal), decode_mask(inst.visible)
+
+
+def detect_format(data: dict, source: str) -> str:
+    """Name the format of a loaded annotation file from its annotation keys.
+
+    Raises:
+        ValueError: naming ``source`` when no annotation matches a known schema.
+    """
+    anns = data.get("annotations") or []
+    if not anns:
+        raise ValueError(f"{source}: no annotations to detect the format from; pass the format explicitly")
+    keys = set(anns[0])
+    if {"a_segm", "i_segm"} & keys:
+        return "kins2020"
+    if "regions" in keys:
+        raise ValueError(f"{source}: original COCOA (per-image 'regions'); convert it to COCOA-cls first")
+    if "visible_mask" in keys and "inmodal_seg" in keys:
+        return "amodal_studio"
+    if "visible_mask" in keys and "occluded_mask" in keys:
+        return "uoais"
+    if "visible_mask" in keys or "occlude_rate" in keys:
+        return "cocoa_cls"
+    raise ValueError(
+        f"{source}: unknown annotation format (first annotation has keys {sorted(keys)}); "
+        f"expected one of {FORMATS}"
+    )
+
+
+def _fields(fmt: str) -> tuple[str, str]:
+    """(amodal key, visible key) of a format."""
+    return ("a_segm", "i_segm") if fmt == "kins2020" else ("segmentation", "visible_mask")
+
+
+def load_annotations(
+    ann_file: str | Path, image_root: str | Path, fmt: str = "auto", min_visible_area: int = 1
+) -> AmodalSet:
+    """Read one annotation file into an ``AmodalSet``.
+
+    Instances whose visible mask has fewer than ``min_visible_area`` pixels are dropped:
+    without a visible mask there is nothing to crop on.
+
+    Args:
+        ann_file: COCO-style JSON file.
+        image_root: folder that image ``file_name`` entries are relative to.
+        fmt: one of ``FORMATS`` or ``"auto"``.
+        min_visible_area: pixels.
+
+    Raises:
+        FileNotFoundError: naming a missing annotation file or image folder.
+        ValueError: for an unknown format or a malformed annotation (naming file and id).
+    """
+    ann_file, image_root = Path(ann_file), Path(image_root)
+    if not ann_file.is_file():
+        raise FileNotFoundError(f"annotation file not found: {ann_file}")
+    if not image_root.is_dir():
+        raise FileNotFoundError(f"image folder not found: {image_root}")
+    with open(ann_file) as f:
+        data = json.load(f)
+    if fmt == "auto":
+        fmt = detect_format(data, str(ann_file))
+    elif fmt not in FORMATS:
+        raise ValueError(f"unknown data format {fmt!r}; choose 'auto' or one of {FORMATS}")
+    images = {
+        int(im["id"]): ImageInfo(int(im["id"]), image_root / im["file_name"], int(im["height"]), int(im["width"]))
+        for im in data.get("images", [])
+    }
+    amodal_key, visible_key = _fields(fmt)
+    instances = []
+    for ann in data.get("annotations", []):
+        where = f"{ann_file}: annotation {ann.get('id')}"
+        im = images.get(int(ann["image_id"]))
+        if im is None:
+            raise ValueError(f"{where} refers to unknown image_id {ann['image_id']}")
+        if amodal_key not in ann:
+            raise ValueError(f"{where} has no {amodal_key!r} (format {fmt})")
+        amodal = to_rle(ann[amodal_key], im.height, im.width)
+        # COCOA-cls leaves visible_mask out for objects that are not occluded.
+        visible = to_rle(ann[visible_key], im.height, im.width) if visible_key in ann else amodal
+        if list(amodal["size"]) != [im.height, im.width] or list(visible["size"]) != [im.height, im.width]:
+            raise ValueError(f"{where}: mask size differs from image size {im.height}x{im.width}")
+        if rle_area(visible) < max(min_visible_area, 1):
+            continue
+        instances.append(
+            Instance(
+                ann_id=int(ann.get("id", len(instances))),
+                image_id=im.id,
+                category_id=int(ann.get("category_id", 1)),
+                amodal=amodal,
+                visible=visible,
+                visible_bbox=rle_bbox(visible),
+                amodal_bbox=rle_bbox(amodal),
+            )
+        )
+    return AmodalSet(name=ann_file.stem, format=fmt, images=images, instances=instances)
+
+
+def resolve_split(root: str | Path, split: str) -> tuple[Path, Path]:
+    """(annotation file, image root) of a split in this project's layout ``DIR/annotations/<split>.json``."""
+    root = Path(root)
+    return root / "annotations" / f"{split}.json", root

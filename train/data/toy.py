@@ -1,0 +1,166 @@
+"""A toy amodal set made in numpy: flat shapes occluding flat shapes.
+
+Each image holds a few rectangles, ellipses and triangles painted back to front, so every
+shape's amodal mask is known exactly and its visible mask is what the shapes in front leave.
+``export_toy_dataset`` writes it in this project's export schema (COCO JSON per split at
+``DIR/annotations/<split>.json``, images under ``DIR/images/<split>/``), so the trainer, the
+evaluator and the README example all read it like a real export.
+
+    python -m train.data.toy --out /tmp/toy --train 300 --val 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from .rle import encode_mask, mask_bbox
+
+SHAPES = ("rectangle", "ellipse", "triangle")
+
+
+def shape_mask(kind: str, height: int, width: int, rng: np.random.Generator) -> np.ndarray:
+    """One random shape, roughly centred in the image, as an (H, W) bool mask."""
+    yy, xx = np.mgrid[0:height, 0:width]
+    side = min(height, width)
+    cx, cy = rng.uniform(0.25, 0.75) * width, rng.uniform(0.25, 0.75) * height
+    a, b = rng.uniform(0.12, 0.25, size=2) * side
+    if kind == "rectangle":
+        return (np.abs(xx - cx) <= a) & (np.abs(yy - cy) <= b)
+    if kind == "ellipse":
+        return ((xx - cx) / a) ** 2 + ((yy - cy) / b) ** 2 <= 1.0
+    angles = rng.uniform(0, 2 * np.pi) + np.array([0, 2 * np.pi / 3, 4 * np.pi / 3])
+    px, py = cx + a * 1.3 * np.cos(angles), cy + b * 1.3 * np.sin(angles)
+    inside = np.ones((height, width), bool)
+    for i in range(3):
+        j = (i + 1) % 3
+        cross = (px[j] - px[i]) * (yy - py[i]) - (py[j] - py[i]) * (xx - px[i])
+        sign = np.sign((px[j] - px[i]) * (py[(i + 2) % 3] - py[i]) - (py[j] - py[i]) * (px[(i + 2) % 3] - px[i]))
+        inside &= cross * sign >= 0
+    return inside
+
+
+def make_toy_scene(
+    rng: np.random.Generator, height: int = 128, width: int = 128, n_shapes: tuple[int, int] = (3, 5)
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """One toy image.
+
+    Args:
+        rng: generator for everything random.
+        height: pixels.
+        width: pixels.
+        n_shapes: inclusive range of shapes per image.
+
+    Returns:
+        rgb: (H, W, 3) uint8.
+        amodal: (K, H, W) bool, back-most shape first.
+        kinds: K shape names.
+    """
+    k = int(rng.integers(n_shapes[0], n_shapes[1] + 1))
+    rgb = np.clip(rng.normal(rng.uniform(60, 190), 12, size=(height, width, 3)), 0, 255)
+    kinds = [SHAPES[int(rng.integers(len(SHAPES)))] for _ in range(k)]
+    amodal = np.stack([shape_mask(kind, height, width, rng) for kind in kinds])
+    for m in amodal:
+        rgb[m] = rng.uniform(0, 255, size=3) + rng.normal(0, 6, size=(int(m.sum()), 3))
+    return np.clip(rgb, 0, 255).astype(np.uint8), amodal, kinds
+
+
+def visible_masks(amodal: np.ndarray) -> np.ndarray:
+    """(K, H, W) visible masks of back-to-front (K, H, W) amodal masks."""
+    visible = amodal.copy()
+    for i in range(len(amodal)):
+        visible[i] &= ~amodal[i + 1 :].any(axis=0)
+    return visible
+
+
+def _annotation(ann_id: int, image_id: int, kind: str, amodal: np.ndarray, visible: np.ndarray, order: int) -> dict:
+    occluded = amodal & ~visible
+    a_rle, v_rle = encode_mask(amodal), encode_mask(visible)
+    rate = float(occluded.sum() / max(amodal.sum(), 1))
+    return {
+        "id": ann_id,
+        "image_id": image_id,
+        "category_id": SHAPES.index(kind) + 1,
+        "iscrowd": 0,
+        "segmentation": a_rle,
+        "area": int(amodal.sum()),
+        "bbox": mask_bbox(amodal),
+        "visible_mask": v_rle,
+        "visible_bbox": mask_bbox(visible),
+        "visible_area": int(visible.sum()),
+        "occluded_mask": encode_mask(occluded),
+        "occluded_area": int(occluded.sum()),
+        "occlude_rate": rate,
+        "occluded_rate": rate,
+        "inmodal_seg": v_rle,
+        "inmodal_bbox": mask_bbox(visible),
+        "order": order,
+    }
+
+
+def export_toy_dataset(
+    out_dir: str | Path, splits: dict[str, int], seed: int = 0, size: int = 128, min_visible_px: int = 30
+) -> Path:
+    """Write a toy set in this project's export schema.
+
+    Args:
+        out_dir: dataset folder to create.
+        splits: images per split, e.g. ``{"train": 300, "val": 60}``.
+        seed: one seed for the whole set; each split draws from its own child stream.
+        size: image side, pixels.
+        min_visible_px: shapes with fewer visible pixels are left out.
+
+    Returns:
+        ``out_dir`` as a Path.
+    """
+    out = Path(out_dir)
+    (out / "annotations").mkdir(parents=True, exist_ok=True)
+    streams = np.random.SeedSequence(seed).spawn(len(splits))
+    image_id = 0
+    for (split, n_images), stream in zip(splits.items(), streams):
+        rng = np.random.default_rng(stream)
+        (out / "images" / split).mkdir(parents=True, exist_ok=True)
+        images, anns = [], []
+        for _ in range(n_images):
+            image_id += 1
+            rgb, amodal, kinds = make_toy_scene(rng, size, size)
+            visible = visible_masks(amodal)
+            file_name = f"images/{split}/{image_id:06d}.png"
+            Image.fromarray(rgb).save(out / file_name)
+            images.append({"id": image_id, "file_name": file_name, "width": size, "height": size})
+            for k in range(len(kinds)):
+                if visible[k].sum() >= min_visible_px:
+                    anns.append(_annotation(image_id * 1000 + k + 1, image_id, kinds[k], amodal[k], visible[k], len(kinds) - k))
+        coco = {
+            "info": {"description": "Amodal Studio toy set (train.data.toy)", "seed": seed},
+            "licenses": [],
+            "categories": [{"id": i + 1, "name": s, "supercategory": "shape"} for i, s in enumerate(SHAPES)],
+            "images": images,
+            "annotations": anns,
+        }
+        with open(out / "annotations" / f"{split}.json", "w") as f:
+            json.dump(coco, f)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description="Write a toy amodal dataset in Amodal Studio's export schema.")
+    p.add_argument("--out", required=True, help="dataset folder to create")
+    p.add_argument("--train", type=int, default=300, help="training images")
+    p.add_argument("--val", type=int, default=60, help="validation images")
+    p.add_argument("--size", type=int, default=128, help="image side, pixels")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    out = export_toy_dataset(a.out, {"train": a.train, "val": a.val}, seed=a.seed, size=a.size)
+    for split in ("train", "val"):
+        with open(out / "annotations" / f"{split}.json") as f:
+            d = json.load(f)
+        print(f"{split}: {len(d['images'])} images, {len(d['annotations'])} instances -> {out / 'annotations' / (split + '.json')}")
+
+
+if __name__ == "__main__":
+    main()
