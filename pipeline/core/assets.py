@@ -1,0 +1,329 @@
+"""The object library: procedural everyday items made with trimesh, plus user meshes.
+
+Every mesh is in object coordinates: metres, origin at the centre of mass, +z the item's
+"up" axis. A model is regenerated from its seed alone (``build_library``), so any process
+(the Blender layer, a test, a later pose-reuse script) gets the identical vertices.
+
+Generators record the z ranges of their printable parts (label, cap, lid) in
+``mesh.metadata["regions"]`` as ``{name: (z_lo, z_hi)}`` in object coordinates, metres;
+:mod:`.materials` paints its bands there.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from .config import FAMILIES, ObjectsConfig
+from .user_meshes import load_user_meshes, split_user_meshes
+
+__all__ = ["Asset", "build_library", "GENERATORS", "CONCAVE_FAMILIES", "SPLITS",
+           "make_can", "make_bottle", "make_box", "make_jar", "make_mug", "make_cup",
+           "make_tube", "make_pouch", "is_concave"]
+
+SPLITS = ("train", "val")
+CONCAVE_FAMILIES = frozenset({"mug", "cup"})
+# A user mesh filling less of its convex hull than this counts as concave (a bowl, a
+# mug); a convex hull collision shape would leave its neighbours floating in the cavity.
+CONCAVE_FILL_RATIO = 0.7
+# Ring resolution of revolved bodies: smooth enough for a 640 px top view, cheap for physics.
+SECTIONS = 40
+
+
+@dataclass(frozen=True, eq=False)
+class Asset:
+    """One object model; equal and hashed by ``name``, which is unique in a library.
+
+    Attributes:
+        name: unique model name, ``"<family>_<split>_<index:02d>"`` or ``"user_<file stem>"``.
+        family: one of ``FAMILIES`` or ``"user"``.
+        split: ``"train"`` or ``"val"``; no model is in both.
+        mesh: object coordinates in metres, origin at the centre of mass, +z up.
+        concave: True when a convex hull collision shape would be badly wrong (mugs, cups,
+            hollow user meshes); the scene then applies ``concave_collision``.
+        source: the user mesh file, or ``""`` for a procedural model.
+    """
+
+    name: str
+    family: str
+    split: str
+    mesh: trimesh.Trimesh
+    concave: bool
+    source: str = ""
+
+    def __eq__(self, other):
+        return isinstance(other, Asset) and other.name == self.name
+
+    def __hash__(self):
+        return hash(self.name)
+
+
+def _revolve(profile, sections: int = SECTIONS) -> trimesh.Trimesh:
+    """Revolve an (r, z) profile about +z; a profile from axis to axis gives a closed solid."""
+    mesh = trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=sections)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def _ring_mesh(rings: np.ndarray) -> trimesh.Trimesh:
+    """Close a stack of rings into a watertight tube with fan caps at both ends.
+
+    Args:
+        rings: (S, N, 3) float, S >= 2 rings of N points each, all with the same winding.
+    """
+    s, n = rings.shape[:2]
+    verts = np.concatenate([rings.reshape(-1, 3), rings[0].mean(0)[None], rings[-1].mean(0)[None]])
+    idx = np.arange(s * n).reshape(s, n)
+    a, b = idx[:-1], np.roll(idx[:-1], -1, axis=1)
+    c, d = idx[1:], np.roll(idx[1:], -1, axis=1)
+    side = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3),
+                           np.stack([a, d, c], -1).reshape(-1, 3)])
+    first, last = s * n, s * n + 1
+    cap0 = np.stack([np.full(n, first), np.roll(idx[0], -1), idx[0]], -1)
+    cap1 = np.stack([np.full(n, last), idx[-1], np.roll(idx[-1], -1)], -1)
+    mesh = trimesh.Trimesh(verts, np.concatenate([side, cap0, cap1]), process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def _loft(sections, n: int = 28) -> trimesh.Trimesh:
+    """A closed solid through elliptical cross sections ``(z, a, b)`` (semi-axes along x, y)."""
+    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    rings = np.array([np.stack([a * np.cos(phi), b * np.sin(phi), np.full(n, z)], -1)
+                      for z, a, b in sections])
+    return _ring_mesh(rings)
+
+
+def _sweep_circle(path: np.ndarray, radius: float, n: int = 12) -> trimesh.Trimesh:
+    """A capped circular tube along a path in the xz-plane (the binormal is always +y)."""
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    y = np.array([0.0, 1.0, 0.0])
+    normal = np.cross(y, tangent)
+    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    rings = (path[:, None, :] + radius * (np.cos(phi)[None, :, None] * normal[:, None, :]
+                                          + np.sin(phi)[None, :, None] * y))
+    return _ring_mesh(rings)
+
+
+def _finish(mesh: trimesh.Trimesh, regions: dict | None = None) -> trimesh.Trimesh:
+    """Move the origin to the centre of mass and shift the recorded part regions with it."""
+    centre = np.asarray(mesh.center_mass if mesh.is_watertight else mesh.centroid, dtype=np.float64)
+    mesh = trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float64) - centre,
+                           np.asarray(mesh.faces), process=False)
+    mesh.metadata["regions"] = {k: (float(lo - centre[2]), float(hi - centre[2]))
+                                for k, (lo, hi) in (regions or {}).items()}
+    return mesh
+
+
+def make_can(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A beverage or food can: a cylinder with a rolled top rim and a domed base."""
+    r = rng.uniform(0.026, 0.042)
+    h = rng.uniform(0.07, 0.16)
+    neck = rng.uniform(0.008, 0.014)
+    profile = [(0.0, 0.004), (0.8 * r, 0.0), (0.92 * r, 0.0), (r, 0.007), (r, h - neck),
+               (0.9 * r, h - 0.003), (0.91 * r, h), (0.86 * r, h), (0.85 * r, h - 0.004),
+               (0.0, h - 0.004)]
+    return _finish(_revolve(profile), {"label": (0.009, h - neck - 0.002), "lid": (h - neck, h)})
+
+
+def make_bottle(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A drinks or shampoo bottle: body, curved shoulder, neck and screw cap (solid)."""
+    r = rng.uniform(0.025, 0.04)
+    h = rng.uniform(0.12, 0.18)
+    rn = max(0.011, rng.uniform(0.35, 0.5) * r)
+    rc = rn + rng.uniform(0.001, 0.003)
+    hc = rng.uniform(0.012, 0.022)
+    neck = rng.uniform(0.008, 0.025)
+    z_cap = h - hc
+    z_neck = z_cap - neck
+    z_sh = z_neck - rng.uniform(0.2, 0.35) * z_neck
+    t = np.linspace(0.0, 1.0, 7)[1:-1]
+    shoulder = [(rn + (r - rn) * 0.5 * (1 + np.cos(np.pi * u)), z_sh + (z_neck - z_sh) * u) for u in t]
+    profile = ([(0.0, 0.003), (0.85 * r, 0.0), (r, 0.006), (r, z_sh)] + shoulder
+               + [(rn, z_neck), (rn, z_cap), (rc, z_cap), (rc, h - 0.002), (rc - 0.002, h), (0.0, h)])
+    label = (rng.uniform(0.12, 0.25) * z_sh, rng.uniform(0.8, 0.95) * z_sh)
+    return _finish(_revolve(profile), {"label": label, "cap": (z_cap, h)})
+
+
+def make_box(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A product carton lying on its largest face, edges sometimes chamfered."""
+    a = rng.uniform(0.06, 0.16)
+    b = rng.uniform(0.4, 0.9) * a
+    c = max(0.02, rng.uniform(0.2, 0.7) * a)
+    half = np.array([a, b, c]) / 2.0
+    bevel = rng.uniform(0.0, 0.004)
+    if bevel < 0.0008:
+        mesh = trimesh.creation.box(extents=2.0 * half)
+    else:
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+        inset = np.array([[bevel, bevel, 0.0], [bevel, 0.0, bevel], [0.0, bevel, bevel]])
+        pts = np.concatenate([signs * (half - d) for d in inset])
+        mesh = trimesh.convex.convex_hull(pts)
+    return _finish(mesh, {"print": (-half[2], half[2])})
+
+
+def make_jar(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A wide-mouth jar with a short shoulder and a screw lid."""
+    r = rng.uniform(0.035, 0.055)
+    h = rng.uniform(0.07, 0.13)
+    hl = rng.uniform(0.012, 0.02)
+    rm = rng.uniform(0.85, 0.93) * r
+    rl = rm + rng.uniform(0.002, 0.004)
+    zb = h - hl
+    profile = [(0.0, 0.002), (0.92 * r, 0.0), (r, 0.005), (r, zb - 0.012), (0.97 * r, zb - 0.006),
+               (rm, zb - 0.002), (rm, zb), (rl, zb), (rl, h - 0.002), (rl - 0.002, h), (0.0, h)]
+    label = (rng.uniform(0.12, 0.25) * zb, rng.uniform(0.7, 0.8) * zb)
+    return _finish(_revolve(profile), {"label": label, "lid": (zb, h)})
+
+
+def make_mug(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A mug: a hollow cylinder with a thick bottom and a D-shaped handle on +x (concave).
+
+    The body is one revolved closed wall profile (watertight); the handle is a swept tube
+    whose ends sit inside the wall, joined by concatenation, which renders and collides
+    correctly and keeps every edge manifold.
+    """
+    r = rng.uniform(0.035, 0.047)
+    h = rng.uniform(0.08, 0.105)
+    t = rng.uniform(0.003, 0.005)
+    b = rng.uniform(0.005, 0.008)
+    body = _revolve([(0.0, 0.0), (r - 0.003, 0.0), (r, 0.003), (r, h), (r - t, h),
+                     (r - t, b), (0.0, b)])
+    rh = rng.uniform(0.004, 0.006)
+    reach = rng.uniform(0.02, 0.03)
+    z1, z2 = rng.uniform(0.2, 0.3) * h, rng.uniform(0.75, 0.85) * h
+    zm, half = (z1 + z2) / 2.0, (z2 - z1) / 2.0
+    theta = np.linspace(np.pi / 2, -np.pi / 2, 15)
+    arc = np.stack([r + 0.003 + (reach - 0.003) * np.cos(theta), np.zeros_like(theta),
+                    zm + half * np.sin(theta)], -1)
+    root = r - 0.6 * t
+    path = np.concatenate([[[root, 0.0, z2]], arc, [[root, 0.0, z1]]])
+    handle = _sweep_circle(path, rh)
+    return _finish(trimesh.util.concatenate([body, handle]))
+
+
+def make_cup(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A tapered drinking cup or tumbler, open at the top (concave)."""
+    rt = rng.uniform(0.032, 0.045)
+    rb = rng.uniform(0.65, 0.85) * rt
+    h = rng.uniform(0.07, 0.11)
+    t = rng.uniform(0.002, 0.003)
+    b = rng.uniform(0.003, 0.005)
+    lip = rng.uniform(0.0, 0.0015)
+    profile = [(0.0, 0.0), (rb, 0.0), (rt, h - 0.002), (rt + lip, h - 0.001), (rt + lip, h),
+               (rt - t, h), (rb - t + (rt - rb) * b / h, b), (0.0, b)]
+    return _finish(_revolve(profile))
+
+
+def make_tube(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A toothpaste-like tube standing on its cap, round at the cap and crimped flat at the end."""
+    r = rng.uniform(0.012, 0.02)
+    length = rng.uniform(0.10, 0.18)
+    rc = rng.uniform(0.55, 0.9) * r
+    hc = rng.uniform(0.01, 0.018)
+    seal = rng.uniform(0.006, 0.012)
+    flat = 0.0008
+    z0 = hc + 0.006
+    zs = np.linspace(z0, length - seal, 10)
+    f = ((zs - z0) / (length - seal - z0)) ** 1.3
+    # Flattening keeps the perimeter: a circle of radius r becomes a strip ~pi r / 2 wide.
+    body = [(z, r * (1 + (np.pi / 2 - 1) * u), r * (1 - u) + flat * u) for z, u in zip(zs, f)]
+    a_end = body[-1][1]
+    sections = ([(0.0, rc, rc), (hc, rc, rc), (hc, 0.5 * r, 0.5 * r), (hc + 0.002, 0.85 * r, 0.85 * r)]
+                + body + [(length, a_end * 1.02, flat)])
+    return _finish(_loft(sections), {"cap": (0.0, hc), "body": (z0, length - seal)})
+
+
+def _slab(x: np.ndarray, y: np.ndarray, half_thickness: np.ndarray) -> trimesh.Trimesh:
+    """A closed slab over an (x, y) grid with top at +h(x, y) and bottom at -h(x, y)."""
+    nx, ny = len(x), len(y)
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    top = np.stack([gx, gy, half_thickness], -1).reshape(-1, 3)
+    bottom = top * np.array([1.0, 1.0, -1.0])
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    quads = np.stack([np.stack([a, b, c], -1), np.stack([a, c, d], -1)]).reshape(-1, 3)
+    off = nx * ny
+    loop = np.concatenate([idx[:, 0], idx[-1, 1:], idx[-2::-1, -1], idx[0, -2:0:-1]])
+    nxt = np.roll(loop, -1)
+    sides = np.concatenate([np.stack([loop, loop + off, nxt], -1), np.stack([nxt, loop + off, nxt + off], -1)])
+    faces = np.concatenate([quads, quads[:, ::-1] + off, sides])
+    mesh = trimesh.Trimesh(np.concatenate([top, bottom]), faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def make_pouch(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A pillow-shaped soft packet lying flat: sealed flat ends along x, rounded folds along y."""
+    length = rng.uniform(0.10, 0.18)
+    width = rng.uniform(0.07, 0.13)
+    thick = rng.uniform(0.012, 0.035)
+    seal = rng.uniform(0.006, 0.012)
+    flat = 0.0006
+    x = np.linspace(-length / 2, length / 2, 28)
+    y = np.linspace(-width / 2, width / 2, 18)
+    u = np.clip(np.abs(x) / (length / 2 - seal), 0.0, 1.0)
+    v = np.abs(y) / (width / 2)
+    gx = (1.0 - u ** 2) ** 0.7
+    gy = (1.0 - v ** 2) ** 0.5
+    h = flat + (thick / 2 - flat) * gx[:, None] * gy[None, :]
+    return _finish(_slab(x, y, h), {"print": (-thick / 2, thick / 2)})
+
+
+GENERATORS = {"can": make_can, "bottle": make_bottle, "box": make_box, "jar": make_jar,
+              "mug": make_mug, "cup": make_cup, "tube": make_tube, "pouch": make_pouch}
+assert tuple(GENERATORS) == FAMILIES
+
+
+def is_concave(mesh: trimesh.Trimesh) -> bool:
+    """True when a watertight mesh fills less than ``CONCAVE_FILL_RATIO`` of its convex hull."""
+    if not mesh.is_watertight or mesh.volume <= 0:
+        return False
+    return bool(mesh.volume < CONCAVE_FILL_RATIO * mesh.convex_hull.volume)
+
+
+def _user_name(path: str, stems: dict) -> str:
+    stem, ext = os.path.splitext(os.path.basename(path))
+    name = stem if stems[stem] == 1 else f"{stem}_{ext.lstrip('.').lower()}"
+    return "user_" + re.sub(r"[^A-Za-z0-9_-]", "_", name)
+
+
+def build_library(cfg: ObjectsConfig, seed: int, split: str) -> list[Asset]:
+    """All models of one split, deterministic for ``(cfg, seed, split)``.
+
+    Procedural model ``i`` of family ``f`` is made from
+    ``default_rng(SeedSequence([seed, FAMILIES.index(f), SPLITS.index(split), i]))``, so
+    train and val never share a seed and dropping a family from the preset leaves the
+    others unchanged. User meshes from ``cfg.mesh_dir`` are split by ``split_user_meshes``.
+
+    Returns:
+        Procedural assets in ``cfg.families`` order and model index, then user meshes by name.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    split_index = SPLITS.index(split)
+    assets = []
+    for family in cfg.families:
+        fi = FAMILIES.index(family)
+        for i in range(cfg.models_per_family):
+            rng = np.random.default_rng(np.random.SeedSequence([seed, fi, split_index, i]))
+            assets.append(Asset(name=f"{family}_{split}_{i:02d}", family=family, split=split,
+                                mesh=GENERATORS[family](rng), concave=family in CONCAVE_FAMILIES))
+    if cfg.mesh_dir:
+        loaded = load_user_meshes(cfg.mesh_dir, cfg.mesh_size_m, seed)
+        stems = {}
+        for path, _ in loaded:
+            stem = os.path.splitext(os.path.basename(path))[0]
+            stems[stem] = stems.get(stem, 0) + 1
+        for path, mesh in split_user_meshes(loaded, cfg.val_fraction, seed)[split]:
+            assets.append(Asset(name=_user_name(path, stems), family="user", split=split, mesh=mesh,
+                                concave=is_concave(mesh), source=path))
+    return assets

@@ -1,0 +1,238 @@
+"""Material looks as plain data: the core decides, the Blender layer builds the nodes.
+
+A :class:`MaterialSpec` maps onto one Principled BSDF (base colour, metallic, roughness,
+transmission, IOR) plus printed :class:`Band` regions that are painted over it between
+two object-space z heights: a can's label, a bottle's cap, a jar's lid. Colours are
+linear RGB (what the BSDF takes), drawn in sRGB-like HSV so that palettes read naturally.
+"""
+
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import MATERIAL_KINDS
+
+__all__ = ["Band", "MaterialSpec", "MATERIAL_SPEC_KINDS", "sample_material", "sample_bin_material",
+           "srgb_to_linear"]
+
+MATERIAL_SPEC_KINDS = MATERIAL_KINDS + ("glass",)
+
+
+def srgb_to_linear(rgb) -> tuple[float, float, float]:
+    """sRGB display values (0-1) to linear RGB, the IEC 61966-2-1 transfer function."""
+    c = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return tuple(float(x) for x in lin)
+
+
+@dataclass(frozen=True)
+class Band:
+    """A printed region painted over the base material between two heights.
+
+    Attributes:
+        z_lo: lower edge, object-space z, metres.
+        z_hi: upper edge, object-space z, metres (> z_lo).
+        color: linear RGB, 0-1.
+        metallic: 0-1.
+        roughness: 0-1.
+    """
+
+    z_lo: float
+    z_hi: float
+    color: tuple
+    metallic: float = 0.0
+    roughness: float = 0.5
+
+
+@dataclass(frozen=True)
+class MaterialSpec:
+    """One object's or the bin's look.
+
+    Attributes:
+        kind: one of ``MATERIAL_SPEC_KINDS`` (``MATERIAL_KINDS`` plus ``"glass"``).
+        base_color: linear RGB, 0-1.
+        metallic: 0-1.
+        roughness: 0-1.
+        transmission: 0 (opaque) to 1 (clear glass or plastic).
+        ior: index of refraction, used where ``transmission > 0``.
+        bands: printed regions over the base, bottom to top.
+        pattern_scale: frequency of a procedural noise print, 1/m in object coordinates
+            (Blender's Noise Texture ``Scale`` on object coordinates in metres); it modulates
+            every band's colour, and the base colour when ``kind`` is cardboard or wood.
+            0 = none.
+    """
+
+    kind: str
+    base_color: tuple
+    metallic: float = 0.0
+    roughness: float = 0.5
+    transmission: float = 0.0
+    ior: float = 1.45
+    bands: tuple = ()
+    pattern_scale: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in MATERIAL_SPEC_KINDS:
+            raise ValueError(f"material kind {self.kind!r} is not one of {', '.join(MATERIAL_SPEC_KINDS)}")
+        for name in ("metallic", "roughness", "transmission"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} {getattr(self, name)} is outside [0, 1]")
+        for band in self.bands:
+            if not band.z_lo < band.z_hi:
+                raise ValueError(f"band z_lo {band.z_lo} is not below z_hi {band.z_hi}")
+
+
+def _hsv(rng, h, s, v) -> tuple[float, float, float]:
+    """A linear RGB colour drawn from (lo, hi) ranges of display-space hue, saturation, value."""
+    draw = [float(rng.uniform(*x)) if isinstance(x, tuple) else float(x) for x in (h, s, v)]
+    return srgb_to_linear(colorsys.hsv_to_rgb(draw[0] % 1.0, draw[1], draw[2]))
+
+
+def _print_color(rng) -> tuple[float, float, float]:
+    """A bright packaging-print colour, sometimes white or near-black."""
+    u = rng.random()
+    if u < 0.12:
+        return _hsv(rng, 0.0, (0.0, 0.05), (0.85, 0.97))
+    if u < 0.2:
+        return _hsv(rng, (0.0, 1.0), (0.0, 0.3), (0.05, 0.18))
+    return _hsv(rng, (0.0, 1.0), (0.55, 1.0), (0.55, 0.95))
+
+
+def _u(rng, lo, hi) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def _span(asset, region: str, fallback: tuple[float, float]) -> tuple[float, float]:
+    """A recorded part region of the mesh, else a fraction ``fallback`` of its height."""
+    regions = asset.mesh.metadata.get("regions", {})
+    if region in regions:
+        return tuple(float(z) for z in regions[region])
+    z0, z1 = (float(z) for z in asset.mesh.bounds[:, 2])
+    return z0 + fallback[0] * (z1 - z0), z0 + fallback[1] * (z1 - z0)
+
+
+def _label(rng, span, metallic=0.0, roughness=(0.35, 0.7)) -> Band:
+    return Band(span[0], span[1], _print_color(rng), metallic, _u(rng, *roughness))
+
+
+def _can(asset, rng) -> MaterialSpec:
+    lo, hi = _span(asset, "label", (0.08, 0.9))
+    # Printed metal inks keep some of the can's sheen; paper labels on food tins do not.
+    ink_metal = _u(rng, 0.3, 0.8) if rng.random() < 0.7 else 0.0
+    bands = (Band(lo, hi, _print_color(rng), ink_metal, _u(rng, 0.2, 0.45)),)
+    return MaterialSpec("metal", _hsv(rng, (0.55, 0.65), (0.0, 0.06), (0.8, 0.92)), 1.0,
+                        _u(rng, 0.15, 0.35), bands=bands, pattern_scale=_u(rng, 30.0, 150.0))
+
+
+def _bottle(asset, rng) -> MaterialSpec:
+    bands = (_label(rng, _span(asset, "label", (0.1, 0.6))),
+             _label(rng, _span(asset, "cap", (0.88, 1.0)), roughness=(0.3, 0.6)))
+    u = rng.random()
+    if u < 0.3:
+        tint = [(0.0, 0.0, 0.97), (0.3, 0.45, 0.6), (0.08, 0.8, 0.5), (0.55, 0.5, 0.7)][rng.integers(4)]
+        return MaterialSpec("glass", _hsv(rng, *tint), 0.0, _u(rng, 0.0, 0.05), 1.0, 1.5, bands,
+                            _u(rng, 40.0, 160.0))
+    if u < 0.7:
+        # PET: clear or lightly tinted.
+        return MaterialSpec("plastic", _hsv(rng, (0.0, 1.0), (0.0, 0.25), (0.9, 1.0)), 0.0,
+                            _u(rng, 0.02, 0.12), _u(rng, 0.85, 1.0), 1.57, bands, _u(rng, 40.0, 160.0))
+    return MaterialSpec("plastic", _print_color(rng), 0.0, _u(rng, 0.25, 0.5), 0.0, 1.5, bands,
+                        _u(rng, 40.0, 160.0))
+
+
+def _box(asset, rng) -> MaterialSpec:
+    kraft = _hsv(rng, (0.07, 0.1), (0.35, 0.55), (0.55, 0.75))
+    if rng.random() < 0.35:
+        return MaterialSpec("cardboard", kraft, 0.0, _u(rng, 0.8, 0.95), pattern_scale=_u(rng, 200.0, 600.0))
+    # Printed carton: the print is the base colour (noise-modulated as cardboard), maybe a stripe.
+    lo, hi = _span(asset, "print", (0.0, 1.0))
+    bands = ()
+    if rng.random() < 0.5:
+        mid, half = _u(rng, lo + 0.3 * (hi - lo), lo + 0.7 * (hi - lo)), _u(rng, 0.08, 0.25) * (hi - lo)
+        bands = (Band(mid - half, mid + half, _print_color(rng), 0.0, _u(rng, 0.3, 0.6)),)
+    return MaterialSpec("cardboard", _print_color(rng), 0.0, _u(rng, 0.4, 0.7), bands=bands,
+                        pattern_scale=_u(rng, 20.0, 120.0))
+
+
+def _jar(asset, rng) -> MaterialSpec:
+    if rng.random() < 0.4:  # a painted lid: coloured, half the metal's sheen
+        lid_color, lid_metal = _hsv(rng, (0.0, 1.0), (0.6, 0.9), (0.4, 0.8)), 0.5
+    else:  # bare gold, tin or copper-tone steel
+        hsv = [(0.12, 0.5, 0.8), (0.58, 0.03, 0.85), (0.06, 0.6, 0.7)][rng.integers(3)]
+        lid_color, lid_metal = _hsv(rng, *hsv), 1.0
+    lid = Band(*_span(asset, "lid", (0.85, 1.0)), lid_color, lid_metal, _u(rng, 0.2, 0.4))
+    bands = (_label(rng, _span(asset, "label", (0.15, 0.7))), lid)
+    return MaterialSpec("glass", _hsv(rng, (0.2, 0.5), (0.0, 0.08), (0.92, 1.0)), 0.0,
+                        _u(rng, 0.0, 0.04), 1.0, 1.5, bands, _u(rng, 40.0, 160.0))
+
+
+def _ceramic(asset, rng) -> MaterialSpec:
+    color = (_hsv(rng, 0.1, (0.0, 0.08), (0.85, 0.97)) if rng.random() < 0.3
+             else _hsv(rng, (0.0, 1.0), (0.2, 0.85), (0.3, 0.9)))
+    return MaterialSpec("plastic", color, 0.0, _u(rng, 0.05, 0.2), ior=1.5)
+
+
+def _tube(asset, rng) -> MaterialSpec:
+    bands = (_label(rng, _span(asset, "cap", (0.0, 0.12)), roughness=(0.25, 0.5)),)
+    if rng.random() < 0.6:
+        lo, hi = _span(asset, "body", (0.2, 0.9))
+        mid, half = _u(rng, lo + 0.3 * (hi - lo), lo + 0.7 * (hi - lo)), _u(rng, 0.1, 0.3) * (hi - lo)
+        bands += (Band(mid - half, mid + half, _print_color(rng), 0.0, _u(rng, 0.25, 0.45)),)
+    base = _hsv(rng, 0.0, (0.0, 0.05), (0.88, 0.97)) if rng.random() < 0.5 else _print_color(rng)
+    return MaterialSpec("plastic", base, 0.0, _u(rng, 0.25, 0.45), bands=bands,
+                        pattern_scale=_u(rng, 40.0, 160.0))
+
+
+def _pouch(asset, rng) -> MaterialSpec:
+    # Foil-lined snack bags keep a metallic sheen under the print.
+    metal = _u(rng, 0.3, 0.7) if rng.random() < 0.4 else 0.0
+    bands = (Band(*_span(asset, "print", (0.0, 1.0)), _print_color(rng), metal, _u(rng, 0.1, 0.25)),)
+    return MaterialSpec("plastic", _print_color(rng), metal, _u(rng, 0.1, 0.25), bands=bands,
+                        pattern_scale=_u(rng, 20.0, 100.0))
+
+
+def _user(asset, rng) -> MaterialSpec:
+    kind = ("plastic", "metal", "rubber")[rng.integers(3)]
+    if kind == "metal":
+        return MaterialSpec("metal", _hsv(rng, (0.05, 0.15), (0.0, 0.4), (0.6, 0.95)), 1.0, _u(rng, 0.15, 0.5))
+    if kind == "rubber":
+        return MaterialSpec("rubber", _hsv(rng, (0.0, 1.0), (0.0, 0.6), (0.05, 0.5)), 0.0, _u(rng, 0.75, 0.95))
+    return MaterialSpec("plastic", _print_color(rng), 0.0, _u(rng, 0.2, 0.6))
+
+
+_SAMPLERS = {"can": _can, "bottle": _bottle, "box": _box, "jar": _jar, "mug": _ceramic,
+             "cup": _ceramic, "tube": _tube, "pouch": _pouch, "user": _user}
+
+
+def sample_material(asset, rng: np.random.Generator) -> MaterialSpec:
+    """A fitting look for one object instance; ``rng`` is per instance, so copies differ.
+
+    Args:
+        asset: an :class:`~.assets.Asset`; its family picks the palette and its mesh's
+            ``metadata["regions"]`` place the bands (fractions of the height otherwise).
+    """
+    return _SAMPLERS.get(asset.family, _user)(asset, rng)
+
+
+def sample_bin_material(kind: str, rng: np.random.Generator) -> MaterialSpec:
+    """The bin's look for one of ``MATERIAL_KINDS``: crate plastic, cardboard, brushed metal, wood, rubber."""
+    if kind == "plastic":
+        crate = [(0.6, 0.75, 0.55), (0.0, 0.0, 0.35), (0.0, 0.0, 0.12), (0.33, 0.7, 0.45),
+                 (0.0, 0.8, 0.6), (0.13, 0.85, 0.85), (0.07, 0.85, 0.85)][rng.integers(7)]
+        h, s, v = crate
+        return MaterialSpec("plastic", _hsv(rng, (h - 0.02, h + 0.02), (max(0.0, s - 0.1), s),
+                                            (max(0.05, v - 0.1), v)), 0.0, _u(rng, 0.4, 0.7))
+    if kind == "cardboard":
+        return MaterialSpec("cardboard", _hsv(rng, (0.07, 0.1), (0.35, 0.55), (0.5, 0.72)), 0.0,
+                            _u(rng, 0.8, 0.95), pattern_scale=_u(rng, 100.0, 400.0))
+    if kind == "metal":
+        return MaterialSpec("metal", _hsv(rng, (0.55, 0.62), (0.0, 0.05), (0.6, 0.8)), 1.0, _u(rng, 0.3, 0.5))
+    if kind == "wood":
+        return MaterialSpec("wood", _hsv(rng, (0.06, 0.1), (0.35, 0.6), (0.45, 0.8)), 0.0,
+                            _u(rng, 0.55, 0.8), pattern_scale=_u(rng, 20.0, 60.0))
+    if kind == "rubber":
+        return MaterialSpec("rubber", _hsv(rng, (0.0, 1.0), (0.0, 0.2), (0.05, 0.2)), 0.0, _u(rng, 0.8, 0.95))
+    raise ValueError(f"bin material kind {kind!r} is not one of {', '.join(MATERIAL_KINDS)}")
