@@ -268,14 +268,14 @@ def make_pouch(rng: np.random.Generator) -> trimesh.Trimesh:
     thick = rng.uniform(0.012, 0.035)
     seal = rng.uniform(0.006, 0.012)
     flat = 0.0006
-    x = np.linspace(-length / 2, length / 2, 28)
-    y = np.linspace(-width / 2, width / 2, 18)
+    x = np.linspace(-length / 2, length / 2, 29)
+    y = np.linspace(-width / 2, width / 2, 19)
     u = np.clip(np.abs(x) / (length / 2 - seal), 0.0, 1.0)
     v = np.abs(y) / (width / 2)
     gx = (1.0 - u ** 2) ** 0.7
     gy = (1.0 - v ** 2) ** 0.5
     h = flat + (thick / 2 - flat) * gx[:, None] * gy[None, :]
-    return _finish(_slab(x, y, h), {"print": (-thick / 2, thick / 2)})
+    return _finish(_slab(x, y, h), {"print": (-h.max(), h.max())})
 
 
 GENERATORS = {"can": make_can, "bottle": make_bottle, "box": make_box, "jar": make_jar,

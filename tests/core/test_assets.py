@@ -1,0 +1,186 @@
+import dataclasses
+import hashlib
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.core.assets import CONCAVE_FAMILIES, GENERATORS, Asset, build_library, is_concave
+from pipeline.core.config import FAMILIES, ConfigError, ObjectsConfig, Range
+from pipeline.core.user_meshes import MeshSkippedWarning, load_user_meshes, split_user_meshes
+
+SEEDS = range(4)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_every_family_gives_a_sensible_mesh(family):
+    for s in SEEDS:
+        mesh = GENERATORS[family](np.random.default_rng(s))
+        assert np.all(np.isfinite(mesh.vertices))
+        assert 0 < len(mesh.faces) < 3000
+        assert 0.04 <= mesh.extents.max() <= 0.185, mesh.extents
+        assert mesh.extents.min() >= 0.005
+        assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+        # The origin is the centre of mass; a mug's handle overlap shifts it by under a mm.
+        assert np.linalg.norm(mesh.center_mass) < 1e-3
+        for lo, hi in mesh.metadata["regions"].values():
+            assert mesh.bounds[0, 2] - 1e-9 <= lo < hi <= mesh.bounds[1, 2] + 1e-9
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_only_mugs_and_cups_are_concave(family):
+    for s in SEEDS:
+        mesh = GENERATORS[family](np.random.default_rng(s))
+        fill = mesh.volume / mesh.convex_hull.volume
+        if family in CONCAVE_FAMILIES:
+            assert fill < 0.5 and is_concave(mesh)
+        else:
+            assert fill > 0.8 and not is_concave(mesh)
+
+
+def test_mug_has_a_handle_sticking_out_on_plus_x():
+    mesh = GENERATORS["mug"](np.random.default_rng(0))
+    (x0, y0, _), (x1, y1, _) = mesh.bounds
+    assert (x1 - x0) > (y1 - y0) + 0.015
+
+
+def test_library_is_deterministic_and_seed_dependent():
+    cfg = ObjectsConfig(models_per_family=2)
+    a, b = build_library(cfg, 7, "train"), build_library(cfg, 7, "train")
+    c = build_library(cfg, 8, "train")
+    assert [x.name for x in a] == [x.name for x in b] == [x.name for x in c]
+    for x, y, z in zip(a, b, c):
+        assert x.mesh.vertices.tobytes() == y.mesh.vertices.tobytes()
+        assert np.array_equal(x.mesh.faces, y.mesh.faces)
+        assert x.mesh.vertices.shape != z.mesh.vertices.shape or not np.allclose(x.mesh.vertices, z.mesh.vertices)
+
+
+def test_library_models_match_a_fresh_process():
+    code = ("import sys, hashlib; sys.modules['bpy'] = None\n"
+            "from pipeline.core.assets import build_library\n"
+            "from pipeline.core.config import ObjectsConfig\n"
+            "lib = build_library(ObjectsConfig(models_per_family=1), 3, 'val')\n"
+            "print(hashlib.sha256(b''.join(a.mesh.vertices.tobytes() for a in lib)).hexdigest())\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    lib = build_library(ObjectsConfig(models_per_family=1), 3, "val")
+    assert out.stdout.strip() == hashlib.sha256(b"".join(a.mesh.vertices.tobytes() for a in lib)).hexdigest()
+
+
+def test_dropping_a_family_keeps_the_other_models():
+    full = {a.name: a for a in build_library(ObjectsConfig(models_per_family=2), 1, "train")}
+    some = build_library(ObjectsConfig(families=("mug", "can"), models_per_family=2), 1, "train")
+    assert [a.family for a in some] == ["mug", "mug", "can", "can"]
+    for a in some:
+        assert np.array_equal(a.mesh.vertices, full[a.name].mesh.vertices)
+
+
+def test_train_and_val_share_no_model():
+    cfg = ObjectsConfig(models_per_family=3)
+    train, val = build_library(cfg, 0, "train"), build_library(cfg, 0, "val")
+    assert len(train) == len(val) == 3 * len(FAMILIES)
+    assert not {a.name for a in train} & {a.name for a in val}
+    assert {a.split for a in train} == {"train"} and {a.split for a in val} == {"val"}
+    fingerprints = lambda lib: {np.round(a.mesh.extents, 6).tobytes() for a in lib}
+    assert not fingerprints(train) & fingerprints(val)
+
+
+def test_asset_is_hashable_and_compares_by_name():
+    cfg = ObjectsConfig(families=("box",), models_per_family=2)
+    a, b = build_library(cfg, 0, "train"), build_library(cfg, 0, "train")
+    assert a[0] == b[0] and a[0] != a[1]
+    assert len({*a, *b}) == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a[0].name = "x"
+
+
+def test_bad_split_is_rejected():
+    with pytest.raises(ValueError, match="split"):
+        build_library(ObjectsConfig(), 0, "test")
+
+
+def _write_user_folder(folder):
+    trimesh.creation.box(extents=(1.0, 2.0, 3.0)).export(folder / "a_box.obj")
+    trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(folder / "b_sphere.stl")
+    trimesh.creation.cylinder(radius=0.5, height=2.0).export(folder / "c_cylinder.ply")
+    trimesh.creation.capsule(height=1.0, radius=0.3).export(folder / "d_capsule.off")
+    bowl = trimesh.creation.revolve([(0, 0), (3, 0), (4, 3), (3.6, 3), (2.7, 0.4), (0, 0.4)], sections=32)
+    trimesh.Scene([bowl]).export(folder / "e_bowl.glb")
+    (folder / "f_empty.stl").write_bytes(b"")
+    (folder / "g_garbage.ply").write_bytes(np.random.default_rng(0).bytes(400))
+    (folder / "readme.txt").write_text("not a mesh, ignored")
+    return ["a_box.obj", "b_sphere.stl", "c_cylinder.ply", "d_capsule.off", "e_bowl.glb"]
+
+
+def test_user_meshes_load_scaled_and_bad_files_are_named(tmp_path):
+    good = _write_user_folder(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = load_user_meshes(str(tmp_path), Range(0.06, 0.16), 0)
+    assert [os.path.basename(p) for p, _ in loaded] == good
+    skipped = [str(w.message) for w in caught if issubclass(w.category, MeshSkippedWarning)]
+    assert len(skipped) == 2
+    assert any("f_empty.stl" in m for m in skipped) and any("g_garbage.ply" in m for m in skipped)
+    for path, mesh in loaded:
+        assert 0.06 - 1e-9 <= mesh.extents.max() <= 0.16 + 1e-9, path
+        assert np.all(np.isfinite(mesh.vertices))
+        assert np.linalg.norm(mesh.center_mass) < 1e-6
+    sizes = [m.extents.max() for _, m in loaded]
+    assert len(set(np.round(sizes, 9))) == len(sizes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeshSkippedWarning)
+        again = load_user_meshes(str(tmp_path), Range(0.06, 0.16), 0)
+    for (_, m1), (_, m2) in zip(loaded, again):
+        assert m1.vertices.tobytes() == m2.vertices.tobytes()
+
+
+def test_degenerate_meshes_are_skipped(tmp_path):
+    trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]]).export(tmp_path / "flat.stl")
+    (tmp_path / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    trimesh.creation.box().export(tmp_path / "ok.stl")
+    with pytest.warns(MeshSkippedWarning) as caught:
+        loaded = load_user_meshes(str(tmp_path), Range(0.1, 0.1), 0)
+    assert [os.path.basename(p) for p, _ in loaded] == ["ok.stl"]
+    messages = " ".join(str(w.message) for w in caught)
+    assert "flat.stl" in messages and "nan.obj" in messages
+
+
+def test_empty_or_all_bad_folder_is_an_error_naming_it(tmp_path):
+    with pytest.raises(ConfigError, match=str(tmp_path)):
+        load_user_meshes(str(tmp_path), Range(0.1, 0.1), 0)
+    (tmp_path / "bad.obj").write_text("garbage")
+    with pytest.warns(MeshSkippedWarning), pytest.raises(ConfigError, match=str(tmp_path)):
+        load_user_meshes(str(tmp_path), Range(0.1, 0.1), 0)
+
+
+def test_user_meshes_split_disjointly_into_the_library(tmp_path):
+    _write_user_folder(tmp_path)
+    cfg = ObjectsConfig(families=(), mesh_dir=str(tmp_path), val_fraction=0.3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeshSkippedWarning)
+        train, val = build_library(cfg, 0, "train"), build_library(cfg, 0, "val")
+    assert len(train) + len(val) == 5 and len(val) == 2
+    assert not {a.name for a in train} & {a.name for a in val}
+    assert all(a.family == "user" and a.source.startswith(str(tmp_path)) for a in train + val)
+    bowl = [a for a in train + val if a.name == "user_e_bowl"]
+    assert len(bowl) == 1 and bowl[0].concave
+    assert not any(a.concave for a in train + val if a.name != "user_e_bowl")
+
+
+def test_split_gives_each_side_a_file_and_respects_zero():
+    items = [(f"/m/{i}.obj", None) for i in range(2)]
+    halves = split_user_meshes(items, 0.1, 0)
+    assert len(halves["train"]) == len(halves["val"]) == 1
+    assert split_user_meshes(items, 0.0, 0)["val"] == []
+    assert split_user_meshes(items[:1], 0.5, 0) == {"train": items[:1], "val": []}
+
+
+def test_core_modules_import_without_bpy():
+    code = ("import sys; sys.modules['bpy'] = None; sys.modules['mathutils'] = None\n"
+            "import pipeline.core.assets, pipeline.core.materials, pipeline.core.user_meshes\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    subprocess.run([sys.executable, "-c", code], cwd=root, check=True)
