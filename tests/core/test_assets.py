@@ -184,3 +184,12 @@ def test_core_modules_import_without_bpy():
             "import pipeline.core.assets, pipeline.core.materials, pipeline.core.user_meshes\n")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     subprocess.run([sys.executable, "-c", code], cwd=root, check=True)
+
+
+def test_user_names_stay_unique_when_stems_repeat(tmp_path):
+    trimesh.creation.box().export(tmp_path / "part.obj")
+    trimesh.creation.icosphere().export(tmp_path / "part.stl")
+    trimesh.creation.box(extents=(1, 2, 3)).export(tmp_path / "odd name!.ply")
+    cfg = ObjectsConfig(families=(), mesh_dir=str(tmp_path), val_fraction=0.0)
+    names = sorted(a.name for a in build_library(cfg, 0, "train"))
+    assert names == ["user_odd_name_", "user_part_obj", "user_part_stl"]
