@@ -104,11 +104,14 @@ class PhysicsConfig:
     substeps: int = _f(4, "rigid-body substeps per frame", 1, 100)
     solver_iterations: int = _f(10, "constraint solver iterations per substep", 1, 200)
     max_frames: int = _f(400, "frame limit if objects never settle", 2, 100000)
-    settle_frames: int = _f(8, "consecutive slow frames that count as settled", 1, 1000)
+    settle_frames: int = _f(15, "window over which net motion must stay below the thresholds, frames",
+                            1, 1000)
     linear_threshold_m_s: float = _f(0.01, "speed below which an object counts as at rest, m/s",
                                      0.0, 10.0)
     angular_threshold_rad_s: float = _f(0.2, "angular speed below which an object counts as at rest, "
                                              "rad/s", 0.0, 100.0)
+    linear_damping: float = _f(0.1, "fraction of linear velocity lost per second", 0.0, 1.0)
+    angular_damping: float = _f(0.3, "fraction of angular velocity lost per second", 0.0, 1.0)
     friction: Range = _f(Range(0.4, 0.8), "surface friction coefficient", 0.0, 10.0)
     restitution: Range = _f(Range(0.0, 0.2), "bounciness (0 = none)", 0.0, 1.0)
     density_kg_m3: Range = _f(Range(300.0, 1200.0), "object density, kg/m^3", 1.0, 30000.0)

@@ -1,0 +1,87 @@
+"""Shader node trees for the core's MaterialSpec, and the amodal AOV material."""
+
+from __future__ import annotations
+
+import bpy
+
+__all__ = ["make_material", "make_amodal_material"]
+
+
+def _principled(nodes, color, metallic, roughness, transmission=0.0, ior=1.45):
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    bsdf.inputs["Metallic"].default_value = metallic
+    bsdf.inputs["Roughness"].default_value = roughness
+    bsdf.inputs["IOR"].default_value = ior
+    # Blender 4.0 renamed "Transmission" to "Transmission Weight".
+    key = "Transmission Weight" if "Transmission Weight" in bsdf.inputs else "Transmission"
+    bsdf.inputs[key].default_value = transmission
+    return bsdf
+
+
+def make_material(spec, name: str) -> bpy.types.Material:
+    """A Principled material with the spec's printed bands painted over it in object-space z.
+
+    Args:
+        spec: pipeline.core.materials.MaterialSpec.
+    """
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    shader = _principled(nodes, spec.base_color, spec.metallic, spec.roughness, spec.transmission, spec.ior)
+    if spec.pattern_scale > 0:
+        shader = _add_print(nodes, links, shader, spec.base_color, spec.pattern_scale)
+    if spec.bands:
+        coord = nodes.new("ShaderNodeTexCoord")
+        xyz = nodes.new("ShaderNodeSeparateXYZ")
+        links.new(coord.outputs["Object"], xyz.inputs[0])
+        for band in spec.bands:
+            band_shader = _principled(nodes, band.color, band.metallic, band.roughness)
+            above = nodes.new("ShaderNodeMath"); above.operation = "GREATER_THAN"
+            below = nodes.new("ShaderNodeMath"); below.operation = "LESS_THAN"
+            both = nodes.new("ShaderNodeMath"); both.operation = "MULTIPLY"
+            links.new(xyz.outputs["Z"], above.inputs[0]); above.inputs[1].default_value = band.z_lo
+            links.new(xyz.outputs["Z"], below.inputs[0]); below.inputs[1].default_value = band.z_hi
+            links.new(above.outputs[0], both.inputs[0]); links.new(below.outputs[0], both.inputs[1])
+            mix = nodes.new("ShaderNodeMixShader")
+            links.new(both.outputs[0], mix.inputs["Fac"])
+            links.new(shader.outputs[0], mix.inputs[1])
+            links.new(band_shader.outputs[0], mix.inputs[2])
+            shader = mix
+    links.new(shader.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def _add_print(nodes, links, bsdf, base_color, scale):
+    """Vary the base colour with noise, like printing or cardboard fibres."""
+    noise = nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = scale
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].color = (*[c * 0.6 for c in base_color], 1.0)
+    ramp.color_ramp.elements[1].color = (*[min(1.0, c * 1.25 + 0.05) for c in base_color], 1.0)
+    links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+    links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    return bsdf
+
+
+def make_amodal_material(aov_name: str) -> bpy.types.Material:
+    """Fully transparent surface that adds 1 to AOV ``aov_name`` at every crossing.
+
+    A camera ray passes through every object, so object k's AOV is non-zero exactly where
+    its silhouette is, whatever lies in front (REFERENCE.md section 7).
+    """
+    mat = bpy.data.materials.new(f"amodal_{aov_name}")
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    transparent = nodes.new("ShaderNodeBsdfTransparent")
+    transparent.inputs["Color"].default_value = (1, 1, 1, 1)
+    aov = nodes.new("ShaderNodeOutputAOV")
+    # The AOV node's name property is aov_name in 4.x and 5.x.
+    aov.aov_name = aov_name
+    aov.inputs["Value"].default_value = 1.0
+    links.new(transparent.outputs[0], out.inputs["Surface"])
+    return mat

@@ -1,0 +1,260 @@
+"""Render a built scene and return its passes as plain arrays.
+
+The photoreal render gives RGB, depth and the Object Index pass (visible masks come
+from the same render, so they match the image exactly). Amodal masks come from one
+extra render with every object made a transparent AOV writer ("single_pass"), or from
+one render per object with everything else hidden ("per_object", the reference).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from .materials import make_amodal_material
+
+__all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device"]
+
+
+@dataclass
+class RenderPasses:
+    """One image's passes.
+
+    Attributes:
+        rgb: (H, W, 3) uint8, display-referred (the scene's view transform applied).
+        instance_ids: (H, W) int32 Object Index, 0 = bin, ground or background.
+        depth: (H, W) float32 distance to the camera plane in metres, inf = no surface.
+        amodal_masks: (K, H, W) bool, in the order of ``pass_indices``.
+        pass_indices: K ints.
+    """
+
+    rgb: np.ndarray
+    instance_ids: np.ndarray
+    depth: np.ndarray
+    amodal_masks: np.ndarray
+    pass_indices: list
+
+
+_DEVICE_CACHE = {}
+
+
+def pick_device(preference: str) -> str:
+    """'GPU' when asked for or found ('auto'), else 'CPU'; enables every GPU Cycles sees."""
+    if preference == "cpu":
+        return "CPU"
+    if preference in _DEVICE_CACHE:
+        return _DEVICE_CACHE[preference]
+    found = "CPU"
+    try:
+        prefs = bpy.context.preferences.addons["cycles"].preferences
+        for backend in ("OPTIX", "CUDA", "HIP", "METAL", "ONEAPI"):
+            try:
+                prefs.compute_device_type = backend
+            except TypeError:
+                continue
+            prefs.refresh_devices() if hasattr(prefs, "refresh_devices") else prefs.get_devices()
+            gpus = [d for d in prefs.devices if d.type != "CPU"]
+            if gpus:
+                for d in prefs.devices:
+                    d.use = d.type != "CPU"
+                found = "GPU"
+                break
+    except KeyError:
+        pass
+    if preference == "gpu" and found != "GPU":
+        raise RuntimeError("render.device = 'gpu' but Blender finds no GPU (OptiX, CUDA, HIP, Metal, oneAPI)")
+    _DEVICE_CACHE[preference] = found
+    return found
+
+
+def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True) -> None:
+    scene.render.engine = "CYCLES"
+    c = scene.cycles
+    c.device = pick_device(render_cfg.device)
+    c.samples = render_cfg.samples if samples is None else samples
+    c.use_adaptive_sampling = adaptive and render_cfg.adaptive_threshold > 0
+    if c.use_adaptive_sampling:
+        c.adaptive_threshold = render_cfg.adaptive_threshold
+    c.use_denoising = render_cfg.denoise if denoise is None else denoise
+    if c.use_denoising:
+        c.denoiser = "OPENIMAGEDENOISE"
+    c.seed = 0
+    scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
+    if render_cfg.threads:
+        scene.render.threads = render_cfg.threads
+
+
+def _save_exr(scene, path: str) -> None:
+    s = scene.render.image_settings
+    if hasattr(s, "media_type"):  # Blender 5.0 split media type from file format
+        s.media_type = "MULTI_LAYER_IMAGE"
+    s.file_format = "OPEN_EXR_MULTILAYER"
+    s.color_depth = "32"
+    s.exr_codec = "ZIP"
+    bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
+
+
+def _save_png(scene, path: str) -> None:
+    s = scene.render.image_settings
+    if hasattr(s, "media_type"):
+        s.media_type = "IMAGE"
+    s.file_format = "PNG"
+    s.color_mode = "RGB"
+    s.color_depth = "8"
+    s.compression = 15
+    bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
+
+
+def _read_exr(path: str) -> dict:
+    """{pass name: array} from a Blender multilayer EXR (one part per pass)."""
+    import OpenEXR
+
+    out = {}
+    with OpenEXR.File(path) as f:
+        for part in f.parts:
+            for name, ch in part.channels.items():
+                out[name.split(".", 1)[1] if "." in name else name] = np.array(ch.pixels)
+    return out
+
+
+def _render(scene, tmpdir: str, tag: str, png: bool = False):
+    bpy.ops.render.render(write_still=False, scene=scene.name)
+    exr = os.path.join(tmpdir, f"{tag}.exr")
+    _save_exr(scene, exr)
+    channels = _read_exr(exr)
+    os.unlink(exr)
+    rgb = None
+    if png:
+        path = os.path.join(tmpdir, f"{tag}.png")
+        _save_png(scene, path)
+        from PIL import Image
+
+        with Image.open(path) as im:
+            rgb = np.array(im.convert("RGB"))
+        os.unlink(path)
+    return channels, rgb
+
+
+def render_photoreal(built, render_cfg, tmpdir: str | None = None):
+    """Render RGB, depth and Object Index. Returns (rgb, instance_ids, depth)."""
+    scene = built.scene
+    configure_cycles(scene, render_cfg)
+    c = scene.cycles
+    c.max_bounces = render_cfg.max_bounces
+    c.transparent_max_bounces = max(8, render_cfg.max_bounces)
+    scene.render.film_transparent = False
+    scene.render.filter_size = 1.5
+    vl = scene.view_layers[0]
+    vl.use_pass_z = True
+    vl.use_pass_object_index = True
+    with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
+        ch, rgb = _render(scene, tmp, "photoreal", png=True)
+    ids = np.rint(ch["Object Index.X"]).astype(np.int32)
+    return rgb, ids, ch["Depth.Z"].astype(np.float32)
+
+
+class _AnnotationRender:
+    """Switch a scene to 1-sample mask rendering and restore it afterwards."""
+
+    def __init__(self, built, render_cfg):
+        self.built, self.cfg = built, render_cfg
+
+    def __enter__(self):
+        scene = self.built.scene
+        c = scene.cycles
+        self.saved = {k: getattr(c, k) for k in ("max_bounces", "diffuse_bounces", "glossy_bounces",
+                                                  "transmission_bounces", "volume_bounces",
+                                                  "transparent_max_bounces")}
+        self.saved_filter = scene.render.filter_size
+        self.saved_transparent = scene.render.film_transparent
+        self.hidden = [(ob, ob.hide_render) for ob in self.built.statics]
+        configure_cycles(scene, self.cfg, samples=1, denoise=False, adaptive=False)
+        for k in ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces"):
+            setattr(c, k, 0)
+        # A tiny filter puts the single sample at the pixel centre: masks are not anti-aliased.
+        scene.render.filter_size = 0.01
+        scene.render.film_transparent = True
+        for ob in self.built.statics:
+            ob.hide_render = True
+        return self
+
+    def __exit__(self, *exc):
+        scene = self.built.scene
+        for k, v in self.saved.items():
+            setattr(scene.cycles, k, v)
+        scene.render.filter_size = self.saved_filter
+        scene.render.film_transparent = self.saved_transparent
+        for ob, h in self.hidden:
+            ob.hide_render = h
+        return False
+
+
+def _amodal_single_pass(built, tmp) -> tuple:
+    scene = built.scene
+    vl = scene.view_layers[0]
+    keys = sorted(built.objects)
+    saved_mats = {k: list(built.objects[k].data.materials) for k in keys}
+    saved_passes = (vl.use_pass_z, vl.use_pass_object_index)
+    aovs = []
+    try:
+        for k in keys:
+            aov = vl.aovs.add()
+            aov.name, aov.type = f"amodal_{k}", "VALUE"
+            aovs.append(aov)
+            me = built.objects[k].data
+            me.materials.clear()
+            me.materials.append(make_amodal_material(aov.name))
+        vl.use_pass_z = vl.use_pass_object_index = False
+        # Every surface crossing is a transparent bounce: allow all of them for K objects.
+        scene.cycles.transparent_max_bounces = min(1024, 8 * len(keys) + 16)
+        ch, _ = _render(scene, tmp, "amodal")
+        return keys, np.stack([ch[f"amodal_{k}.X"] > 0 for k in keys]) if keys else None
+    finally:
+        for aov in aovs:
+            vl.aovs.remove(aov)
+        vl.use_pass_z, vl.use_pass_object_index = saved_passes
+        for k in keys:
+            me = built.objects[k].data
+            amodal_mat = me.materials[0] if len(me.materials) else None
+            me.materials.clear()
+            for m in saved_mats[k]:
+                me.materials.append(m)
+            if amodal_mat is not None and amodal_mat.name.startswith("amodal_"):
+                bpy.data.materials.remove(amodal_mat)
+
+
+def _amodal_per_object(built, tmp) -> tuple:
+    scene = built.scene
+    vl = scene.view_layers[0]
+    keys = sorted(built.objects)
+    saved = {k: built.objects[k].hide_render for k in keys}
+    saved_z = vl.use_pass_z
+    vl.use_pass_object_index, vl.use_pass_z = True, False
+    masks = []
+    try:
+        for k in keys:
+            for j in keys:
+                built.objects[j].hide_render = j != k
+            ch, _ = _render(scene, tmp, f"object_{k}")
+            masks.append(np.rint(ch["Object Index.X"]).astype(np.int32) == k)
+    finally:
+        for k, h in saved.items():
+            built.objects[k].hide_render = h
+        vl.use_pass_z = saved_z
+    return keys, np.stack(masks) if masks else None
+
+
+def render_amodal(built, render_cfg, method: str | None = None, tmpdir: str | None = None):
+    """(pass_indices, (K, H, W) bool amodal masks) by the configured or given method."""
+    method = method or render_cfg.amodal_method
+    fn = {"single_pass": _amodal_single_pass, "per_object": _amodal_per_object}[method]
+    r = built.scene.render
+    with _AnnotationRender(built, render_cfg), tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
+        keys, masks = fn(built, tmp)
+    if masks is None:
+        masks = np.zeros((0, r.resolution_y, r.resolution_x), bool)
+    return keys, masks

@@ -1,0 +1,107 @@
+"""Drop the objects into the bin with Blender's rigid-body physics and freeze the result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+__all__ = ["SettleResult", "simulate_drop"]
+
+
+@dataclass(frozen=True)
+class SettleResult:
+    frames: int  # frames simulated
+    settled: bool  # all objects came to rest before the frame limit
+    removed: tuple  # pass indices of objects that ended outside the bin
+
+
+def _add_rigid_body(scene, ob, kind: str) -> None:
+    with bpy.context.temp_override(scene=scene, object=ob, active_object=ob,
+                                   selected_objects=[ob], selected_editable_objects=[ob]):
+        bpy.ops.rigidbody.object_add(type=kind)
+
+
+def _matrices(obs) -> np.ndarray:
+    return np.array([np.array(ob.matrix_world) for ob in obs])
+
+
+def simulate_drop(built, spec, physics) -> SettleResult:
+    """Run the simulation until every object rests or the frame limit, then bake the poses.
+
+    Args:
+        built: BuiltScene from build_scene.
+        spec: the SceneSpec (bin size decides which objects count as outside).
+        physics: PhysicsConfig (fps, substeps, thresholds, frame limit).
+    """
+    scene = built.scene
+    if scene.rigidbody_world is None:
+        with bpy.context.temp_override(scene=scene):
+            bpy.ops.rigidbody.world_add()
+    world = scene.rigidbody_world
+    world.substeps_per_frame = physics.substeps
+    world.solver_iterations = physics.solver_iterations
+    scene.render.fps = physics.fps
+    scene.frame_start = 1
+    scene.frame_end = physics.max_frames + 1
+    world.point_cache.frame_start = 1
+    world.point_cache.frame_end = physics.max_frames + 1
+
+    for ob in built.statics:
+        _add_rigid_body(scene, ob, "PASSIVE")
+        ob.rigid_body.collision_shape = "MESH"
+        ob.rigid_body.friction = 0.6
+        ob.rigid_body.use_margin = True
+        ob.rigid_body.collision_margin = 0.0005
+    movers = [built.objects[k] for k in sorted(built.objects)]
+    for ob in movers:
+        o = built.specs[ob.pass_index]
+        _add_rigid_body(scene, ob, "ACTIVE")
+        rb = ob.rigid_body
+        rb.collision_shape = "CONVEX_HULL" if o.collision == "convex_hull" else "MESH"
+        rb.mass, rb.friction, rb.restitution = o.mass_kg, o.friction, o.restitution
+        # Bullet's default 4 cm margin would float 5 cm items visibly above each other.
+        rb.use_margin = True
+        rb.collision_margin = 0.001
+        rb.linear_damping, rb.angular_damping = physics.linear_damping, physics.angular_damping
+
+    # An object counts as at rest when its net motion over the last settle_frames frames is
+    # slow: averaging over a window ignores the solver's in-place jitter of light items.
+    scene.frame_set(1)
+    history = [_matrices(movers)]
+    frame, settled, window = 1, False, physics.settle_frames
+    span = window / physics.fps
+    for frame in range(2, physics.max_frames + 2):
+        scene.frame_set(frame)
+        history.append(_matrices(movers))
+        if len(history) <= window:
+            continue
+        old, cur = history[-window - 1], history[-1]
+        history.pop(0)
+        lin = np.linalg.norm(cur[:, :3, 3] - old[:, :3, 3], axis=1) / span
+        rel = np.einsum("nji,njk->nik", old[:, :3, :3], cur[:, :3, :3])
+        ang = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)) / span
+        if lin.max(initial=0) < physics.linear_threshold_m_s and ang.max(initial=0) < physics.angular_threshold_rad_s:
+            settled = True
+            break
+
+    final = {ob.pass_index: np.array(ob.matrix_world) for ob in movers}
+    with bpy.context.temp_override(scene=scene):
+        bpy.ops.rigidbody.world_remove()
+    scene.frame_set(1)
+    for ob in movers:
+        ob.matrix_world = Matrix(final[ob.pass_index].tolist())
+
+    removed = []
+    b = spec.bin
+    for k, m in final.items():
+        x, y, z = m[:3, 3]
+        inside = (abs(x) <= b.inner_length / 2 + 0.01 and abs(y) <= b.inner_width / 2 + 0.01
+                  and -0.05 < z < b.wall_height + 0.5 * max(b.inner_length, b.inner_width))
+        if not inside:
+            removed.append(k)
+            bpy.data.objects.remove(built.objects.pop(k), do_unlink=True)
+            built.specs.pop(k)
+    return SettleResult(frames=frame, settled=settled, removed=tuple(removed))

@@ -1,0 +1,194 @@
+"""Build a core SceneSpec in Blender: bin, ground, objects, camera, lights and world.
+
+Everything lives in one collection so the same code serves a throw-away batch scene and
+the artist's open file (``clear_scene`` removes only what ``build_scene`` made).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
+from .materials import make_material
+
+__all__ = ["BuiltScene", "COLLECTION", "build_scene", "clear_scene", "bin_mesh_parts", "studio_light_path",
+           "object_poses"]
+
+COLLECTION = "Amodal Studio"
+
+
+@dataclass
+class BuiltScene:
+    """Handles to what build_scene made; ``objects`` maps pass index to Blender object."""
+
+    scene: bpy.types.Scene
+    collection: bpy.types.Collection
+    objects: dict = field(default_factory=dict)
+    specs: dict = field(default_factory=dict)
+    statics: list = field(default_factory=list)  # bin and ground
+    camera: object = None
+
+
+def _mesh(name: str, vertices, faces, smooth: bool = False) -> bpy.types.Mesh:
+    me = bpy.data.meshes.new(name)
+    v = np.asarray(vertices, np.float32)
+    f = np.asarray(faces, np.int32)
+    me.vertices.add(len(v))
+    me.vertices.foreach_set("co", v.ravel())
+    me.loops.add(f.size)
+    me.loops.foreach_set("vertex_index", f.ravel())
+    me.polygons.add(len(f))
+    me.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+    me.update(calc_edges=True)
+    me.validate()
+    if smooth:
+        me.polygons.foreach_set("use_smooth", np.ones(len(f), bool))
+        if hasattr(me, "set_sharp_from_angle"):  # 4.1+: keep creases of rims and caps sharp
+            me.set_sharp_from_angle(angle=np.deg2rad(35.0))
+    return me
+
+
+def _link(built: BuiltScene, name: str, data) -> bpy.types.Object:
+    ob = bpy.data.objects.new(name, data)
+    built.collection.objects.link(ob)
+    return ob
+
+
+def bin_mesh_parts(spec) -> list:
+    """Boxes (centre xyz, size xyz) of the bin's floor and four walls, world metres."""
+    L, W, H, t = spec.inner_length, spec.inner_width, spec.wall_height, spec.wall_thickness
+    return [((0, 0, -t / 2), (L + 2 * t, W + 2 * t, t)),
+            ((+(L + t) / 2, 0, H / 2), (t, W + 2 * t, H)), ((-(L + t) / 2, 0, H / 2), (t, W + 2 * t, H)),
+            ((0, +(W + t) / 2, H / 2), (L, t, H)), ((0, -(W + t) / 2, H / 2), (L, t, H))]
+
+
+def _boxes_mesh(name, parts) -> bpy.types.Mesh:
+    corners = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    tris = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
+    verts, faces = [], []
+    for centre, size in parts:
+        faces += [[i + len(verts) for i in t] for t in tris]
+        verts += list(corners * np.asarray(size) + np.asarray(centre))
+    return _mesh(name, verts, faces)
+
+
+def studio_light_path(name: str) -> str:
+    """Path of a studio-light HDRI shipped inside Blender (``city``, ``studio``, ...)."""
+    folder = bpy.utils.system_resource("DATAFILES", path="studiolights/world")
+    path = os.path.join(folder, f"{name}.exr") if folder else ""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"studio light {name!r} is not shipped with this Blender build")
+    return path
+
+
+def _world(scene, lighting) -> None:
+    world = bpy.data.worlds.new("amodal_world")
+    scene.world = world
+    world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputWorld")
+    bg = nodes.new("ShaderNodeBackground")
+    bg.inputs["Strength"].default_value = lighting.hdri_strength
+    if lighting.hdri:
+        env = nodes.new("ShaderNodeTexEnvironment")
+        env.image = bpy.data.images.load(studio_light_path(lighting.hdri), check_existing=True)
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Rotation"].default_value[2] = lighting.hdri_rotation_rad
+        coord = nodes.new("ShaderNodeTexCoord")
+        links.new(coord.outputs["Generated"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], env.inputs["Vector"])
+        links.new(env.outputs["Color"], bg.inputs["Color"])
+    else:
+        bg.inputs["Color"].default_value = (0.5, 0.5, 0.5, 1.0)
+    links.new(bg.outputs[0], out.inputs["Surface"])
+
+
+def _camera(built: BuiltScene, spec) -> None:
+    cam = bpy.data.cameras.new("amodal_camera")
+    cam.lens = spec.focal_mm
+    cam.sensor_width = spec.sensor_width_mm
+    cam.sensor_fit = "HORIZONTAL"
+    cam.clip_start, cam.clip_end = 0.01, 100.0
+    ob = _link(built, "Camera", cam)
+    m = np.eye(4)
+    m[:3, :3] = np.asarray(spec.R_world_from_cam) @ BLENDER_FROM_CV
+    m[:3, 3] = spec.position
+    ob.matrix_world = Matrix(m.tolist())
+    built.scene.camera = ob
+    built.camera = ob
+    r = built.scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = spec.width, spec.height, 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+
+
+def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
+    """Create the scene's objects at their spawn poses (before physics).
+
+    Args:
+        spec: pipeline.core.sampling.SceneSpec.
+        scene: target scene; the current one when None.
+    """
+    scene = scene or bpy.context.scene
+    clear_scene(scene)
+    coll = bpy.data.collections.new(COLLECTION)
+    scene.collection.children.link(coll)
+    built = BuiltScene(scene=scene, collection=coll)
+
+    b = spec.bin
+    bin_ob = _link(built, "Bin", _boxes_mesh("bin", bin_mesh_parts(b)))
+    bin_ob.data.materials.append(make_material(b.material, "bin"))
+    size = 6.0 * max(b.inner_length, b.inner_width) + 2.0
+    ground = _link(built, "Ground", _boxes_mesh("ground", [((0, 0, -b.wall_thickness - 0.005), (size, size, 0.01))]))
+    ground.data.materials.append(make_material(b.floor_material, "ground"))
+    built.statics = [bin_ob, ground]
+    for ob in built.statics:
+        ob.pass_index = 0
+
+    for o in spec.objects:
+        mesh = o.asset.mesh
+        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, smooth=o.asset.family not in ("box",))
+        me.materials.append(make_material(o.material, f"{o.asset.name}_{o.pass_index}"))
+        ob = _link(built, f"{o.pass_index:03d}_{o.asset.name}", me)
+        m = np.eye(4)
+        m[:3, :3] = quaternion_to_matrix(o.quaternion)
+        m[:3, 3] = o.position
+        ob.matrix_world = Matrix(m.tolist())
+        ob.pass_index = o.pass_index
+        built.objects[o.pass_index] = ob
+        built.specs[o.pass_index] = o
+
+    _camera(built, spec.camera)
+    _world(scene, spec.lighting)
+    for i, light in enumerate(spec.lighting.area_lights):
+        data = bpy.data.lights.new(f"area_{i}", "AREA")
+        data.size = light.size_m
+        data.energy = light.power_w
+        data.color = light.color
+        ob = _link(built, f"Area light {i}", data)
+        ob.location = light.position  # an area light faces -z, straight down, unrotated
+    return built
+
+
+def clear_scene(scene: bpy.types.Scene) -> None:
+    """Remove what build_scene made in ``scene`` and the data nothing uses any more."""
+    coll = bpy.data.collections.get(COLLECTION)
+    if coll is not None:
+        for ob in list(coll.all_objects):
+            bpy.data.objects.remove(ob, do_unlink=True)
+        bpy.data.collections.remove(coll)
+    if scene.rigidbody_world is not None:
+        with bpy.context.temp_override(scene=scene):
+            bpy.ops.rigidbody.world_remove()
+    bpy.data.orphans_purge(do_local_ids=True, do_linked_ids=True, do_recursive=True)
+
+
+def object_poses(built) -> dict:
+    """{pass index: (4, 4) object-to-world matrix} of the objects still in the scene."""
+    return {k: np.array(ob.matrix_world) for k, ob in built.objects.items()}

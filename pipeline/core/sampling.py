@@ -1,0 +1,173 @@
+"""Random scene descriptions: everything Blender needs to build one bin scene, as plain data.
+
+The Blender layer only executes a :class:`SceneSpec`; every random choice is made here
+from one ``numpy.random.Generator`` seeded per image, so any process (a resumed run, a
+shard on another machine) draws the identical scene for the same preset, seed and image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import SceneConfig
+from .geometry import look_down_rotation, random_quaternion
+
+__all__ = ["BinSpec", "ObjectSpec", "CameraSpec", "AreaLightSpec", "LightingSpec", "SceneSpec",
+           "image_seed", "sample_scene", "spawn_positions", "kelvin_to_rgb"]
+
+
+@dataclass(frozen=True)
+class BinSpec:
+    inner_length: float  # m, along world x
+    inner_width: float  # m, along world y
+    wall_height: float  # m, above the floor's top face at z = 0
+    wall_thickness: float  # m
+    material: object  # MaterialSpec
+    floor_material: object  # MaterialSpec of the ground the bin stands on
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    pass_index: int  # Object Index in the render, 1-based
+    asset: object  # assets.Asset
+    material: object  # MaterialSpec
+    position: tuple  # spawn position of the centre of mass, world, m
+    quaternion: tuple  # spawn orientation (w, x, y, z)
+    mass_kg: float
+    friction: float
+    restitution: float
+    collision: str  # "convex_hull" or "mesh"
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    position: tuple  # world, m
+    R_world_from_cam: tuple  # 3x3 rows, OpenCV camera axes
+    focal_mm: float
+    sensor_width_mm: float
+    width: int  # px
+    height: int  # px
+
+
+@dataclass(frozen=True)
+class AreaLightSpec:
+    position: tuple  # world, m; the light faces straight down
+    size_m: float
+    power_w: float
+    color: tuple  # linear RGB
+
+
+@dataclass(frozen=True)
+class LightingSpec:
+    hdri: str  # studio-light name, "" for a plain grey world
+    hdri_strength: float
+    hdri_rotation_rad: float
+    area_lights: tuple
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    image_id: int
+    split: str
+    seed: int  # this image's own seed, recorded in the annotations
+    bin: BinSpec
+    objects: tuple
+    camera: CameraSpec
+    lighting: LightingSpec
+
+
+def image_seed(master_seed: int, split: str, index: int) -> int:
+    """A 63-bit seed for one image, independent of every other image's."""
+    ss = np.random.SeedSequence([master_seed, 0 if split == "train" else 1, index])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def kelvin_to_rgb(kelvin: float) -> tuple:
+    """Approximate linear RGB (max channel 1) of a black body, 1000-40000 K."""
+    t = kelvin / 100.0
+    r = 255.0 if t <= 66 else 329.698727446 * (t - 60) ** -0.1332047592
+    g = 99.4708025861 * np.log(t) - 161.1195681661 if t <= 66 else 288.1221695283 * (t - 60) ** -0.0755148492
+    b = 255.0 if t >= 66 else (0.0 if t <= 19 else 138.5177312231 * np.log(t - 10) - 305.0447927307)
+    srgb = np.clip(np.array([r, g, b]) / 255.0, 0, 1)
+    lin = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    return tuple(float(c) for c in lin / lin.max())
+
+
+def spawn_positions(radii, half_x: float, half_y: float, z0: float, spacing: float, rng,
+                    tries: int = 60) -> np.ndarray:
+    """(N, 3) centres above the bin opening whose bounding spheres do not intersect.
+
+    Objects are placed one by one at random x, y over the opening; when a layer is full
+    the next object goes one sphere higher, so placement always succeeds.
+    """
+    placed = []
+    z = z0
+    for r in radii:
+        ok = None
+        while ok is None:
+            for _ in range(tries):
+                p = np.array([rng.uniform(-max(half_x - r, 0), max(half_x - r, 0)),
+                              rng.uniform(-max(half_y - r, 0), max(half_y - r, 0)), z + r])
+                if all(np.linalg.norm(p - q) >= r + rq + spacing for q, rq in placed):
+                    ok = p
+                    break
+            else:
+                z += r + spacing
+        placed.append((ok, r))
+    return np.array([p for p, _ in placed]).reshape(-1, 3)
+
+
+def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, seed: int) -> SceneSpec:
+    """Draw one scene. ``library`` holds this split's assets (train and val are disjoint)."""
+    from .materials import sample_bin_material, sample_material
+
+    if not library:
+        raise ValueError(f"no object models for split {split!r}")
+    rng = np.random.default_rng(seed)
+    bc, oc, pc = cfg.bin, cfg.objects, cfg.physics
+    bin_spec = BinSpec(
+        inner_length=bc.inner_length_m.sample(rng), inner_width=bc.inner_width_m.sample(rng),
+        wall_height=bc.wall_height_m.sample(rng), wall_thickness=bc.wall_thickness_m,
+        material=sample_bin_material(str(rng.choice(bc.materials)), rng),
+        floor_material=sample_bin_material(str(rng.choice(["wood", "rubber", "plastic"])), rng))
+
+    n = oc.count.sample(rng)
+    chosen = [library[int(i)] for i in rng.integers(0, len(library), n)]
+    radii = [float(np.linalg.norm(a.mesh.vertices, axis=1).max()) for a in chosen]
+    z0 = bin_spec.wall_height + pc.drop_height_m.sample(rng)
+    positions = spawn_positions(radii, bin_spec.inner_length / 2, bin_spec.inner_width / 2, z0,
+                                pc.spawn_spacing_m, rng)
+    objects = []
+    for k, (asset, pos) in enumerate(zip(chosen, positions)):
+        volume = abs(float(asset.mesh.volume)) if asset.mesh.is_volume else float(asset.mesh.convex_hull.volume)
+        objects.append(ObjectSpec(
+            pass_index=k + 1, asset=asset, material=sample_material(asset, rng),
+            position=tuple(float(x) for x in pos), quaternion=tuple(float(x) for x in random_quaternion(rng)),
+            mass_kg=max(volume * pc.density_kg_m3.sample(rng), 1e-3),
+            friction=pc.friction.sample(rng), restitution=pc.restitution.sample(rng),
+            collision=oc.concave_collision if asset.concave else oc.collision))
+
+    cc = cfg.camera
+    height = cc.height_m.sample(rng)
+    cam_pos = (rng.uniform(-cc.xy_jitter_m, cc.xy_jitter_m), rng.uniform(-cc.xy_jitter_m, cc.xy_jitter_m), height)
+    R = look_down_rotation(np.deg2rad(rng.uniform(0, cc.tilt_jitter_deg)), rng.uniform(0, 2 * np.pi),
+                           np.deg2rad(cc.roll_deg.sample(rng)))
+    camera = CameraSpec(position=tuple(float(x) for x in cam_pos), R_world_from_cam=tuple(map(tuple, R.tolist())),
+                        focal_mm=cc.focal_length_mm.sample(rng), sensor_width_mm=cc.sensor_width_mm,
+                        width=cc.width_px, height=cc.height_px)
+
+    lc = cfg.lighting
+    lights = []
+    for _ in range(lc.area_lights.sample(rng)):
+        off = lc.area_offset_m
+        lights.append(AreaLightSpec(
+            position=(float(rng.uniform(-off, off)), float(rng.uniform(-off, off)), lc.area_height_m.sample(rng)),
+            size_m=lc.area_size_m.sample(rng), power_w=lc.area_power_w.sample(rng),
+            color=kelvin_to_rgb(lc.color_temperature_k.sample(rng))))
+    lighting = LightingSpec(hdri=str(rng.choice(lc.hdris)) if lc.hdris else "",
+                            hdri_strength=lc.hdri_strength.sample(rng),
+                            hdri_rotation_rad=float(rng.uniform(0, 2 * np.pi)), area_lights=tuple(lights))
+    return SceneSpec(image_id=image_id, split=split, seed=seed, bin=bin_spec, objects=tuple(objects),
+                     camera=camera, lighting=lighting)
