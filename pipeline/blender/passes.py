@@ -15,9 +15,11 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from ..core.exr import read_exr
 from .materials import make_amodal_material
 
-__all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device"]
+__all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device",
+           "denoiser_available"]
 
 
 @dataclass
@@ -40,6 +42,7 @@ class RenderPasses:
 
 
 _DEVICE_CACHE = {}
+_WARNED = {}
 
 
 def pick_device(preference: str) -> str:
@@ -80,6 +83,11 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     if c.use_adaptive_sampling:
         c.adaptive_threshold = render_cfg.adaptive_threshold
     c.use_denoising = render_cfg.denoise if denoise is None else denoise
+    if c.use_denoising and not denoiser_available():
+        if not _WARNED.get("oidn"):
+            print("warning: this Blender build has no OpenImageDenoise; rendering without denoising", flush=True)
+            _WARNED["oidn"] = True
+        c.use_denoising = False
     if c.use_denoising:
         c.denoiser = "OPENIMAGEDENOISE"
     c.seed = 0
@@ -94,7 +102,7 @@ def _save_exr(scene, path: str) -> None:
         s.media_type = "MULTI_LAYER_IMAGE"
     s.file_format = "OPEN_EXR_MULTILAYER"
     s.color_depth = "32"
-    s.exr_codec = "ZIP"
+    s.exr_codec = "NONE"  # a temporary file: no time spent compressing it
     bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
 
 
@@ -109,16 +117,26 @@ def _save_png(scene, path: str) -> None:
     bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
 
 
-def _read_exr(path: str) -> dict:
-    """{pass name: array} from a Blender multilayer EXR (one part per pass)."""
-    import OpenEXR
+# Blender 4.x names the Object Index pass "IndexOB" in files; 5.0 calls it "Object Index".
+_PASS_ALIASES = {"IndexOB.X": "Object Index.X"}
 
+
+def _read_exr(path: str) -> dict:
+    """{"<pass>.<channel>": (H, W) array} from a Blender multilayer EXR, view layer name dropped."""
     out = {}
-    with OpenEXR.File(path) as f:
-        for part in f.parts:
-            for name, ch in part.channels.items():
-                out[name.split(".", 1)[1] if "." in name else name] = np.array(ch.pixels)
+    for name, a in read_exr(path).items():
+        key = name.split(".", 1)[1] if "." in name else name
+        out[_PASS_ALIASES.get(key, key)] = a
     return out
+
+
+def denoiser_available() -> bool:
+    """Whether this Blender build has OpenImageDenoise (some distribution builds lack it)."""
+    try:
+        import _cycles
+    except ImportError:
+        return False
+    return bool(getattr(_cycles, "with_openimagedenoise", False))
 
 
 def _render(scene, tmpdir: str, tag: str, png: bool = False):

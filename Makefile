@@ -1,0 +1,34 @@
+# Amodal Studio: `make demo` renders the default preset, `make test` runs the test suite.
+# Both create the virtual environment on first use.
+PYTHON ?= python3.11
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+OUT    ?= out/default
+BLENDER ?= blender
+
+.PHONY: demo test test-fast setup blender-deps clean
+
+$(VENV)/.installed: requirements.txt requirements-farm.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -r requirements.txt -r requirements-farm.txt
+	touch $@
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(BIN)/python pipeline/render.py --preset presets/default.toml --out $(OUT)
+
+test: setup
+	$(BIN)/python -m pytest tests -q
+
+test-fast: setup
+	$(BIN)/python -m pytest tests -q -m "not slow"
+
+# Vendor the pipeline's packages for a Blender program whose Python lacks them
+# (e.g. `blender -b --python pipeline/render.py`); numpy comes with Blender.
+blender-deps: setup
+	$(BIN)/python -m pipeline.deps --blender "$(BLENDER)"
+
+clean:
+	rm -rf out .pytest_cache

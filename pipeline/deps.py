@@ -1,0 +1,64 @@
+"""Vendor the pipeline's Python packages for a Blender program's own Python.
+
+``blender -b --python pipeline/render.py`` runs inside Blender's Python (3.11 for
+official 4.2-5.0 builds, the system's Python for distribution builds), which bundles
+numpy but not trimesh, scipy, pycocotools or Pillow. This asks the Blender
+program for its Python version and installs matching binary wheels into
+``.blender-deps/py<major><minor>``, where ``pipeline/render.py`` looks first::
+
+    python -m pipeline.deps --blender /path/to/blender
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shlex
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Not OpenEXR: its wheel crashes a Blender that links its own OpenEXR (pipeline/core/exr.py reads passes).
+PACKAGES = ("trimesh==5.2.4", "scipy", "pycocotools==2.0.11", "Pillow")
+
+
+def blender_python_version(blender: list[str]) -> tuple[int, int, str]:
+    """(major, minor, numpy version) of the Python inside a Blender program."""
+    expr = "import sys, numpy; print('AMODAL-PY', sys.version_info[0], sys.version_info[1], numpy.__version__)"
+    out = subprocess.run([*blender, "-b", "--factory-startup", "--python-expr", expr],
+                         capture_output=True, text=True, timeout=300)
+    m = re.search(r"AMODAL-PY (\d+) (\d+) (\S+)", out.stdout)
+    if not m:
+        raise RuntimeError(f"could not run {' '.join(blender)}: {out.stderr.strip()[-500:]}")
+    return int(m.group(1)), int(m.group(2)), m.group(3)
+
+
+def vendor(major: int, minor: int, numpy_version: str, target: str | None = None) -> str:
+    target = target or os.path.join(ROOT, ".blender-deps", f"py{major}{minor}")
+    scipy = "scipy<1.15" if numpy_version.startswith("1.") else "scipy"
+    pkgs = [scipy if p == "scipy" else p for p in PACKAGES]
+    cmd = [sys.executable, "-m", "pip", "install", "-q", "--upgrade", "--no-deps", "--only-binary=:all:",
+           "--python-version", f"{major}.{minor}", "--implementation", "cp", "--target", target, *pkgs]
+    print("+", " ".join(shlex.quote(c) for c in cmd), flush=True)
+    subprocess.run(cmd, check=True)
+    return target
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--blender", default="blender", help="Blender program (a command, may include arguments)")
+    p.add_argument("--python-version", help="skip asking Blender: vendor for this X.Y")
+    args = p.parse_args(argv)
+    if args.python_version:
+        major, minor = (int(x) for x in args.python_version.split("."))
+        numpy_version = "2"
+    else:
+        major, minor, numpy_version = blender_python_version(shlex.split(args.blender))
+    print(f"Blender's Python is {major}.{minor} with numpy {numpy_version}")
+    print(f"vendored into {vendor(major, minor, numpy_version)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

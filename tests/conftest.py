@@ -1,0 +1,51 @@
+"""Shared test set-up: markers, and fixtures for the bpy module and a real Blender program."""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+REAL_BLENDER = os.environ.get("AMODAL_REAL_BLENDER",
+                              os.path.join(os.path.dirname(ROOT), "shared", "tools", "real-blender"))
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: renders or trains for more than a few seconds (runs in CI)")
+    config.addinivalue_line("markers", "blender: needs the bpy module")
+    config.addinivalue_line("markers", "real_blender: needs a real Blender program (shared/tools/real-blender)")
+
+
+@pytest.fixture(scope="session")
+def bpy_module():
+    """The bpy module, or a skip that says how to get it."""
+    try:
+        import bpy
+    except ImportError as exc:
+        pytest.skip(f"bpy is not installed ({exc}); `pip install bpy==5.0.1`")
+    return bpy
+
+
+def _real_blender_ready() -> str:
+    if not os.path.isfile(REAL_BLENDER) or not os.access(REAL_BLENDER, os.X_OK):
+        return f"no real-blender tool at {REAL_BLENDER}"
+    root = os.environ.get("REAL_BLENDER_ROOT", "/opt/real-blender-trixie")
+    if not os.path.exists(os.path.join(root, "usr", "bin", "blender")):
+        return f"real-blender is not set up ({REAL_BLENDER} setup)"
+    if os.geteuid() != 0:
+        return "real-blender needs root (chroot)"
+    return ""
+
+
+@pytest.fixture(scope="session")
+def real_blender():
+    """argv prefix that runs a real Blender program, or a skip naming what is missing."""
+    why = _real_blender_ready()
+    if why:
+        pytest.skip(f"real Blender unavailable: {why}")
+    return [REAL_BLENDER]
