@@ -1,0 +1,242 @@
+"""Training configuration: one frozen dataclass tree, read strictly from TOML.
+
+An unknown section or key, a wrong type or a bad choice is an error naming the file (or
+``--set``) and the key. ``--set section.key=value`` parses ``value`` as a TOML value and
+falls back to a plain string, so ``--set train.out_dir=runs/a`` needs no quotes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .data.formats import FORMATS
+from .losses import LOSS_KINDS
+from .models.decoders import BLOCK_KINDS
+from .models.registry import MODELS
+
+
+class ConfigError(ValueError):
+    """A bad configuration file, key or value."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    name: str = "vita_dual"  # registry key, see train.models.MODELS
+    block: str = "paper"  # decoder block: paper | transposed | bilinear (public code)
+    drop_path: float = 0.0  # encoder stochastic-depth rate
+    pretrained: str = ""  # MAE / timm encoder weights, local path; "" = random init
+    init_from: str = ""  # ViTA-Seg checkpoint to start from (COCOA-then-synthetic transfer)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    root: str = ""  # dataset folder in this project's layout: DIR/annotations/<split>.json
+    format: str = "auto"  # auto | amodal_studio | uoais | cocoa_cls | kins2020
+    train_split: str = "train"  # split name under root
+    val_split: str = "val"  # split name under root; "" = no validation
+    train_ann: str = ""  # explicit annotation file, overrides root + train_split
+    train_images: str = ""  # image folder for train_ann (file_name is relative to it)
+    val_ann: str = ""  # explicit validation annotation file
+    val_images: str = ""  # image folder for val_ann
+    crop_size: int = 224  # network input side, pixels (multiple of 16)
+    crop_pad: float = 0.2  # context on each side, fraction of the box size
+    crop_enlarge: float = 0.0  # > 0: scale the box about its centre instead (KINS / C2F: 2.0)
+    crop_on: str = "visible"  # visible (paper) | amodal (public code on COCOA)
+    min_visible_area: int = 1  # instances with fewer visible pixels are skipped
+    num_workers: int = 2  # DataLoader worker processes per rank
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    enabled: bool = True  # false = no augmentation at all
+    hflip: float = 0.5  # flip probability
+    color_jitter: float = 0.2  # max relative brightness / contrast / saturation change
+    mask_morph: float = 0.3  # probability of eroding or dilating the input visible mask
+    mask_morph_max: int = 3  # largest erosion / dilation radius, crop pixels
+    box_jitter: float = 0.0  # crop-box shift / scale noise, fraction of the box size
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 5e-6  # peak AdamW learning rate (the paper's)
+    betas: tuple[float, float] = (0.9, 0.999)  # AdamW betas
+    weight_decay: float = 0.01  # AdamW weight decay (public code); not on norms, biases, embeddings
+    batch_size: int = 8  # crops per process per micro-batch
+    grad_accum: int = 1  # micro-batches per optimiser step (public code: 2)
+    clip_grad: float = 0.1  # max gradient L2 norm (public code); 0 = off
+    warmup_steps: int = 1000  # linear warm-up, optimiser steps
+    schedule: str = "constant"  # after warm-up: constant | cosine
+    min_lr_ratio: float = 0.0  # cosine floor, fraction of lr
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    kind: str = "bce"  # bce (paper) | bce_dice (public code)
+    amodal_weight: float = 1.0
+    occluded_weight: float = 0.25  # dual head only
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    out_dir: str = "runs/vita"  # checkpoints, log.jsonl, curves.png, config.json
+    epochs: int = 100  # passes over the training instances
+    max_steps: int = 0  # > 0: stop after this many optimiser steps instead
+    seed: int = 0  # model init, data order and augmentation
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    amp: str = "auto"  # auto (bf16 on CUDA) | bf16 | off
+    log_every: int = 10  # optimiser steps between log lines
+    eval_every: int = 0  # optimiser steps between validations; 0 = every epoch; -1 = never
+    eval_max_images: int = 0  # validate on the first N images only; 0 = all
+    ckpt_every: int = 0  # optimiser steps between checkpoints; 0 = every epoch
+    keep_checkpoints: int = 3  # step checkpoints kept besides last.pt
+
+
+@dataclass(frozen=True)
+class Config:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+CHOICES = {
+    ("model", "name"): tuple(MODELS),
+    ("model", "block"): BLOCK_KINDS,
+    ("data", "format"): ("auto",) + FORMATS,
+    ("data", "crop_on"): ("visible", "amodal"),
+    ("optim", "schedule"): ("constant", "cosine"),
+    ("loss", "kind"): LOSS_KINDS,
+    ("train", "amp"): ("auto", "bf16", "off"),
+}
+
+
+def _convert(value, hint, where: str):
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ConfigError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
+        return tuple(_convert(v, a, where) for v, a in zip(value, args))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported type {hint}")
+
+
+def config_from_dict(data: dict, source: str = "<dict>") -> Config:
+    """Build a validated ``Config`` from nested dicts; missing keys take their defaults.
+
+    Raises:
+        ConfigError: naming ``source`` and the offending key.
+    """
+    sections = {}
+    top_hints = typing.get_type_hints(Config)
+    for name in data:
+        if name not in top_hints:
+            raise ConfigError(f"{source}: unknown section [{name}]; known: {', '.join(top_hints)}")
+    for name, cls in top_hints.items():
+        raw = data.get(name, {})
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{source}: [{name}] must be a table")
+        hints = typing.get_type_hints(cls)
+        values = {}
+        for key, value in raw.items():
+            where = f"{source}: {name}.{key}"
+            if key not in hints:
+                raise ConfigError(f"{where}: unknown key; known: {', '.join(hints)}")
+            value = _convert(value, hints[key], where)
+            choices = CHOICES.get((name, key))
+            if choices and value not in choices:
+                raise ConfigError(f"{where}: {value!r} is not one of {', '.join(choices)}")
+            values[key] = value
+        sections[name] = cls(**values)
+    cfg = Config(**sections)
+    _check_ranges(cfg, source)
+    return cfg
+
+
+def _check_ranges(cfg: Config, source: str) -> None:
+    checks = [
+        ("data.crop_size", cfg.data.crop_size > 0 and cfg.data.crop_size % 16 == 0, "a positive multiple of 16"),
+        ("optim.lr", cfg.optim.lr > 0, "> 0"),
+        ("optim.batch_size", cfg.optim.batch_size >= 1, ">= 1"),
+        ("optim.grad_accum", cfg.optim.grad_accum >= 1, ">= 1"),
+        ("optim.warmup_steps", cfg.optim.warmup_steps >= 0, ">= 0"),
+        ("train.epochs", cfg.train.epochs >= 1 or cfg.train.max_steps > 0, ">= 1 (or set train.max_steps)"),
+        ("data.num_workers", cfg.data.num_workers >= 0, ">= 0"),
+    ]
+    for key, ok, want in checks:
+        if not ok:
+            raise ConfigError(f"{source}: {key} must be {want}")
+
+
+def parse_override(text: str) -> tuple[list[str], object]:
+    """``"section.key=value"`` -> (["section", "key"], parsed value)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    key, raw = text.split("=", 1)
+    path = key.strip().split(".")
+    if len(path) != 2:
+        raise ConfigError(f"--set {text!r}: key must be section.key, e.g. optim.lr")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return path, value
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """Plain nested dict (lists for tuples), for JSON and checkpoints."""
+    out = dataclasses.asdict(cfg)
+    out["optim"]["betas"] = list(cfg.optim.betas)
+    return out
+
+
+def load_config(path: str | Path | None, overrides: list[str] = (), base: dict | None = None) -> Config:
+    """Read a TOML config (or start from ``base`` / defaults) and apply ``--set`` overrides.
+
+    Raises:
+        FileNotFoundError: naming a missing config file.
+        ConfigError: naming the file or override and the bad key.
+    """
+    data: dict = {k: dict(v) for k, v in (base or {}).items()}
+    source = "<defaults>"
+    if path:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: invalid TOML: {e}") from None
+        source = str(path)
+    cfg = config_from_dict(data, source)
+    if overrides:
+        data = config_to_dict(cfg)
+        for text in overrides:
+            (section, key), value = parse_override(text)
+            if section not in data:
+                raise ConfigError(f"--set {text!r}: unknown section [{section}]")
+            data[section][key] = value
+        cfg = config_from_dict(data, "--set")
+    return cfg

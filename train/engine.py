@@ -1,0 +1,250 @@
+"""The training loop: AdamW, warm-up, accumulation, clipping, bf16, DDP, exact resume."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+from torch.nn.parallel import DistributedDataParallel
+
+from .checkpoint import TrainState, load_checkpoint, save_checkpoint, set_rng_state
+from .config import Config, config_to_dict
+from .data import AugmentSpec, CropDataset, CropSpec, load_annotations, resolve_split
+from .data.formats import AmodalSet
+from .distributed import DistInfo, barrier, cleanup, replicas_in_sync, setup_distributed
+from .logs import append_jsonl, plot_curves
+from .losses import vita_loss
+from .models import build_model, load_encoder_weights, load_matching_weights
+from .predictor import Predictor, autocast_for, resolve_device
+from .sampler import EpochBatches, micro_batches_per_epoch
+from .scoring import score_split
+
+
+def load_split(cfg: Config, which: str) -> AmodalSet | None:
+    """The train or val ``AmodalSet`` named by the config (None when no val split)."""
+    d = cfg.data
+    ann, images = (d.train_ann, d.train_images) if which == "train" else (d.val_ann, d.val_images)
+    split = d.train_split if which == "train" else d.val_split
+    if not ann:
+        if not d.root:
+            raise ValueError(f"data.root or data.{which}_ann must be set")
+        if not split:
+            return None
+        ann, root = resolve_split(d.root, split)
+        images = images or root
+    elif not images:
+        images = Path(ann).parent
+    return load_annotations(ann, images, d.format, d.min_visible_area)
+
+
+def crop_spec(cfg: Config) -> CropSpec:
+    return CropSpec(cfg.data.crop_size, cfg.data.crop_pad, cfg.data.crop_enlarge)
+
+
+def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
+    """No weight decay on norms, biases, position embedding and CLS token (as MAE fine-tuning)."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if p.ndim <= 1 or name.endswith(("pos_embed", "cls_token")):
+            no_decay.append(p)
+        else:
+            decay.append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def lr_factor(step: int, warmup: int, total: int, schedule: str, floor: float) -> float:
+    """LR multiplier at optimiser step ``step``: linear warm-up, then constant or cosine."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    if schedule == "cosine":
+        progress = min(1.0, (step - warmup) / max(1, total - warmup))
+        return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
+    return 1.0
+
+
+class Trainer:
+    """Owns the model, optimiser, data and state of one training run.
+
+    Args:
+        cfg: the resolved config.
+        resume: checkpoint to continue from exactly, or None.
+        log: print progress lines (rank 0 only).
+    """
+
+    def __init__(self, cfg: Config, resume: str | Path | None = None, log: bool = True):
+        self.cfg = cfg
+        self.device = resolve_device(cfg.train.device)
+        self.dist: DistInfo = setup_distributed(self.device.type)
+        if self.dist.enabled and self.device.type == "cuda":
+            self.device = torch.device("cuda", self.dist.local_rank)
+        self.verbose = log and self.dist.is_main
+        self.out = Path(cfg.train.out_dir)
+        torch.manual_seed(cfg.train.seed)
+        self.train_set = load_split(cfg, "train")
+        self.val_set = load_split(cfg, "val")
+        aug = AugmentSpec(**{k: v for k, v in config_to_dict(cfg)["augment"].items() if k != "enabled"})
+        self.dataset = CropDataset(self.train_set, crop_spec(cfg), aug if cfg.augment.enabled else None, cfg.data.crop_on)
+        o = cfg.optim
+        self.micro_per_epoch = micro_batches_per_epoch(len(self.dataset), o.batch_size, self.dist.world_size)
+        self.steps_per_epoch = self.micro_per_epoch // o.grad_accum
+        if self.steps_per_epoch == 0:
+            raise ValueError(
+                f"{len(self.dataset)} training instances are fewer than one optimiser step needs "
+                f"(batch {o.batch_size} x accumulation {o.grad_accum} x {self.dist.world_size} ranks)"
+            )
+        self.total_steps = cfg.train.max_steps or cfg.train.epochs * self.steps_per_epoch
+        self.model = build_model(cfg.model.name, cfg.data.crop_size, cfg.model.block, cfg.model.drop_path)
+        self.state = TrainState()
+        ckpt = load_checkpoint(resume) if resume else None
+        if ckpt is None:
+            self._initialise_weights()
+        self.model.to(self.device)
+        self.optimizer = torch.optim.AdamW(param_groups(self.model, o.weight_decay), lr=o.lr, betas=o.betas)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda s: lr_factor(s, o.warmup_steps, self.total_steps, o.schedule, o.min_lr_ratio)
+        )
+        if ckpt is not None:
+            self._restore(ckpt, resume)
+        self.ddp = DistributedDataParallel(self.model) if self.dist.enabled else self.model
+
+    def _print(self, msg: str) -> None:
+        if self.verbose:
+            print(msg, flush=True)
+
+    def _initialise_weights(self) -> None:
+        m = self.cfg.model
+        if m.pretrained:
+            report = load_encoder_weights(self.model.encoder, m.pretrained)
+            self._print(f"encoder weights from {m.pretrained}:\n{report.summary()}")
+        if m.init_from:
+            report = load_matching_weights(self.model, m.init_from)
+            self._print(f"initialised from {m.init_from}:\n{report.summary()}")
+
+    def _restore(self, ckpt: dict, path) -> None:
+        self.model.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scheduler.load_state_dict(ckpt["scheduler"])
+        self.state = TrainState(**ckpt["state"])
+        set_rng_state(ckpt["rng"])
+        self._print(f"resumed from {path} at step {self.state.step} (epoch {self.state.epoch}, micro-batch {self.state.micro})")
+
+    def _loader(self) -> torch.utils.data.DataLoader:
+        o, d = self.cfg.optim, self.cfg.data
+        sampler = EpochBatches(
+            len(self.dataset), o.batch_size, self.cfg.train.seed, self.state.epoch,
+            self.dist.rank, self.dist.world_size, self.state.micro,
+        )
+        return torch.utils.data.DataLoader(
+            self.dataset, batch_sampler=sampler, num_workers=d.num_workers,
+            pin_memory=self.device.type == "cuda", persistent_workers=False,
+        )
+
+    def validate(self) -> dict | None:
+        """ViTA-Seg metrics of the current model on the val split (rank 0), or None."""
+        if self.val_set is None or not self.dist.is_main:
+            return None
+        predictor = Predictor(self.model, crop_spec(self.cfg), self.device, self.cfg.optim.batch_size * 2, self.cfg.train.amp)
+        result = score_split(self.val_set, predictor, crop_on=self.cfg.data.crop_on, max_images=self.cfg.train.eval_max_images)
+        self.model.train()
+        return result
+
+    def save(self, tag: str | None = None) -> Path | None:
+        """Write ``last.pt`` (and ``checkpoints/step_N.pt``) on rank 0."""
+        if not self.dist.is_main:
+            return None
+        cfgd = config_to_dict(self.cfg)
+        path = save_checkpoint(self.out / "last.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd)
+        if tag:
+            step_dir = self.out / "checkpoints"
+            save_checkpoint(step_dir / f"{tag}.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd)
+            old = sorted(step_dir.glob("step_*.pt"))[: -self.cfg.train.keep_checkpoints or None]
+            for p in old if self.cfg.train.keep_checkpoints > 0 else []:
+                p.unlink()
+        return path
+
+    def _step_done(self, parts: dict, t0: float, end_of_epoch: bool) -> None:
+        t, s = self.cfg.train, self.state
+        if self.dist.is_main and (s.step % t.log_every == 0 or s.step == 1):
+            rec = {"kind": "train", "step": s.step, "epoch": s.epoch, "lr": self.scheduler.get_last_lr()[0],
+                   "seconds": round(time.time() - t0, 2), **{k: round(v, 6) for k, v in parts.items()}}
+            append_jsonl(self.out / "log.jsonl", rec)
+            self._print(f"step {s.step}/{self.total_steps} epoch {s.epoch} loss {parts['loss']:.4f} lr {rec['lr']:.3g}")
+        every = lambda n: (n > 0 and s.step % n == 0) or (n == 0 and end_of_epoch) or s.step == self.total_steps  # noqa: E731
+        if t.eval_every >= 0 and every(t.eval_every):
+            result = self.validate()
+            if result is not None:
+                rec = {"kind": "val", "step": s.step, **{k: result[k] for k in ("mIoU_A", "mIoU_V", "mIoU_O", "n_instances")}}
+                append_jsonl(self.out / "log.jsonl", rec)
+                self._print(f"  val mIoU_A {result['mIoU_A']} mIoU_V {result['mIoU_V']} mIoU_O {result['mIoU_O']}")
+            barrier(self.dist)
+        if every(t.ckpt_every):
+            self.save(f"step_{s.step:07d}")
+            if self.dist.is_main:
+                plot_curves(self.out / "log.jsonl", self.out / "curves.png")
+
+    def fit(self, stop_after: int | None = None) -> Path:
+        """Train to ``total_steps`` (or stop after ``stop_after`` more steps, checkpointed).
+
+        Returns:
+            The path of ``last.pt``.
+        """
+        cfg, o, s = self.cfg, self.cfg.optim, self.state
+        if self.dist.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+        self._print(
+            f"training {cfg.model.name} on {len(self.dataset)} instances ({self.train_set.format}), "
+            f"{self.dist.world_size} rank(s) on {self.device}, {self.steps_per_epoch} steps/epoch, {self.total_steps} steps"
+        )
+        stop_at = min(self.total_steps, s.step + stop_after) if stop_after else self.total_steps
+        t0 = time.time()
+        self.ddp.train()
+        usable = self.steps_per_epoch * o.grad_accum
+        while s.step < stop_at:
+            for batch in self._loader():
+                s.micro += 1
+                sync = s.micro % o.grad_accum == 0
+                parts = self._forward_backward(batch, sync)
+                if not sync:
+                    continue
+                if o.clip_grad > 0:
+                    torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.clip_grad)
+                self.optimizer.step()
+                self.scheduler.step()
+                self.optimizer.zero_grad(set_to_none=True)
+                s.step += 1
+                end_of_epoch = s.micro >= usable
+                if end_of_epoch:
+                    s.epoch, s.micro = s.epoch + 1, 0
+                self._step_done(parts, t0, end_of_epoch)
+                if end_of_epoch or s.step >= stop_at:
+                    break
+        in_sync = replicas_in_sync(self.model, self.dist)
+        if self.dist.is_main:
+            append_jsonl(self.out / "log.jsonl", {"kind": "end", "step": s.step, "world_size": self.dist.world_size,
+                                                   "replicas_in_sync": in_sync, "seconds": round(time.time() - t0, 2)})
+        if not in_sync:
+            raise RuntimeError("DDP replicas diverged: parameters differ between ranks")
+        path = self.save()
+        if self.dist.is_main:
+            plot_curves(self.out / "log.jsonl", self.out / "curves.png")
+        barrier(self.dist)
+        self._print(f"done at step {s.step}; checkpoint {path}")
+        return self.out / "last.pt"
+
+    def _forward_backward(self, batch: dict, sync: bool) -> dict:
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        ctx = self.ddp.no_sync() if (self.dist.enabled and not sync) else torch.enable_grad()
+        with ctx:
+            with autocast_for(self.device, self.cfg.train.amp):
+                outputs = self.ddp(batch["input"])
+            loss, parts = vita_loss(outputs, batch, self.cfg.loss.kind, self.cfg.loss.amodal_weight, self.cfg.loss.occluded_weight)
+            (loss / self.cfg.optim.grad_accum).backward()
+        return parts
+
+    def close(self) -> None:
+        cleanup(self.dist)
+
