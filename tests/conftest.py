@@ -49,3 +49,20 @@ def real_blender():
     if why:
         pytest.skip(f"real Blender unavailable: {why}")
     return [REAL_BLENDER]
+
+
+def render_cli(out_dir, *args, preset="presets/quick.toml", timeout=900) -> subprocess.CompletedProcess:
+    """Run ``python pipeline/render.py`` in a fresh process, as a batch user would."""
+    cmd = [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
+           os.path.join(ROOT, preset) if not os.path.isabs(preset) else preset, "--out", str(out_dir), *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope="session")
+def quick_dataset(tmp_path_factory):
+    """A dataset rendered once per test session from presets/quick.toml (2 train + 1 val images)."""
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    out = tmp_path_factory.mktemp("quick") / "dataset"
+    proc = render_cli(out)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
