@@ -11,7 +11,7 @@ import torch
 from torch.nn.parallel import DistributedDataParallel
 
 from .checkpoint import TrainState, load_checkpoint, save_checkpoint, set_rng_state
-from .config import Config, config_to_dict
+from .config import Config, config_to_dict, dump_toml
 from .data import AugmentSpec, CropDataset, CropSpec, load_annotations, resolve_split
 from .data.formats import AmodalSet
 from .distributed import DistInfo, barrier, cleanup, replicas_in_sync, setup_distributed
@@ -195,6 +195,7 @@ class Trainer:
         if self.dist.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+            (self.out / "config.toml").write_text(dump_toml(config_to_dict(cfg)))
         self._print(
             f"training {cfg.model.name} on {len(self.dataset)} instances ({self.train_set.format}), "
             f"{self.dist.world_size} rank(s) on {self.device}, {self.steps_per_epoch} steps/epoch, {self.total_steps} steps"

@@ -72,6 +72,9 @@ def main(argv=None) -> dict:
         ann, images = resolve_split(a.data, a.split)
     else:
         raise ValueError("give --data DIR (with annotations/<split>.json) or --ann FILE")
+    for path in a.checkpoint:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"checkpoint not found: {path}")
     data = load_annotations(ann, images, a.format)
     enlarge = a.crop_enlarge if a.crop_enlarge is not None else (2.0 if a.protocol == "c2f" else None)
     rows = {"amodal = visible": score_split(data, None, a.protocol, a.crop_on, a.max_images)}
