@@ -137,8 +137,11 @@ class Trainer:
             len(self.dataset), o.batch_size, self.cfg.train.seed, self.state.epoch,
             self.dist.rank, self.dist.world_size, self.state.micro,
         )
+        # Its own generator: creating an iterator must not draw from the global RNG, or a
+        # resumed run (one extra iterator) would drift from an uninterrupted one.
+        gen = torch.Generator().manual_seed(self.cfg.train.seed * 100_003 + self.state.epoch)
         return torch.utils.data.DataLoader(
-            self.dataset, batch_sampler=sampler, num_workers=d.num_workers,
+            self.dataset, batch_sampler=sampler, num_workers=d.num_workers, generator=gen,
             pin_memory=self.device.type == "cuda", persistent_workers=False,
         )
 
