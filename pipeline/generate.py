@@ -36,6 +36,7 @@ class ImageResult:
     record: dict  # {"image": ..., "annotations": [...]}
     removed: tuple
     settle_frames: int
+    seconds: dict  # wall time per stage: physics, photoreal, amodal
 
 
 def load_libraries(cfg: SceneConfig) -> dict:
@@ -103,10 +104,14 @@ def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
     from .blender.scene import build_scene, object_poses
 
     spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+    t0 = time.perf_counter()
     built = build_scene(spec, scene)
     settle = simulate_drop(built, spec, cfg.physics)
+    t1 = time.perf_counter()
     rgb, ids, depth = render_photoreal(built, cfg.render)
+    t2 = time.perf_counter()
     keys, amodal = render_amodal(built, cfg.render, amodal_method)
+    seconds = {"physics": t1 - t0, "photoreal": t2 - t1, "amodal": time.perf_counter() - t2}
     poses = object_poses(built)
     passes = RenderPasses(rgb=rgb, instance_ids=ids, depth=depth, amodal_masks=amodal, pass_indices=keys)
 
@@ -124,7 +129,7 @@ def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
     image["settle_frames"] = settle.frames
     image["removed_outside_bin"] = len(settle.removed)
     return ImageResult(spec=spec, passes=passes, poses=poses, record={"image": image, "annotations": anns},
-                       removed=settle.removed, settle_frames=settle.frames)
+                       removed=settle.removed, settle_frames=settle.frames, seconds=seconds)
 
 
 def _png_bytes(array: np.ndarray) -> bytes:
@@ -179,10 +184,12 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
         result = render_scene(cfg, libraries, job, scene, amodal_method)
         write_image(out_dir, result, cfg.output.depth_scale_mm)
         dt, elapsed = time.perf_counter() - t, time.perf_counter() - t0
+        sec = result.seconds
         eta = elapsed / n * (len(todo) - n)
         log(f"[{n}/{len(todo)}] {job.split} image {job.image_id:06d}: {len(result.record['annotations'])} objects"
-            f" ({len(result.removed)} left the bin), settled in {result.settle_frames} frames,"
-            f" {dt:.1f} s/image, ETA {_fmt(eta)}")
+            f" ({len(result.removed)} left the bin), {result.settle_frames} physics frames;"
+            f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
+            f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
     counts = writer.write_split_files(out_dir, info)
     for split, (ni, na) in counts.items():
         log(f"{split}: {ni} images, {na} instances -> {os.path.join(out_dir, 'annotations', split + '.json')}")

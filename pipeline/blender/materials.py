@@ -26,7 +26,8 @@ def make_material(spec, name: str) -> bpy.types.Material:
         spec: pipeline.core.materials.MaterialSpec.
     """
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
+    if bpy.app.version < (5, 0, 0):  # 5.0 materials always use nodes
+        mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
     out = nodes.new("ShaderNodeOutputMaterial")
@@ -73,7 +74,8 @@ def make_amodal_material(aov_name: str) -> bpy.types.Material:
     its silhouette is, whatever lies in front (REFERENCE.md section 7).
     """
     mat = bpy.data.materials.new(f"amodal_{aov_name}")
-    mat.use_nodes = True
+    if bpy.app.version < (5, 0, 0):  # 5.0 materials always use nodes
+        mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
     out = nodes.new("ShaderNodeOutputMaterial")

@@ -90,7 +90,8 @@ def studio_light_path(name: str) -> str:
 def _world(scene, lighting) -> None:
     world = bpy.data.worlds.new("amodal_world")
     scene.world = world
-    world.use_nodes = True
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
     nodes, links = world.node_tree.nodes, world.node_tree.links
     nodes.clear()
     out = nodes.new("ShaderNodeOutputWorld")
