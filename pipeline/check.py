@@ -1,0 +1,86 @@
+"""Check an exported dataset and draw pictures of it.
+
+    python -m pipeline.check DIR [--pictures OUTDIR] [--no-pictures]
+
+Prints the images and instances per split and the occlusion-rate distribution in the
+paper's bins, writes overlays, a contact sheet and a histogram (default ``DIR/check/``),
+then lists every violation. Exit status: 0 clean, 1 violations, 2 no readable folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from .core.checks import OCCLUSION_BINS, CHECKS, Report, check_dataset, load_dataset
+
+__all__ = ["build_parser", "format_report", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pipeline.check", description=__doc__.split("\n\n")[0])
+    p.add_argument("dataset", help="dataset folder (holds config.toml, images/, annotations/ ...)")
+    p.add_argument("--pictures", metavar="OUTDIR", help="where to write pictures (default DATASET/check)")
+    p.add_argument("--no-pictures", action="store_true", help="only check, draw nothing")
+    return p
+
+
+def format_report(report: Report) -> str:
+    """The counts and occlusion distribution as a text table, then the per-check results."""
+    names = [n for n, _, _ in OCCLUSION_BINS]
+    heads = [f"{n} {int(lo * 100)}-{int(hi * 100)} %" for n, lo, hi in OCCLUSION_BINS]
+    rows = [["split", "images", "instances", *heads]]
+    tot = {"images": 0, "instances": 0, **{n: 0 for n in names}}
+    for split, (ni, na) in report.counts.items():
+        occ = report.occlusion[split]
+        rows.append([split, str(ni), str(na), *(f"{occ[n]} ({100 * occ[n] / max(na, 1):.1f} %)" for n in names)])
+        tot["images"] += ni
+        tot["instances"] += na
+        for n in names:
+            tot[n] += occ[n]
+    na = tot["instances"]
+    rows.append(["all", str(tot["images"]), str(na), *(f"{tot[n]} ({100 * tot[n] / max(na, 1):.1f} %)" for n in names)])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = [f"dataset {report.root}"]
+    for i, r in enumerate(rows):
+        lines.append("  ".join(c.ljust(w) if j == 0 else c.rjust(w) for j, (c, w) in enumerate(zip(r, widths))))
+        if i == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    lines.append("")
+    for name in CHECKS:
+        n = len(report.violations[name])
+        lines.append(f"  {'ok  ' if not n else 'FAIL'} {name}" + (f" ({n} violations)" if n else ""))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    root = args.dataset
+    if not os.path.isdir(root):
+        print(f"error: dataset folder not found: {root}", file=sys.stderr)
+        return 2
+    if not os.access(root, os.R_OK | os.X_OK):
+        print(f"error: dataset folder is not readable: {root}", file=sys.stderr)
+        return 2
+    report = check_dataset(root)
+    print(format_report(report))
+    if not args.no_pictures:
+        from .core.pictures import write_pictures
+
+        out = args.pictures or os.path.join(root, "check")
+        pics = write_pictures(load_dataset(root), out)
+        print(f"\npictures: {len(pics['overlays'])} overlays in {os.path.join(out, 'overlays')}, "
+              f"contact sheet {pics['contact_sheet']}, histogram {pics['histogram']}")
+    if report.ok:
+        print("\nno violations")
+        return 0
+    vs = report.all_violations
+    print(f"\n{len(vs)} violations:", file=sys.stderr)
+    for v in vs:
+        print(f"  {v}", file=sys.stderr)
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

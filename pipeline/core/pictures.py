@@ -1,0 +1,193 @@
+"""Pictures of a dataset for a look at a glance: mask overlays, a contact sheet, an occlusion histogram.
+
+Drawn with Pillow alone (no matplotlib), so the checker runs wherever the core runs.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import os
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from .checks import OCCLUSION_BINS, DatasetView, decode_checked
+
+__all__ = ["instance_colour", "overlay_image", "contact_sheet", "occlusion_histogram", "write_pictures"]
+
+OCCLUDED_HATCH_PERIOD = 4  # px of the drawn picture between hatch lines
+BIN_COLOURS = {"low": (214, 238, 214), "medium": (250, 236, 204), "high": (246, 214, 214)}
+
+
+def instance_colour(k: int) -> tuple[int, int, int]:
+    """A bright colour for the k-th instance, well apart from its neighbours (golden-ratio hues)."""
+    r, g, b = colorsys.hsv_to_rgb((k * 0.618034) % 1.0, 0.85, 1.0)
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+def _upscale(a: np.ndarray, s: int) -> np.ndarray:
+    return a if s == 1 else np.repeat(np.repeat(a, s, axis=0), s, axis=1)
+
+
+def _outline(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool, the mask's pixels with a 4-neighbour outside it (image border counts as outside)."""
+    p = np.pad(mask, 1)
+    inner = p[:-2, 1:-1] & p[2:, 1:-1] & p[1:-1, :-2] & p[1:-1, 2:]
+    return mask & ~inner
+
+
+def _text(draw: ImageDraw.ImageDraw, xy, text: str, fill=(255, 255, 255)) -> None:
+    """Text with a one-pixel black halo, centred on ``xy``, in Pillow's default font."""
+    font = ImageFont.load_default()
+    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=font)
+    x, y = xy[0] - (x1 + x0) / 2, xy[1] - (y1 + y0) / 2
+    for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, 1), (-1, 1), (1, -1)):
+        draw.text((x + dx, y + dy), text, fill=(0, 0, 0), font=font)
+    draw.text((x, y), text, fill=fill, font=font)
+
+
+def overlay_image(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.ndarray]],
+                  min_width: int = 384, title: str = "") -> Image.Image:
+    """One image with its masks drawn over it.
+
+    Visible pixels are tinted in the instance's colour; the occluded part (amodal and not
+    visible) is hatched with diagonal lines in that colour over a darkened image; the amodal
+    outline is drawn in the colour, and the instance id is written at the visible mask's centre.
+
+    Args:
+        rgb: (H, W, 3) uint8 photo.
+        instances: (annotation id, amodal (H, W) bool, visible (H, W) bool) per instance.
+        min_width: the picture is enlarged by a whole factor until it is at least this wide, px.
+        title: caption written in a bar above the picture.
+
+    Returns:
+        RGB image of size (W * s, H * s + bar).
+    """
+    h, w = rgb.shape[:2]
+    s = max(1, -(-min_width // w))
+    base = _upscale(rgb[..., :3].astype(np.float32), s)
+    out = base * 0.75
+    yy, xx = np.mgrid[0:h * s, 0:w * s]
+    hatch = ((xx + yy) % OCCLUDED_HATCH_PERIOD) == 0
+    labels = []
+    for k, (ann_id, amodal, visible) in enumerate(instances):
+        colour = np.array(instance_colour(k), np.float32)
+        a, v = _upscale(amodal, s), _upscale(visible, s)
+        occluded = a & ~v
+        out[v] = 0.45 * base[v] + 0.55 * colour
+        out[occluded & ~hatch] *= 0.6
+        out[occluded & hatch] = colour
+        out[_outline(a)] = colour
+        ys, xs = np.nonzero(visible if visible.any() else amodal)
+        if len(xs):
+            labels.append((str(ann_id), ((xs.mean() + 0.5) * s, (ys.mean() + 0.5) * s)))
+    bar = 14 if title else 0
+    img = Image.new("RGB", (w * s, h * s + bar), (32, 32, 32))
+    img.paste(Image.fromarray(np.clip(out, 0, 255).astype(np.uint8)), (0, bar))
+    draw = ImageDraw.Draw(img)
+    if title:
+        draw.text((3, 1), title, fill=(230, 230, 230), font=ImageFont.load_default())
+    for text, (x, y) in labels:
+        _text(draw, (x, y + bar), text)
+    return img
+
+
+def contact_sheet(images: list[Image.Image], columns: int = 4, thumb_width: int = 256) -> Image.Image:
+    """Thumbnails of ``images`` in a grid, ``columns`` wide, each scaled to ``thumb_width`` px."""
+    if not images:
+        raise ValueError("contact_sheet needs at least one image")
+    thumbs = [im.resize((thumb_width, max(1, round(im.height * thumb_width / im.width))), Image.LANCZOS)
+              for im in images]
+    cols = min(columns, len(thumbs))
+    rows = -(-len(thumbs) // cols)
+    cell_h, gap = max(t.height for t in thumbs), 4
+    sheet = Image.new("RGB", (cols * (thumb_width + gap) + gap, rows * (cell_h + gap) + gap), (16, 16, 16))
+    for i, t in enumerate(thumbs):
+        r, c = divmod(i, cols)
+        sheet.paste(t, (gap + c * (thumb_width + gap), gap + r * (cell_h + gap)))
+    return sheet
+
+
+def occlusion_histogram(rates: list[float], width: int = 640, height: int = 360, step: float = 0.05) -> Image.Image:
+    """Histogram of occlusion rates (fractions in [0, 1]) with the paper's low/medium/high bins shaded.
+
+    Each bin's band is labelled with its instance count and share; bars are ``step`` wide.
+    """
+    left, right, top, bottom = 48, 16, 40, 36
+    img = Image.new("RGB", (width, height), (255, 255, 255))
+    d = ImageDraw.Draw(img)
+    font = ImageFont.load_default()
+    pw, ph = width - left - right, height - top - bottom
+    nbars = int(round(1 / step))
+    r = np.clip(np.asarray(rates, float), 0.0, 1.0)
+    hist = np.bincount(np.minimum((r / step).astype(int), nbars - 1), minlength=nbars) if len(r) else np.zeros(nbars, int)
+    ymax = max(1, int(hist.max()))
+
+    def x_at(f):
+        return left + f * pw
+
+    total = max(1, len(r))
+    for name, lo, hi in OCCLUSION_BINS:
+        n = int(((r >= lo) & ((r < hi) | (hi == OCCLUSION_BINS[-1][2]))).sum())
+        d.rectangle([x_at(lo), top, x_at(hi), top + ph], fill=BIN_COLOURS[name])
+        label = f"{name} {int(lo * 100)}-{int(hi * 100)} %: {n} ({100 * n / total:.1f} %)"
+        d.text((x_at(lo) + 3, top - 14), label, fill=(0, 0, 0), font=font)
+    for i, n in enumerate(hist):
+        if n:
+            y = top + ph - n / ymax * ph
+            d.rectangle([x_at(i * step) + 1, y, x_at((i + 1) * step) - 1, top + ph], fill=(60, 90, 160))
+    for f in (OCCLUSION_BINS[1][1], OCCLUSION_BINS[2][1]):
+        d.line([x_at(f), top, x_at(f), top + ph], fill=(200, 0, 0), width=2)
+    d.line([left, top + ph, left + pw, top + ph], fill=(0, 0, 0))
+    d.line([left, top, left, top + ph], fill=(0, 0, 0))
+    for t in range(0, 101, 10):
+        d.line([x_at(t / 100), top + ph, x_at(t / 100), top + ph + 4], fill=(0, 0, 0))
+        d.text((x_at(t / 100) - 8, top + ph + 6), f"{t}", fill=(0, 0, 0), font=font)
+    for t in sorted({0, ymax // 2, ymax}):
+        y = top + ph - t / ymax * ph
+        d.text((4, y - 6), f"{t}", fill=(0, 0, 0), font=font)
+    d.text((left, height - 14), f"occlusion rate, % of the amodal area ({len(r)} instances)",
+           fill=(0, 0, 0), font=font)
+    d.text((left, 4), "Occlusion-rate distribution", fill=(0, 0, 0), font=font)
+    return img
+
+
+def write_pictures(view: DatasetView, out_dir: str, sheet_max: int = 48, sheet_columns: int = 4) -> dict:
+    """Write ``overlays/<split>_<id>.png`` per image, ``contact_sheet.png`` and ``occlusion_histogram.png``.
+
+    Images whose photo cannot be read are skipped (the file check reports them); masks that
+    do not decode are left out of the overlay (the mask check reports them). The contact
+    sheet shows the first ``sheet_max`` overlays.
+
+    Returns:
+        {"overlays": [paths], "contact_sheet": path or None, "histogram": path}.
+    """
+    os.makedirs(os.path.join(out_dir, "overlays"), exist_ok=True)
+    overlays, thumbs, rates = [], [], []
+    for split in view.splits:
+        for im, anns in view.image_annotations(split):
+            rates += [float(a["occlude_rate"]) for a in anns if isinstance(a.get("occlude_rate"), (int, float))]
+            try:
+                with Image.open(os.path.join(view.root, im.get("file_name", ""))) as photo:
+                    rgb = np.asarray(photo.convert("RGB"))
+            except (OSError, ValueError):
+                continue
+            instances = []
+            for a in sorted(anns, key=lambda a: -a.get("order", 0) if isinstance(a.get("order"), int) else 0):
+                amodal, _ = decode_checked(a.get("segmentation"), rgb.shape[0], rgb.shape[1])
+                visible, _ = decode_checked(a.get("visible_mask"), rgb.shape[0], rgb.shape[1])
+                if amodal is not None and visible is not None:
+                    instances.append((a.get("id"), amodal, visible))
+            pic = overlay_image(rgb, instances, title=f"{split} {im.get('id')}: {len(anns)} objects")
+            path = os.path.join(out_dir, "overlays", f"{split}_{int(im.get('id', 0)):06d}.png")
+            pic.save(path)
+            overlays.append(path)
+            if len(thumbs) < sheet_max:
+                thumbs.append(pic)
+    sheet = None
+    if thumbs:
+        sheet = os.path.join(out_dir, "contact_sheet.png")
+        contact_sheet(thumbs, columns=sheet_columns).save(sheet, optimize=True)
+    hist = os.path.join(out_dir, "occlusion_histogram.png")
+    occlusion_histogram(rates).save(hist)
+    return {"overlays": overlays, "contact_sheet": sheet, "histogram": hist}
