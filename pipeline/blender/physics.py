@@ -28,6 +28,13 @@ def _matrices(obs) -> np.ndarray:
     return np.array([np.array(ob.matrix_world) for ob in obs])
 
 
+def _inside_bin(matrix: np.ndarray, b) -> bool:
+    """Whether an object's centre of mass lies within the bin's walls, below a loose lid."""
+    x, y, z = matrix[:3, 3]
+    return bool(abs(x) <= b.inner_length / 2 + 0.01 and abs(y) <= b.inner_width / 2 + 0.01
+                and -0.05 < z < b.wall_height + 0.5 * max(b.inner_length, b.inner_width))
+
+
 def simulate_drop(built, spec, physics) -> SettleResult:
     """Run the simulation until every object rests or the frame limit, then bake the poses.
 
@@ -80,6 +87,9 @@ def simulate_drop(built, spec, physics) -> SettleResult:
             continue
         old, cur = history[-window - 1], history[-1]
         history.pop(0)
+        # Objects that left the bin are removed afterwards: don't wait for them to stop.
+        keep = np.array([_inside_bin(m, spec.bin) for m in cur], bool)
+        old, cur = old[keep], cur[keep]
         lin = np.linalg.norm(cur[:, :3, 3] - old[:, :3, 3], axis=1) / span
         rel = np.einsum("nji,njk->nik", old[:, :3, :3], cur[:, :3, :3])
         ang = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)) / span
@@ -95,12 +105,8 @@ def simulate_drop(built, spec, physics) -> SettleResult:
         ob.matrix_world = Matrix(final[ob.pass_index].tolist())
 
     removed = []
-    b = spec.bin
     for k, m in final.items():
-        x, y, z = m[:3, 3]
-        inside = (abs(x) <= b.inner_length / 2 + 0.01 and abs(y) <= b.inner_width / 2 + 0.01
-                  and -0.05 < z < b.wall_height + 0.5 * max(b.inner_length, b.inner_width))
-        if not inside:
+        if not _inside_bin(m, spec.bin):
             removed.append(k)
             bpy.data.objects.remove(built.objects.pop(k), do_unlink=True)
             built.specs.pop(k)

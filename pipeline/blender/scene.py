@@ -62,7 +62,7 @@ def _link(built: BuiltScene, name: str, data) -> bpy.types.Object:
 def bin_mesh_parts(spec) -> list:
     """Boxes (centre xyz, size xyz) of the bin's floor and four walls, world metres."""
     L, W, H, t = spec.inner_length, spec.inner_width, spec.wall_height, spec.wall_thickness
-    return [((0, 0, -t / 2), (L + 2 * t, W + 2 * t, t)),
+    return [((0, 0, -t / 2), (L + 2 * t, W + 2 * t, t)),  # floor, top face at z = 0
             ((+(L + t) / 2, 0, H / 2), (t, W + 2 * t, H)), ((-(L + t) / 2, 0, H / 2), (t, W + 2 * t, H)),
             ((0, +(W + t) / 2, H / 2), (L, t, H)), ((0, -(W + t) / 2, H / 2), (L, t, H))]
 
@@ -146,7 +146,8 @@ def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
     bin_ob = _link(built, "Bin", _boxes_mesh("bin", bin_mesh_parts(b)))
     bin_ob.data.materials.append(make_material(b.material, "bin"))
     size = 6.0 * max(b.inner_length, b.inner_width) + 2.0
-    ground = _link(built, "Ground", _boxes_mesh("ground", [((0, 0, -b.wall_thickness - 0.005), (size, size, 0.01))]))
+    # A thick slab, so nothing falling off the bin tunnels through the ground.
+    ground = _link(built, "Ground", _boxes_mesh("ground", [((0, 0, -b.wall_thickness - 0.05), (size, size, 0.1))]))
     ground.data.materials.append(make_material(b.floor_material, "ground"))
     built.statics = [bin_ob, ground]
     for ob in built.statics:

@@ -101,7 +101,8 @@ class PhysicsConfig:
     spawn_spacing_m: float = _f(0.005, "extra clearance between spawned objects' bounding spheres, m",
                                 0.0, 1.0)
     fps: int = _f(60, "simulation frames per second", 10, 1000)
-    substeps: int = _f(4, "rigid-body substeps per frame", 1, 100)
+    substeps: int = _f(10, "rigid-body substeps per frame (fewer lets fast items tunnel through walls)",
+                       1, 100)
     solver_iterations: int = _f(10, "constraint solver iterations per substep", 1, 200)
     max_frames: int = _f(400, "frame limit if objects never settle", 2, 100000)
     settle_frames: int = _f(15, "window over which net motion must stay below the thresholds, frames",
@@ -161,8 +162,8 @@ class RenderConfig:
 
 @dataclass(frozen=True)
 class OutputConfig:
-    num_train: int = _f(4, "images in the train split", 0, 10**7)
-    num_val: int = _f(2, "images in the val split", 0, 10**7)
+    num_train: int = _f(3, "images in the train split", 0, 10**7)
+    num_val: int = _f(1, "images in the val split", 0, 10**7)
     seed: int = _f(0, "master seed; the same preset and seed give the same dataset", 0, 2**63 - 1)
     depth_scale_mm: float = _f(0.1, "depth PNG unit: stored value * depth_scale_mm = depth in mm",
                                0.001, 100.0)
