@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["intrinsics", "look_down_rotation", "rotation_about", "quaternion_to_matrix",
-           "random_quaternion", "world_to_camera", "project", "rasterize_silhouette",
+           "random_quaternion", "world_to_camera", "project", "pixel_box", "rasterize_silhouette",
            "BLENDER_FROM_CV"]
 
 # Blender cameras look down -z with +y up; OpenCV cameras look down +z with +y down.
@@ -74,6 +74,30 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(N, 2) pixel coordinates of (N, 3) camera-frame points (z > 0)."""
     p = points_cam @ K.T
     return p[:, :2] / p[:, 2:3]
+
+
+def pixel_box(points_cam: np.ndarray, K: np.ndarray, width: int, height: int, pad: int = 2):
+    """Inclusive pixel box (x0, y0, x1, y1) holding every pixel centre the points' hull covers.
+
+    A rendered silhouette lies inside the convex hull of its projected vertices, so this
+    box, padded by ``pad`` pixels and clipped to the image, bounds the object's mask.
+    Returns None when no point is in front of the camera or the box misses the image.
+
+    Args:
+        points_cam: (N, 3) camera-frame points, metres.
+        K: (3, 3) intrinsics.
+    """
+    p = np.asarray(points_cam, float)
+    p = p[p[:, 2] > 1e-6]
+    if not len(p):
+        return None
+    uv = project(p, K)
+    lo, hi = np.floor(uv.min(0)) - pad, np.ceil(uv.max(0)) + pad
+    x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+    x1, y1 = int(min(hi[0], width - 1)), int(min(hi[1], height - 1))
+    if x0 > x1 or y0 > y1:
+        return None
+    return x0, y0, x1, y1
 
 
 def rasterize_silhouette(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray,
