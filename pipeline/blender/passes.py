@@ -4,6 +4,10 @@ The photoreal render gives RGB, depth and the Object Index pass (visible masks c
 from the same render, so they match the image exactly). Amodal masks come from one
 extra render with every object made a transparent AOV writer ("single_pass"), or from
 one render per object with everything else hidden ("per_object", the reference).
+
+The annotation renders cost almost nothing next to the photoreal one: 1 sample, no
+bounces but transparency, no world, lights or denoiser, and the single pass renders only
+the border around the objects' projected vertices (the rest of the frame holds no mask).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import bpy
 import numpy as np
 
 from ..core.exr import read_exr
+from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_camera
 from .materials import make_amodal_material
 
 __all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device",
@@ -176,7 +181,15 @@ def render_photoreal(built, render_cfg, tmpdir: str | None = None):
 
 
 class _AnnotationRender:
-    """Switch a scene to 1-sample mask rendering and restore it afterwards."""
+    """Switch a scene to 1-sample mask rendering and restore it afterwards.
+
+    Besides the bounces and samples, the world goes: with the HDRI's automatic
+    importance map, syncing it costs seconds per render, and no mask needs it.
+    """
+
+    _BOUNCES = ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces")
+    _RENDER = ("filter_size", "film_transparent", "use_border", "use_crop_to_border", "use_compositing",
+               "use_sequencer")
 
     def __init__(self, built, render_cfg):
         self.built, self.cfg = built, render_cfg
@@ -184,19 +197,22 @@ class _AnnotationRender:
     def __enter__(self):
         scene = self.built.scene
         c = scene.cycles
-        self.saved = {k: getattr(c, k) for k in ("max_bounces", "diffuse_bounces", "glossy_bounces",
-                                                  "transmission_bounces", "volume_bounces",
-                                                  "transparent_max_bounces")}
-        self.saved_filter = scene.render.filter_size
-        self.saved_transparent = scene.render.film_transparent
-        self.hidden = [(ob, ob.hide_render) for ob in self.built.statics]
+        self.saved = {k: getattr(c, k) for k in (*self._BOUNCES, "transparent_max_bounces")}
+        self.saved_render = {k: getattr(scene.render, k) for k in self._RENDER}
+        self.saved_world = scene.world
+        lights = [ob for ob in self.built.collection.all_objects if ob.type == "LIGHT"]
+        self.hidden = [(ob, ob.hide_render) for ob in (*self.built.statics, *lights)]
         configure_cycles(scene, self.cfg, samples=1, denoise=False, adaptive=False)
-        for k in ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces"):
+        for k in self._BOUNCES:
             setattr(c, k, 0)
+        r = scene.render
         # A tiny filter puts the single sample at the pixel centre: masks are not anti-aliased.
-        scene.render.filter_size = 0.01
-        scene.render.film_transparent = True
-        for ob in self.built.statics:
+        r.filter_size = 0.01
+        r.film_transparent = True
+        r.use_border = False
+        r.use_compositing = r.use_sequencer = False
+        scene.world = None
+        for ob, _ in self.hidden:
             ob.hide_render = True
         return self
 
@@ -204,17 +220,59 @@ class _AnnotationRender:
         scene = self.built.scene
         for k, v in self.saved.items():
             setattr(scene.cycles, k, v)
-        scene.render.filter_size = self.saved_filter
-        scene.render.film_transparent = self.saved_transparent
+        for k, v in self.saved_render.items():
+            setattr(scene.render, k, v)
+        scene.world = self.saved_world
         for ob, h in self.hidden:
             ob.hide_render = h
         return False
+
+
+def objects_pixel_box(built, keys, pad: int = 2):
+    """Inclusive pixel box (x0, y0, x1, y1), rows from the top, around objects ``keys``; None if none in view."""
+    scene, cam = built.scene, built.camera
+    r = scene.render
+    W, H = r.resolution_x, r.resolution_y
+    K = intrinsics(cam.data.lens, cam.data.sensor_width, W, H)
+    M = np.array(cam.matrix_world)
+    R_cw, t_cw = world_to_camera(M[:3, :3] @ BLENDER_FROM_CV, M[:3, 3])
+    boxes = []
+    for k in keys:
+        ob = built.objects[k]
+        v = np.empty(len(ob.data.vertices) * 3, np.float32)
+        ob.data.vertices.foreach_get("co", v)
+        m = np.array(ob.matrix_world)
+        world = v.reshape(-1, 3).astype(float) @ m[:3, :3].T + m[:3, 3]
+        box = pixel_box(world @ R_cw.T + t_cw, K, W, H, pad)
+        if box is not None:
+            boxes.append(box)
+    if not boxes:
+        return None
+    b = np.array(boxes)
+    return int(b[:, 0].min()), int(b[:, 1].min()), int(b[:, 2].max()), int(b[:, 3].max())
+
+
+def _set_border(scene, box) -> None:
+    """Render only pixel box ``box``; the render result holds just that box."""
+    r = scene.render
+    W, H = r.resolution_x, r.resolution_y
+    x0, y0, x1, y1 = box
+    # Blender's border runs bottom-up in [0, 1] and is cut to whole pixels by truncation;
+    # a quarter-pixel offset lands every edge inside the intended pixel whichever way it rounds.
+    r.border_min_x, r.border_max_x = (x0 + 0.25) / W, (x1 + 1.25) / W
+    r.border_min_y, r.border_max_y = (H - 1 - y1 + 0.25) / H, (H - y0 + 0.25) / H
+    r.border_max_x, r.border_max_y = min(r.border_max_x, 1.0), min(r.border_max_y, 1.0)
+    r.use_border, r.use_crop_to_border = True, True
 
 
 def _amodal_single_pass(built, tmp) -> tuple:
     scene = built.scene
     vl = scene.view_layers[0]
     keys = sorted(built.objects)
+    r = scene.render
+    box = objects_pixel_box(built, keys)
+    if box is None:  # nothing in view: every amodal mask is empty, no render needed
+        return keys, np.zeros((len(keys), r.resolution_y, r.resolution_x), bool)
     saved_mats = {k: list(built.objects[k].data.materials) for k in keys}
     saved_passes = (vl.use_pass_z, vl.use_pass_object_index)
     aovs = []
@@ -229,8 +287,17 @@ def _amodal_single_pass(built, tmp) -> tuple:
         vl.use_pass_z = vl.use_pass_object_index = False
         # Every surface crossing is a transparent bounce: allow all of them for K objects.
         scene.cycles.transparent_max_bounces = min(1024, 8 * len(keys) + 16)
+        _set_border(scene, box)
         ch, _ = _render(scene, tmp, "amodal")
-        return keys, np.stack([ch[f"amodal_{k}.X"] > 0 for k in keys]) if keys else None
+        x0, y0, x1, y1 = box
+        crop = np.stack([ch[f"amodal_{k}.X"] > 0 for k in keys])
+        if crop.shape[1:] != (y1 - y0 + 1, x1 - x0 + 1):
+            raise RuntimeError(f"amodal render came back {crop.shape[2]}x{crop.shape[1]} px, "
+                               f"expected the {x1 - x0 + 1}x{y1 - y0 + 1} px border {box}")
+        # Pasting the box into an empty frame is exact: no mask reaches outside it.
+        masks = np.zeros((len(keys), r.resolution_y, r.resolution_x), bool)
+        masks[:, y0:y1 + 1, x0:x1 + 1] = crop
+        return keys, masks
     finally:
         for aov in aovs:
             vl.aovs.remove(aov)
@@ -246,11 +313,12 @@ def _amodal_single_pass(built, tmp) -> tuple:
 
 
 def _amodal_per_object(built, tmp) -> tuple:
+    """The reference: one full-frame render per object, the others hidden (no projection involved)."""
     scene = built.scene
     vl = scene.view_layers[0]
     keys = sorted(built.objects)
     saved = {k: built.objects[k].hide_render for k in keys}
-    saved_z = vl.use_pass_z
+    saved_passes = (vl.use_pass_z, vl.use_pass_object_index)
     vl.use_pass_object_index, vl.use_pass_z = True, False
     masks = []
     try:
@@ -262,7 +330,7 @@ def _amodal_per_object(built, tmp) -> tuple:
     finally:
         for k, h in saved.items():
             built.objects[k].hide_render = h
-        vl.use_pass_z = saved_z
+        vl.use_pass_z, vl.use_pass_object_index = saved_passes
     return keys, np.stack(masks) if masks else None
 
 
