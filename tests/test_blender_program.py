@@ -1,0 +1,61 @@
+"""The `blender -b --python pipeline/render.py -- ...` entry point in a real Blender program."""
+
+import os
+import shutil
+import subprocess
+import sys
+import uuid
+
+import numpy as np
+import pytest
+from pycocotools.coco import COCO
+
+from conftest import ROOT
+from pipeline.core.rle import decode_rle
+
+pytestmark = [pytest.mark.real_blender, pytest.mark.slow]
+
+
+@pytest.fixture
+def scratch():
+    """A folder inside the repository: the real-blender chroot only sees the current directory."""
+    path = os.path.join(ROOT, "out", f"test-{uuid.uuid4().hex[:8]}")
+    yield path
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def blender_deps(real_blender):
+    """Vendor the pipeline's packages for that Blender's Python (once; needs PyPI)."""
+    proc = subprocess.run([sys.executable, "-m", "pipeline.deps", "--blender", " ".join(real_blender)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    if proc.returncode != 0:
+        pytest.skip(f"could not vendor packages for the real Blender: {proc.stderr[-500:]}")
+
+
+def test_blender_b_renders_the_same_kind_of_dataset(real_blender, scratch):
+    blender_deps(real_blender)
+    out = os.path.relpath(scratch, ROOT)
+    cmd = [*real_blender, "-b", "--python-exit-code", "1", "--python", "pipeline/render.py", "--",
+           "--preset", "presets/quick.toml", "--out", out, "--num", "1",
+           "--set", "camera.width_px=64", "--set", "camera.height_px=48"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "[1/1] train image 000001" in proc.stdout
+    coco = COCO(os.path.join(scratch, "annotations", "train.json"))
+    anns = coco.loadAnns(coco.getAnnIds())
+    assert anns
+    for ann in anns:
+        amodal, visible = coco.annToMask(ann).astype(bool), decode_rle(ann["visible_mask"])
+        assert visible.any() and not (visible & ~amodal).any()
+        assert np.array_equal(decode_rle(ann["occluded_mask"]), amodal & ~visible)
+
+
+def test_blender_b_bad_preset_exits_2(real_blender, scratch):
+    blender_deps(real_blender)
+    cmd = [*real_blender, "-b", "--python-exit-code", "1", "--python", "pipeline/render.py", "--",
+           "--preset", "presets/quick.toml", "--out", os.path.relpath(scratch, ROOT),
+           "--set", "objects.count=[9,3]"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 2, proc.stdout[-1000:] + proc.stderr[-1000:]
+    assert "[objects] count: min 9 > max 3" in proc.stdout + proc.stderr
+    assert not os.path.exists(scratch)
