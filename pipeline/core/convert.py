@@ -1,0 +1,237 @@
+"""Convert an exported dataset to the original COCOA regions format and to KINS-2020 field names.
+
+Polygons come from exact boundary tracing: every ring runs along pixel edges (vertices on
+pixel corners), which pycocotools' polygon rasteriser (``frPyObjects``) fills back to the
+very same pixels. COCO polygons cannot hold holes or several parts in one list entry, so
+a ring's holes are joined to it by a zero-width "keyhole" bridge (there and back along the
+same segment); under the even-odd fill pycocotools uses, the bridge cancels and the hole
+stays empty. Rasterisers that also paint polygon edges (OpenCV's ``fillPoly``) would fill
+the one-pixel bridge line.
+
+Formats (REFERENCE.md section 4):
+
+- ``cocoa``: ``COCO_amodal_<split>.json``, one annotation per image holding ``regions``,
+  each with ``segmentation`` (one flat polygon of the whole amodal mask: every part and
+  hole bridged into it), ``visible_mask`` (RLE, only when occluded), ``invisible_mask``
+  (RLE of the occluded part, always present, empty when not occluded), ``occlude_rate``,
+  ``order``, ``isStuff`` 0, ``name`` (the object family), ``area``; plus ``size`` (region
+  count) and ``depth_constraint``.
+- ``kins``: ``update_<split>_2020.json``, one annotation per instance with ``a_segm`` /
+  ``i_segm`` (lists of polygons, one per 4-connected part, holes bridged), ``a_bbox``,
+  ``i_bbox``, ``a_area``, ``i_area``, ``category_id``, ``iscrowd``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .checks import DatasetView, decode_checked, load_dataset
+from .rle import encode_rle, mask_bbox
+from .writer import write_json
+
+__all__ = ["FORMATS", "trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa", "to_kins",
+           "convert_dataset"]
+
+FORMATS = ("cocoa", "kins")
+_RIGHT = {(1, 0): (0, 1), (0, 1): (-1, 0), (-1, 0): (0, -1), (0, -1): (1, 0)}  # clockwise on screen (y down)
+
+
+def trace_rings(mask: np.ndarray) -> list[np.ndarray]:
+    """Closed boundary rings of a mask along pixel edges.
+
+    Rings keep the foreground on their right (clockwise on screen for outer boundaries,
+    anticlockwise for holes); at a corner where two pixels touch diagonally the trace turns
+    right, so the parts it separates are 4-connected.
+
+    Args:
+        mask: (H, W) bool.
+
+    Returns:
+        (N, 2) int arrays of (x, y) pixel-corner vertices, corners only (no collinear points).
+    """
+    ys0, xs0 = np.nonzero(mask)
+    if len(xs0) == 0:
+        return []
+    oy, ox = int(ys0.min()), int(xs0.min())
+    m = np.pad(mask[oy:ys0.max() + 1, ox:xs0.max() + 1].astype(bool), 1)
+    c = m[1:-1, 1:-1]
+    out = {}
+    for d, free, (sx, sy) in (((1, 0), ~m[:-2, 1:-1], (0, 0)), ((0, 1), ~m[1:-1, 2:], (1, 0)),
+                              ((-1, 0), ~m[2:, 1:-1], (1, 1)), ((0, -1), ~m[1:-1, :-2], (0, 1))):
+        ys, xs = np.nonzero(c & free)
+        for x, y in zip((xs + sx + ox).tolist(), (ys + sy + oy).tolist()):
+            out.setdefault((x, y), []).append(d)
+    rings = []
+    for start in sorted(out, key=lambda v: (v[1], v[0])):
+        if not out.get(start):
+            continue
+        d = out[start].pop()
+        verts, v = [start], (start[0] + d[0], start[1] + d[1])
+        while v != start:
+            choices = out[v]
+            r = _RIGHT[d]
+            nd = r if r in choices else choices[0]
+            choices.remove(nd)
+            if nd != d:
+                verts.append(v)
+            d, v = nd, (v[0] + nd[0], v[1] + nd[1])
+        if len(verts) > 1 and (verts[-1][0] == start[0] == verts[1][0] or verts[-1][1] == start[1] == verts[1][1]):
+            verts = verts[1:]  # the start lay mid-edge
+        rings.append(np.asarray(verts, int))
+    return rings
+
+
+def _signed_area(ring: np.ndarray) -> float:
+    x, y = ring[:, 0].astype(float), ring[:, 1].astype(float)
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _contains(ring: np.ndarray, px: float, py: float) -> bool:
+    """Even-odd point-in-polygon test (the point is a pixel centre, never on an edge)."""
+    x0, y0 = ring[:, 0].astype(float), ring[:, 1].astype(float)
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    crosses = (y0 > py) != (y1 > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
+    return bool(np.count_nonzero(crosses & (px < xc)) % 2)
+
+
+def _group_rings(mask: np.ndarray) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+    """[(outer ring, [its holes])], largest outer ring first."""
+    rings = trace_rings(mask)
+    outers = [r for r in rings if _signed_area(r) > 0]
+    holes = [r for r in rings if _signed_area(r) < 0]
+    groups = [(o, []) for o in sorted(outers, key=lambda r: -_signed_area(r))]
+    for h in holes:
+        # The foreground pixel to the right of the hole's first edge belongs to the part
+        # whose outer ring is the smallest one containing it.
+        (x, y), (nx, ny) = h[0], h[1]
+        d = (int(np.sign(nx - x)), int(np.sign(ny - y)))
+        r = _RIGHT[d]
+        px, py = x + 0.5 * d[0] + 0.5 * r[0], y + 0.5 * d[1] + 0.5 * r[1]
+        owners = [g for g in groups if _contains(g[0], px, py)]
+        min(owners, key=lambda g: _signed_area(g[0]))[1].append(h)
+    return groups
+
+
+def _bridged(outer: np.ndarray, inner: list[np.ndarray]) -> list[float]:
+    """One flat polygon: ``outer``, then each ring of ``inner`` reached from outer[0] and back."""
+    pts = [outer, outer[:1]]
+    for ring in inner:
+        pts += [ring, ring[:1], outer[:1]]
+    return [float(v) for v in np.concatenate(pts).reshape(-1)]
+
+
+def mask_to_polygons(mask: np.ndarray) -> list[list[float]]:
+    """COCO polygons ``[[x0, y0, x1, y1, ...], ...]``, one per 4-connected part, holes bridged in.
+
+    ``pycocotools.mask.frPyObjects(polys, H, W)`` merged gives back exactly ``mask``.
+    """
+    return [_bridged(o, hs) for o, hs in _group_rings(mask)]
+
+
+def mask_to_polygon(mask: np.ndarray) -> list[float]:
+    """The whole mask as one flat polygon ``[x0, y0, ...]`` (every part and hole bridged to the largest part).
+
+    Empty masks give an empty list.
+    """
+    groups = _group_rings(mask)
+    if not groups:
+        return []
+    (first, first_holes), rest = groups[0], groups[1:]
+    return _bridged(first, first_holes + [r for o, hs in rest for r in (o, *hs)])
+
+
+def _image_entry(im: dict) -> dict:
+    return {k: im[k] for k in ("id", "file_name", "width", "height") if k in im}
+
+
+def _decoded(im: dict, ann: dict, key: str) -> np.ndarray:
+    m, why = decode_checked(ann.get(key), im["height"], im["width"])
+    if m is None:
+        raise ValueError(f"image {im.get('id')} annotation {ann.get('id')}: {key} {why}; "
+                         f"run python -m pipeline.check on the dataset")
+    return m
+
+
+def to_cocoa(view: DatasetView, split: str) -> dict:
+    """The split in the original COCOA regions format (module docstring)."""
+    images, anns = [], []
+    for im, rows in view.image_annotations(split):
+        images.append(_image_entry(im))
+        regions = []
+        for a in sorted(rows, key=lambda a: a["order"]):
+            amodal, visible = _decoded(im, a, "segmentation"), _decoded(im, a, "visible_mask")
+            occluded = amodal & ~visible
+            region = {"segmentation": mask_to_polygon(amodal), "area": int(amodal.sum()),
+                      "occlude_rate": float(a["occlude_rate"]), "order": int(a["order"]),
+                      "isStuff": 0, "name": a.get("family", "object"),
+                      "invisible_mask": encode_rle(occluded)}
+            if occluded.any():
+                region["visible_mask"] = encode_rle(visible)
+            regions.append(region)
+        anns.append({"id": im["id"], "image_id": im["id"], "regions": regions, "size": len(regions),
+                     "depth_constraint": im.get("depth_constraint", "")})
+    return {"info": _info(view, split, "COCOA regions"), "licenses": [], "images": images, "annotations": anns}
+
+
+def to_kins(view: DatasetView, split: str) -> dict:
+    """The split with KINS-2020 field names (module docstring)."""
+    images, anns = [], []
+    data = view.split_files.get(split) or {}
+    for im, rows in view.image_annotations(split):
+        images.append(_image_entry(im))
+        for a in rows:
+            amodal, visible = _decoded(im, a, "segmentation"), _decoded(im, a, "visible_mask")
+            anns.append({"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1),
+                         "iscrowd": 0, "a_segm": mask_to_polygons(amodal), "a_bbox": mask_bbox(amodal),
+                         "a_area": int(amodal.sum()), "i_segm": mask_to_polygons(visible),
+                         "i_bbox": mask_bbox(visible), "i_area": int(visible.sum())})
+    cats = data.get("categories") or [{"id": 1, "name": "object", "supercategory": "object"}]
+    return {"info": _info(view, split, "KINS-2020 fields"), "licenses": [], "categories": cats,
+            "images": images, "annotations": anns}
+
+
+def _info(view: DatasetView, split: str, fmt: str) -> dict:
+    info = dict((view.split_files.get(split) or {}).get("info") or {})
+    info.update(split=split, format=fmt, converted_from=os.path.abspath(view.root))
+    return info
+
+
+OUTPUT_NAMES = {"cocoa": "COCO_amodal_{split}.json", "kins": "update_{split}_2020.json"}
+
+
+def convert_dataset(root: str, fmt: str, out: str, splits=None) -> list[str]:
+    """Write a dataset's splits in ``fmt``; returns the paths written.
+
+    Args:
+        root: dataset folder.
+        fmt: one of ``FORMATS``.
+        out: a folder (gets ``OUTPUT_NAMES[fmt]`` per split) or, for a single split, a ``.json`` file.
+        splits: split names (default: every split with images).
+
+    Raises:
+        FileNotFoundError: when ``root`` is not a folder.
+        ValueError: for an unknown format, a ``.json`` target with several splits, an unknown
+            split, or a mask that does not decode.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    view = load_dataset(root)
+    if splits is None:
+        splits = [s for s in view.splits if view.images(s)]
+    unknown = [s for s in splits if s not in view.splits]
+    if unknown:
+        raise ValueError(f"{root}: no split {', '.join(unknown)} (has {', '.join(view.splits)})")
+    if out.endswith(".json") and len(splits) != 1:
+        raise ValueError(f"--out {out} is one file but {len(splits)} splits are to be written "
+                         f"({', '.join(splits)}); give a folder or pick one split")
+    build = to_cocoa if fmt == "cocoa" else to_kins
+    written = []
+    for split in splits:
+        path = out if out.endswith(".json") else os.path.join(out, OUTPUT_NAMES[fmt].format(split=split))
+        write_json(path, build(view, split))
+        written.append(path)
+    return written

@@ -1,0 +1,57 @@
+"""One test per dataset check (``pipeline.core.checks.CHECKS``); each failure lists every violation."""
+
+from pipeline.core import checks
+
+
+def _assert_clean(violations):
+    assert not violations, f"{len(violations)} violations:\n" + "\n".join(violations)
+
+
+def test_files_present(dataset_view):
+    _assert_clean(checks.check_files(dataset_view))
+
+
+def test_split_files_load_and_match_records(dataset_view):
+    _assert_clean(checks.check_split_files(dataset_view))
+
+
+def test_masks_decode_at_image_size(dataset_view):
+    _assert_clean(checks.check_masks_decode(dataset_view))
+
+
+def test_visible_inside_amodal(dataset_view):
+    _assert_clean(checks.check_visible_inside_amodal(dataset_view))
+
+
+def test_occluded_is_amodal_minus_visible(dataset_view):
+    _assert_clean(checks.check_occluded_is_difference(dataset_view))
+
+
+def test_area_and_bbox_match_masks(dataset_view):
+    _assert_clean(checks.check_area_bbox(dataset_view))
+
+
+def test_occlusion_rates_consistent(dataset_view):
+    _assert_clean(checks.check_occlusion_rate(dataset_view))
+
+
+def test_ids_unique_across_splits(dataset_view):
+    _assert_clean(checks.check_unique_ids(dataset_view))
+
+
+def test_no_object_model_in_two_splits(dataset_view):
+    _assert_clean(checks.check_disjoint_models(dataset_view))
+
+
+def test_order_is_a_permutation(dataset_view):
+    _assert_clean(checks.check_order(dataset_view))
+
+
+def test_occluded_by_references_exist(dataset_view):
+    _assert_clean(checks.check_occluded_by(dataset_view))
+
+
+def test_every_check_has_a_test():
+    tested = {"files", "split_files", "masks_decode", "visible_inside_amodal", "occluded_is_difference",
+              "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models", "order", "occluded_by"}
+    assert set(checks.CHECKS) == tested, f"checks without a test here: {sorted(set(checks.CHECKS) - tested)}"
