@@ -22,6 +22,9 @@ def _principled(nodes, color, metallic, roughness, transmission=0.0, ior=1.45):
 def make_material(spec, name: str) -> bpy.types.Material:
     """A Principled material with the spec's printed bands painted over it in object-space z.
 
+    ``pattern_scale`` (1/m) drives a noise print on every band, and on the base colour of
+    cardboard and wood, as pipeline.core.materials documents.
+
     Args:
         spec: pipeline.core.materials.MaterialSpec.
     """
@@ -31,21 +34,35 @@ def make_material(spec, name: str) -> bpy.types.Material:
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
     out = nodes.new("ShaderNodeOutputMaterial")
-    shader = _principled(nodes, spec.base_color, spec.metallic, spec.roughness, spec.transmission, spec.ior)
+    noise = None
     if spec.pattern_scale > 0:
-        shader = _add_print(nodes, links, shader, spec.base_color, spec.pattern_scale)
+        noise = nodes.new("ShaderNodeTexNoise")
+        noise.inputs["Scale"].default_value = spec.pattern_scale
+        coord = nodes.new("ShaderNodeTexCoord")
+        links.new(coord.outputs["Object"], noise.inputs["Vector"])
+    shader = _principled(nodes, spec.base_color, spec.metallic, spec.roughness, spec.transmission, spec.ior)
+    if noise is not None and spec.kind in ("cardboard", "wood"):
+        _print_colour(nodes, links, noise, shader, spec.base_color)
     if spec.bands:
         coord = nodes.new("ShaderNodeTexCoord")
         xyz = nodes.new("ShaderNodeSeparateXYZ")
         links.new(coord.outputs["Object"], xyz.inputs[0])
         for band in spec.bands:
             band_shader = _principled(nodes, band.color, band.metallic, band.roughness)
-            above = nodes.new("ShaderNodeMath"); above.operation = "GREATER_THAN"
-            below = nodes.new("ShaderNodeMath"); below.operation = "LESS_THAN"
-            both = nodes.new("ShaderNodeMath"); both.operation = "MULTIPLY"
-            links.new(xyz.outputs["Z"], above.inputs[0]); above.inputs[1].default_value = band.z_lo
-            links.new(xyz.outputs["Z"], below.inputs[0]); below.inputs[1].default_value = band.z_hi
-            links.new(above.outputs[0], both.inputs[0]); links.new(below.outputs[0], both.inputs[1])
+            if noise is not None:
+                _print_colour(nodes, links, noise, band_shader, band.color)
+            above = nodes.new("ShaderNodeMath")
+            above.operation = "GREATER_THAN"
+            below = nodes.new("ShaderNodeMath")
+            below.operation = "LESS_THAN"
+            both = nodes.new("ShaderNodeMath")
+            both.operation = "MULTIPLY"
+            links.new(xyz.outputs["Z"], above.inputs[0])
+            above.inputs[1].default_value = band.z_lo
+            links.new(xyz.outputs["Z"], below.inputs[0])
+            below.inputs[1].default_value = band.z_hi
+            links.new(above.outputs[0], both.inputs[0])
+            links.new(below.outputs[0], both.inputs[1])
             mix = nodes.new("ShaderNodeMixShader")
             links.new(both.outputs[0], mix.inputs["Fac"])
             links.new(shader.outputs[0], mix.inputs[1])
@@ -55,16 +72,13 @@ def make_material(spec, name: str) -> bpy.types.Material:
     return mat
 
 
-def _add_print(nodes, links, bsdf, base_color, scale):
-    """Vary the base colour with noise, like printing or cardboard fibres."""
-    noise = nodes.new("ShaderNodeTexNoise")
-    noise.inputs["Scale"].default_value = scale
+def _print_colour(nodes, links, noise, bsdf, color) -> None:
+    """Vary a BSDF's base colour with the noise, like printing or cardboard fibres."""
     ramp = nodes.new("ShaderNodeValToRGB")
-    ramp.color_ramp.elements[0].color = (*[c * 0.6 for c in base_color], 1.0)
-    ramp.color_ramp.elements[1].color = (*[min(1.0, c * 1.25 + 0.05) for c in base_color], 1.0)
+    ramp.color_ramp.elements[0].color = (*[c * 0.6 for c in color], 1.0)
+    ramp.color_ramp.elements[1].color = (*[min(1.0, c * 1.25 + 0.05) for c in color], 1.0)
     links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
     links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
-    return bsdf
 
 
 def make_amodal_material(aov_name: str) -> bpy.types.Material:
