@@ -1,0 +1,299 @@
+"""The dataset checker: clean on a real render, and naming each kind of planted corruption.
+
+Each corruption is planted in a copy of the session's quick_dataset, in the split file and
+in the image's record alike, so the targeted check is what fails.
+"""
+
+import glob
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from pipeline.core import checks
+from pipeline.core.pictures import contact_sheet, instance_colour, occlusion_histogram, overlay_image
+from pipeline.core.rle import decode_rle, encode_rle
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_check(*args):
+    return subprocess.run([sys.executable, "-m", "pipeline.check", *map(str, args)], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120)
+
+
+@pytest.fixture
+def copy(quick_dataset, tmp_path):
+    dst = tmp_path / "dataset"
+    shutil.copytree(quick_dataset, dst, ignore=shutil.ignore_patterns("check"))
+    return dst
+
+
+def _json_files(root):
+    return glob.glob(os.path.join(root, "annotations", "*.json")) + glob.glob(os.path.join(root, "records", "*", "*.json"))
+
+
+def edit(root, fn):
+    """Apply ``fn(images, annotations)`` (lists, edited in place) to every split file and record."""
+    for path in _json_files(root):
+        with open(path) as fh:
+            data = json.load(fh)
+        images = data["images"] if "images" in data else [data["image"]]
+        fn(images, data["annotations"])
+        with open(path, "w") as fh:
+            json.dump(data, fh)
+
+
+def first_ann(root, split="train", where=lambda a: True):
+    with open(os.path.join(root, "annotations", f"{split}.json")) as fh:
+        return next(a for a in json.load(fh)["annotations"] if where(a))
+
+
+def edit_ann(root, ann_id, fn):
+    def apply(images, anns):
+        for a in anns:
+            if a["id"] == ann_id:
+                fn(a)
+    edit(root, apply)
+
+
+def failing(report):
+    return {name for name, vs in report.violations.items() if vs}
+
+
+def test_clean_dataset_passes_cli_and_writes_pictures(copy, tmp_path):
+    pics = tmp_path / "pics"
+    proc = run_check(copy, "--pictures", pics)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "no violations" in proc.stdout and "medium 20-50 %" in proc.stdout
+    report = checks.check_dataset(str(copy))
+    n_images = sum(n for n, _ in report.counts.values())
+    assert report.counts["train"][0] == 2 and report.counts["val"][0] == 1
+    assert sum(report.occlusion["train"].values()) == report.counts["train"][1]
+    overlays = sorted(os.listdir(pics / "overlays"))
+    assert len(overlays) == n_images
+    for name in ("contact_sheet.png", "occlusion_histogram.png", f"overlays/{overlays[0]}"):
+        with Image.open(pics / name) as im:
+            assert im.size[0] >= 384 and im.getextrema() != ((0, 0), (0, 0), (0, 0))
+
+
+def test_missing_image_file(copy):
+    os.remove(copy / "images" / "train" / "000001.png")
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1
+    assert "[files] train image 1: file_name images/train/000001.png is missing" in proc.stderr
+
+
+def test_missing_mesh_and_config(copy):
+    ann = first_ann(copy)
+    os.remove(copy / ann["mesh_file"])
+    os.remove(copy / "config.toml")
+    report = checks.check_dataset(str(copy))
+    assert failing(report) == {"files"}
+    text = "\n".join(report.violations["files"])
+    assert f"mesh {ann['mesh_file']} is missing" in text and "config.toml is missing" in text
+
+
+@pytest.mark.parametrize("how", ["garbage_counts", "overrunning_counts", "wrong_size"])
+def test_undecodable_or_wrong_size_rle(copy, how):
+    ann = first_ann(copy)
+
+    def corrupt(a):
+        if how == "garbage_counts":
+            a["segmentation"]["counts"] = "\x7f\x7f not RLE"
+        elif how == "overrunning_counts":  # a valid RLE of a mask 4x larger, under this image's size
+            h, w = a["segmentation"]["size"]
+            a["segmentation"]["counts"] = encode_rle(np.ones((2 * h, 2 * w), bool))["counts"]
+        else:
+            a["segmentation"] = encode_rle(np.zeros((a["segmentation"]["size"][0] + 1, a["segmentation"]["size"][1]), bool))
+    edit_ann(copy, ann["id"], corrupt)
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1
+    assert f"[masks_decode] train image {ann['image_id']} annotation {ann['id']}: segmentation" in proc.stderr
+    expected = {"garbage_counts": "does not decode", "overrunning_counts": "run lengths sum to",
+                "wrong_size": "has size"}[how]
+    assert expected in proc.stderr
+
+
+def test_visible_outside_amodal(copy):
+    ann = first_ann(copy)
+
+    def corrupt(a):
+        visible = decode_rle(a["visible_mask"])
+        ys, xs = np.nonzero(~decode_rle(a["segmentation"]))
+        visible[ys[0], xs[0]] = True
+        a["visible_mask"] = a["inmodal_seg"] = encode_rle(visible)
+    edit_ann(copy, ann["id"], corrupt)
+    report = checks.check_dataset(str(copy))
+    assert f"train image {ann['image_id']} annotation {ann['id']}: visible mask has 1 px outside the amodal mask" \
+        in report.violations["visible_inside_amodal"]
+
+
+def test_visible_outside_amodal_fails_the_pytest_suite(copy):
+    ann = first_ann(copy)
+
+    def corrupt(a):
+        visible = decode_rle(a["visible_mask"])
+        visible[~decode_rle(a["segmentation"])] = True
+        a["visible_mask"] = a["inmodal_seg"] = encode_rle(visible)
+    edit_ann(copy, ann["id"], corrupt)
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/dataset",
+                           "--dataset", str(copy)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 1, proc.stdout
+    assert "FAILED tests/dataset/test_dataset.py::test_visible_inside_amodal" in proc.stdout
+    assert f"annotation {ann['id']}: visible mask has" in proc.stdout
+    assert "test_files_present" not in proc.stdout.split("short test summary")[-1]
+
+
+def test_occluded_not_amodal_minus_visible(copy):
+    ann = first_ann(copy)
+
+    def corrupt(a):
+        occluded = decode_rle(a["occluded_mask"])
+        occluded[decode_rle(a["visible_mask"])] = True  # visible pixels marked occluded too
+        a["occluded_mask"] = encode_rle(occluded)
+    edit_ann(copy, ann["id"], corrupt)
+    report = checks.check_dataset(str(copy))
+    assert "occluded_is_difference" in failing(report)
+    assert any(v.startswith(f"train image {ann['image_id']} annotation {ann['id']}: occluded mask differs")
+               for v in report.violations["occluded_is_difference"])
+
+
+@pytest.mark.parametrize("key", ["bbox", "area", "visible_bbox", "visible_area"])
+def test_wrong_bbox_or_area(copy, key):
+    ann = first_ann(copy)
+
+    def corrupt(a):
+        if key.endswith("bbox"):
+            a[key] = [a[key][0], a[key][1], a[key][2] + 3, a[key][3]]
+        else:
+            a[key] += 5
+    edit_ann(copy, ann["id"], corrupt)
+    report = checks.check_dataset(str(copy))
+    assert any(v.startswith(f"train image {ann['image_id']} annotation {ann['id']}: {key} is")
+               for v in report.violations["area_bbox"]), report.all_violations
+
+
+def test_inconsistent_occlusion_rate(copy):
+    ann = first_ann(copy)
+    edit_ann(copy, ann["id"], lambda a: a.update(occlude_rate=a["occlude_rate"] + 0.25))
+    report = checks.check_dataset(str(copy))
+    assert failing(report) == {"occlusion_rate"}
+    assert f"annotation {ann['id']}: occlude_rate is" in report.violations["occlusion_rate"][0]
+
+
+def test_duplicate_annotation_and_image_id(copy):
+    train_id = first_ann(copy)["id"]
+    val = first_ann(copy, "val")
+
+    def corrupt(images, anns):
+        for a in anns:
+            if a["id"] == val["id"]:
+                a["id"] = train_id
+    edit(copy, corrupt)
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1
+    assert f"[unique_ids] val: annotation id {train_id} is used twice (also in train)" in proc.stderr
+
+    def same_image_id(images, anns):
+        for im in images:
+            if im["split"] == "val":
+                im["id"] = 1
+    edit(copy, same_image_id)
+    proc = run_check(copy, "--no-pictures")
+    assert "[unique_ids] val: image id 1 is used twice (also in train)" in proc.stderr
+
+
+def test_model_in_both_splits(copy):
+    train = first_ann(copy)
+    val = first_ann(copy, "val")
+    edit_ann(copy, val["id"], lambda a: a.update(asset=train["asset"], mesh_file=train["mesh_file"]))
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1
+    assert f"[disjoint_models] val: annotation {val['id']} uses asset {train['asset']}, also used in train" in proc.stderr
+    assert f"uses mesh_file {train['mesh_file']}" in proc.stderr
+
+
+def test_bad_order(copy):
+    ann = first_ann(copy)
+    other = first_ann(copy, where=lambda a: a["image_id"] == ann["image_id"] and a["id"] != ann["id"])
+    edit_ann(copy, ann["id"], lambda a: a.update(order=other["order"]))
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1
+    assert f"[order] train image {ann['image_id']}: order values" in proc.stderr
+    assert "are not a permutation of 1.." in proc.stderr
+
+
+def test_dangling_occluded_by(copy):
+    ann = first_ann(copy)
+    edit_ann(copy, ann["id"], lambda a: a["occluded_by"].append(999999))
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1
+    assert (f"[occluded_by] train image {ann['image_id']} annotation {ann['id']}: occluded_by names annotation "
+            f"999999, which is not in this image") in proc.stderr
+
+
+def test_split_file_out_of_step_with_records(copy):
+    path = copy / "annotations" / "train.json"
+    data = json.loads(path.read_text())
+    dropped = data["annotations"].pop()
+    path.write_text(json.dumps(data))
+    report = checks.check_dataset(str(copy))
+    assert (f"train: annotation {dropped['id']} is in records/train but not in annotations/train.json"
+            in report.violations["split_files"])
+
+
+def test_unreadable_split_file_and_missing_folder(copy, tmp_path):
+    (copy / "annotations" / "val.json").write_text("{not json")
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 1 and "val.json: cannot be read as JSON" in proc.stderr
+    proc = run_check(tmp_path / "nowhere")
+    assert proc.returncode == 2 and "dataset folder not found" in proc.stderr
+
+
+def test_decode_checked_rejects_bad_rles_without_decoding():
+    good = encode_rle(np.eye(5, 7, dtype=bool))
+    m, why = checks.decode_checked(good, 5, 7)
+    assert why == "" and np.array_equal(m, np.eye(5, 7, dtype=bool))
+    assert "run lengths sum to 140" in checks.decode_checked({"size": [5, 7], "counts": encode_rle(np.ones((10, 14), bool))["counts"]}, 5, 7)[1]
+    assert "has size [5, 8]" in checks.decode_checked(encode_rle(np.ones((5, 8), bool)), 5, 7)[1]
+    assert "negative" in checks.decode_checked({"size": [5, 7], "counts": [10, -3, 28]}, 5, 7)[1]
+    assert checks.decode_checked({"size": [5, 7], "counts": [10, 5, 20]}, 5, 7)[0].sum() == 5
+
+
+def test_occlusion_bins_follow_the_paper():
+    assert [checks.occlusion_bin(r) for r in (0.0, 0.1999, 0.2, 0.4999, 0.5, 1.0)] == \
+        ["low", "low", "medium", "medium", "high", "high"]
+
+
+def test_overlay_draws_visible_tint_occluded_hatch_and_outline():
+    rgb = np.full((20, 30, 3), 100, np.uint8)
+    amodal = np.zeros((20, 30), bool)
+    amodal[4:16, 5:25] = True
+    visible = amodal.copy()
+    visible[:, 15:] = False
+    pic = np.asarray(overlay_image(rgb, [(7, amodal, visible)], min_width=60))  # 2x, no title bar
+    colour = np.array(instance_colour(0))
+    assert pic.shape == (40, 60, 3)
+    tinted = pic[12, 16]  # visible interior at 2x: pixel (6, 8)
+    assert np.allclose(tinted, 0.45 * 100 + 0.55 * colour, atol=1)
+    occluded = pic[10:30, 32:48].reshape(-1, 3)  # occluded interior
+    hatch = np.all(occluded == colour, axis=1)
+    assert 0.15 < hatch.mean() < 0.4, "occluded part should be hatched in the instance colour"
+    assert np.all(pic[8, 12:48] == colour), "amodal outline along the top edge"
+    assert np.all(pic[0, 0] == 75), "background only dimmed"
+
+
+def test_histogram_and_contact_sheet_shapes():
+    hist = np.asarray(occlusion_histogram([0.0, 0.1, 0.3, 0.3, 0.9], width=400, height=200))
+    assert hist.shape == (200, 400, 3)
+    bar = np.array([60, 90, 160])
+    assert np.all(hist == bar, axis=2).any(), "bars drawn"
+    tiles = [Image.new("RGB", (100, 50), c) for c in ("red", "green", "blue", "white", "gray")]
+    sheet = contact_sheet(tiles, columns=2, thumb_width=64)
+    assert sheet.size == (2 * 68 + 4, 3 * 36 + 4)
