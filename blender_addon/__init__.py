@@ -1,0 +1,39 @@
+"""Amodal Studio for Blender: design bin-picking scenes in the 3D Viewport and render amodal datasets.
+
+Installed from the extension zip this package is the zip's root, with the pipeline and the
+presets beside it (see ``_pipeline.py``); in the repository it is ``blender_addon`` next to
+``pipeline``. The manifest (``blender_manifest.toml``) replaces ``bl_info``. Submodules are
+imported by :func:`register`, so ``python -m blender_addon.build`` runs without ``bpy``.
+"""
+
+
+def _classes():
+    from . import operators, panels, props
+
+    return (*props.CLASSES, *operators.CLASSES, *panels.CLASSES)
+
+
+def register():
+    import bpy
+    from bpy.props import PointerProperty
+
+    from . import props
+
+    for cls in _classes():
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.amodal_settings = PointerProperty(type=props.AMODAL_PG_settings, name="Amodal Studio settings")
+    bpy.types.Scene.amodal_session = PointerProperty(type=props.AMODAL_PG_session, name="Amodal Studio session")
+    bpy.types.WindowManager.amodal_job = PointerProperty(type=props.AMODAL_PG_job, name="Amodal Studio job")
+
+
+def unregister():
+    import bpy
+
+    from . import operators
+
+    operators.stop_active_job()
+    del bpy.types.WindowManager.amodal_job
+    del bpy.types.Scene.amodal_session
+    del bpy.types.Scene.amodal_settings
+    for cls in reversed(_classes()):
+        bpy.utils.unregister_class(cls)

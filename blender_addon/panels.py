@@ -1,0 +1,108 @@
+"""The sidebar tab "Amodal" in the 3D Viewport: actions on top, one sub-panel per preset section."""
+
+from __future__ import annotations
+
+from bpy.types import Panel
+
+from . import preview
+from .props import FIELDS, SECTIONS
+
+__all__ = ["CLASSES", "draw_section"]
+
+
+class _Sidebar:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Amodal"
+
+
+class VIEW3D_PT_amodal_studio(_Sidebar, Panel):
+    """Design bin scenes and render amodal datasets with the batch pipeline"""
+
+    bl_label = "Amodal Studio"
+
+    def draw(self, context):
+        layout = self.layout
+        session, st = context.scene.amodal_session, context.window_manager.amodal_job
+        out = context.scene.amodal_settings.output
+
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.prop(session, "preview_image")
+        split = "train" if session.preview_image <= out.num_train else "val"
+        row.label(text=f"({split})" if session.preview_image <= out.num_train + out.num_val else "(none)")
+        col.operator("amodal.build_scene", icon="PHYSICS")
+        col.operator("amodal.render_preview", icon="RENDER_STILL")
+        last = preview.last_preview()
+        if last is not None and last.scene_name == context.scene.name:
+            col.label(text=last.summary(), icon="INFO")
+
+        layout.separator()
+        col = layout.column(align=True)
+        col.prop(session, "output_dir", text="")
+        if st.running:
+            col.progress(factor=st.progress, type="BAR", text=st.status)
+            col.operator("amodal.cancel_dataset", icon="CANCEL")
+        else:
+            col.operator("amodal.generate_dataset", icon="RENDER_ANIMATION")
+            if st.status:
+                col.label(text=st.status, icon="ERROR" if st.failed else "INFO")
+
+
+def draw_section(layout, pg, section: str) -> None:
+    """One row per field of ``section``: label on the left, widget (or min and max) on the right."""
+    for f in FIELDS:
+        if f.section != section:
+            continue
+        if f.kind == "set":
+            layout.label(text=f.label)
+            grid = layout.grid_flow(columns=3, even_columns=True, align=True)
+            for choice in f.choices:
+                grid.prop_enum(pg, f.key, choice)
+            continue
+        split = layout.split(factor=0.5)
+        split.label(text=f.label)
+        if f.kind in ("range", "int_range"):
+            row = split.row(align=True)
+            row.prop(pg, f.key, index=0, text="")
+            row.prop(pg, f.key, index=1, text="")
+        else:
+            split.prop(pg, f.key, text="")
+
+
+class VIEW3D_PT_amodal_preset(_Sidebar, Panel):
+    """Choose, load and save presets"""
+
+    bl_label = "Preset"
+    bl_parent_id = "VIEW3D_PT_amodal_studio"
+
+    def draw(self, context):
+        session = context.scene.amodal_session
+        row = self.layout.row(align=True)
+        row.prop(session, "preset", text="")
+        row.operator("amodal.load_preset", text="Load", icon="IMPORT").filepath = session.preset
+        row = self.layout.row(align=True)
+        row.operator("amodal.load_preset", text="Open...", icon="FILEBROWSER")
+        row.operator("amodal.save_preset", text="Save As...", icon="EXPORT")
+
+
+def _section_panel(section: str, label: str, closed: bool) -> type:
+    def draw(self, context):
+        draw_section(self.layout, getattr(context.scene.amodal_settings, section), section)
+    return type(f"VIEW3D_PT_amodal_{section}", (_Sidebar, Panel), {
+        "__module__": __name__,
+        "__doc__": f"The [{section}] section of the preset",
+        "bl_label": label,
+        "bl_parent_id": "VIEW3D_PT_amodal_studio",
+        "bl_options": {"DEFAULT_CLOSED"} if closed else set(),
+        "draw": draw,
+    })
+
+
+SECTION_PANELS = tuple(_section_panel(s, label, closed) for s, label, closed in (
+    ("objects", "Objects", False), ("bin", "Bin", True), ("physics", "Physics", True), ("camera", "Camera", True),
+    ("lighting", "Lighting", True), ("render", "Render", True), ("output", "Output", False)))
+
+CLASSES = (VIEW3D_PT_amodal_studio, VIEW3D_PT_amodal_preset, *SECTION_PANELS)
+if {p.bl_label.lower() for p in SECTION_PANELS} != set(SECTIONS):
+    raise RuntimeError("every config section needs a sub-panel")

@@ -1,0 +1,286 @@
+"""The panel's settings: one Blender property per preset field, generated from the schema.
+
+``AMODAL_PG_settings`` has one sub-group per config section (``settings.bin``,
+``settings.objects``, ...) and, in each, one property per field of that section's
+dataclass, named like the TOML key, with the field's doc as its tooltip and its bounds as
+the property's limits. ``to_config()`` and ``from_config()`` convert losslessly:
+
+- Blender stores float properties as 32-bit floats, so floats and ranges keep their exact
+  64-bit value in an ID property beside the widget; a value typed into the widget is read
+  back as the shortest decimal with the same float32 (typing 0.42 gives 0.42, not
+  0.41999998688697815).
+- Lists of choices (families, HDRIs, bin materials) are drawn as toggles but keep their
+  order, since the sampler draws from them by position.
+- The seed can exceed Blender's 32-bit integers, so it is a text field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import typing
+
+import bpy
+import numpy as np
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       IntVectorProperty, PointerProperty, StringProperty)
+
+from ._pipeline import pipeline, presets_dir
+
+config = pipeline("core.config")
+
+__all__ = ["Field", "FIELDS", "SECTIONS", "CLASSES", "AMODAL_PG_settings", "AMODAL_PG_session",
+           "AMODAL_PG_job", "bundled_presets"]
+
+INT_MAX = 2**31 - 1
+SOURCE = "Amodal Studio panel"
+_UNITS = (("_kg_m3", "kg/m³"), ("_m_s", "m/s"), ("_rad_s", "rad/s"), ("_mm", "mm"), ("_deg", "°"),
+          ("_px", "px"), ("_m", "m"), ("_w", "W"), ("_k", "K"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One preset key and the widget that edits it.
+
+    ``kind`` is one of range, int_range, float, int, big_int, bool, choice, path, set.
+    """
+
+    section: str
+    key: str
+    kind: str
+    default: object
+    doc: str
+    lo: object
+    hi: object
+    choices: tuple | None
+
+    @property
+    def label(self) -> str:
+        for suffix, unit in _UNITS:
+            if self.key.endswith(suffix):
+                return f"{self.key[:-len(suffix)].replace('_', ' ').capitalize()} ({unit})"
+        return self.key.replace("_", " ").capitalize()
+
+    @property
+    def store(self) -> str:
+        """ID-property name holding the exact value of float, range and set fields."""
+        return "exact_" + self.key
+
+
+def _kind(hint, meta) -> str:
+    if hint is config.Range:
+        return "range"
+    if hint is config.IntRange:
+        return "int_range"
+    if hint is bool:
+        return "bool"
+    if hint is float:
+        return "float"
+    if hint is int:
+        return "big_int" if meta["hi"] is not None and meta["hi"] > INT_MAX else "int"
+    if hint is str:
+        return "choice" if meta["choices"] else "path"
+    if hint is tuple:
+        return "set"
+    raise TypeError(f"no widget for config type {hint!r}")
+
+
+def _schema() -> tuple:
+    fields = []
+    for sec in dataclasses.fields(config.SceneConfig):
+        cls = typing.get_type_hints(config.SceneConfig)[sec.name]
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            fields.append(Field(sec.name, f.name, _kind(hints[f.name], m), f.default, m["doc"], m["lo"], m["hi"],
+                                m["choices"] or m["each"]))
+    return tuple(fields)
+
+
+FIELDS = _schema()
+SECTIONS = tuple(dict.fromkeys(f.section for f in FIELDS))
+
+
+def _shortest_float32(value: float) -> float:
+    """What the user typed: the shortest decimal that rounds to the same float32 as ``value``."""
+    return float(str(np.float32(value)))
+
+
+def _title(choice: str) -> str:
+    return choice.replace("_", " ").capitalize()
+
+
+def _limits(f: Field, cast) -> dict:
+    out = {}
+    if f.lo is not None:
+        out["min"] = cast(f.lo)
+    if f.hi is not None:
+        out["max"] = cast(min(f.hi, INT_MAX) if cast is int else f.hi)
+    return out
+
+
+def _ordered(pg, f: Field) -> tuple:
+    text = pg.get(f.store)
+    if text is None:
+        return tuple(f.default)
+    return tuple(text.split(",")) if text else ()
+
+
+def _property(f: Field):
+    common = {"name": f.label, "description": f.doc}
+    if f.kind == "float":
+        def getter(self):
+            return float(self.get(f.store, f.default))
+
+        def setter(self, value):
+            self[f.store] = _shortest_float32(value)
+        return FloatProperty(**common, default=f.default, precision=4, get=getter, set=setter, **_limits(f, float))
+    if f.kind == "range":
+        def getter(self):
+            v = self.get(f.store)
+            return (f.default.lo, f.default.hi) if v is None else (float(v[0]), float(v[1]))
+
+        def setter(self, value):
+            self[f.store] = [_shortest_float32(value[0]), _shortest_float32(value[1])]
+        return FloatVectorProperty(**common, size=2, default=(f.default.lo, f.default.hi), precision=4,
+                                   get=getter, set=setter, **_limits(f, float))
+    if f.kind == "int_range":
+        return IntVectorProperty(**common, size=2, default=(f.default.lo, f.default.hi), **_limits(f, int))
+    if f.kind == "int":
+        return IntProperty(**common, default=f.default, **_limits(f, int))
+    if f.kind == "big_int":
+        return StringProperty(**common, default=str(f.default))
+    if f.kind == "bool":
+        return BoolProperty(**common, default=f.default)
+    if f.kind == "choice":
+        return EnumProperty(**common, items=[(c, _title(c), f.doc) for c in f.choices], default=f.default)
+    if f.kind == "path":
+        return StringProperty(**common, default=f.default, subtype="DIR_PATH")
+    if f.kind == "set":
+        items = [(c, _title(c), f"{f.doc}: {c}", 1 << i) for i, c in enumerate(f.choices)]
+
+        def getter(self):
+            return sum(1 << f.choices.index(c) for c in _ordered(self, f))
+
+        def setter(self, mask):
+            chosen = {c for i, c in enumerate(f.choices) if mask & (1 << i)}
+            old = _ordered(self, f)
+            order = [c for c in old if c in chosen] + [c for c in f.choices if c in chosen and c not in old]
+            self[f.store] = ",".join(order)
+        return EnumProperty(**common, items=items, options={"ENUM_FLAG"}, default=set(f.default),
+                            get=getter, set=setter)
+    raise TypeError(f.kind)
+
+
+def _read(pg, f: Field):
+    """The TOML value of one field as the panel holds it."""
+    if f.kind in ("float", "range"):
+        v = pg.get(f.store)
+        if f.kind == "float":
+            return float(f.default if v is None else v)
+        return [f.default.lo, f.default.hi] if v is None else [float(v[0]), float(v[1])]
+    if f.kind == "set":
+        return list(_ordered(pg, f))
+    v = getattr(pg, f.key)
+    if f.kind == "int_range":
+        return [int(v[0]), int(v[1])]
+    if f.kind == "big_int":
+        try:
+            return int(v.strip())
+        except ValueError:
+            raise config.ConfigError(f"{SOURCE}: [{f.section}] {f.key}: expected an integer, got {v!r}") from None
+    if f.kind == "path" and v.startswith("//"):
+        if not bpy.data.filepath:
+            raise config.ConfigError(f"{SOURCE}: [{f.section}] {f.key}: {v!r} is relative to the .blend file, "
+                                     "which is not saved yet; save it or choose an absolute folder")
+        v = os.path.normpath(bpy.path.abspath(v))
+    return v
+
+
+def _write(pg, f: Field, value) -> None:
+    if f.kind == "float":
+        pg[f.store] = float(value)
+    elif f.kind == "range":
+        pg[f.store] = [float(value.lo), float(value.hi)]
+    elif f.kind == "set":
+        pg[f.store] = ",".join(value)
+    elif f.kind == "int_range":
+        setattr(pg, f.key, (value.lo, value.hi))
+    elif f.kind == "big_int":
+        setattr(pg, f.key, str(value))
+    else:
+        setattr(pg, f.key, value)
+
+
+def _section_class(section: str) -> type:
+    fields = tuple(f for f in FIELDS if f.section == section)
+    return type(f"AMODAL_PG_{section}", (bpy.types.PropertyGroup,), {
+        "__module__": __name__,
+        "__doc__": f"The [{section}] section of a preset",
+        "__annotations__": {f.key: _property(f) for f in fields},
+        "amodal_fields": fields,
+    })
+
+
+SECTION_CLASSES = tuple(_section_class(s) for s in SECTIONS)
+
+
+class AMODAL_PG_settings(bpy.types.PropertyGroup):
+    """Every preset value, one property per key (see pipeline/core/config.py)"""
+
+    __annotations__ = {cls.__name__[len("AMODAL_PG_"):]: PointerProperty(type=cls) for cls in SECTION_CLASSES}
+
+    def to_config(self):
+        """The settings as a validated SceneConfig; ConfigError names the key that is wrong."""
+        data = {s: {f.key: _read(getattr(self, s), f) for f in FIELDS if f.section == s} for s in SECTIONS}
+        return config.config_from_dict(data, source=SOURCE)
+
+    def from_config(self, cfg) -> None:
+        """Show ``cfg`` (a SceneConfig) in the panel; ``to_config()`` gives it back unchanged."""
+        for f in FIELDS:
+            _write(getattr(self, f.section), f, getattr(getattr(cfg, f.section), f.key))
+
+
+_PRESET_ITEMS = []  # Blender keeps pointers into the strings of an items callback: hold them here
+
+
+def bundled_presets() -> list:
+    """Paths of the presets shipped with the add-on, sorted by name."""
+    folder = presets_dir()
+    names = sorted(n for n in os.listdir(folder) if n.endswith(".toml")) if os.path.isdir(folder) else []
+    return [os.path.join(folder, n) for n in names]
+
+
+def _preset_items(self, context):
+    _PRESET_ITEMS[:] = [(p, os.path.splitext(os.path.basename(p))[0], f"Preset {p}")
+                        for p in bundled_presets()] or [("", "(none shipped)", "No presets folder found")]
+    return _PRESET_ITEMS
+
+
+class AMODAL_PG_session(bpy.types.PropertyGroup):
+    """Panel state that is not part of a preset: which preset, which image, where to write"""
+
+    preset: EnumProperty(name="Preset", description="A preset shipped with Amodal Studio; Load copies it "
+                         "into the settings below", items=_preset_items)
+    preview_image: IntProperty(name="Image", min=1, default=1,
+                               description="Which image of the dataset Build Scene makes: ids 1..num_train are "
+                                           "the train images, the next num_val the val images, as in the batch "
+                                           "output")
+    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="",
+                               description="Dataset folder Generate Dataset creates or resumes (the --out of "
+                                           "the batch command)")
+
+
+class AMODAL_PG_job(bpy.types.PropertyGroup):
+    """State of the background dataset render (not saved in the .blend file)"""
+
+    running: BoolProperty(name="Running", default=False)
+    progress: FloatProperty(name="Progress", min=0.0, max=1.0, subtype="FACTOR", default=0.0)
+    done: IntProperty(name="Done", default=0)
+    total: IntProperty(name="Total", default=0)
+    status: StringProperty(name="Status", default="")
+    failed: BoolProperty(name="Failed", default=False)
+    command: StringProperty(name="Command", default="", description="The command line the job runs")
+
+
+CLASSES = (*SECTION_CLASSES, AMODAL_PG_settings, AMODAL_PG_session, AMODAL_PG_job)
