@@ -72,6 +72,11 @@ def main(argv=None) -> int:
         pics = write_pictures(load_dataset(root), out)
         print(f"\npictures: {len(pics['overlays'])} overlays in {os.path.join(out, 'overlays')}, "
               f"contact sheet {pics['contact_sheet']}, histogram {pics['histogram']}")
+    warned = [f"[{name}] {w}" for name, ws in report.warnings.items() for w in ws]
+    if warned:
+        print(f"\n{len(warned)} warnings (they do not fail the check):")
+        for w in warned:
+            print(f"  {w}")
     if report.ok:
         print("\nno violations")
         return 0

@@ -297,3 +297,16 @@ def test_histogram_and_contact_sheet_shapes():
     tiles = [Image.new("RGB", (100, 50), c) for c in ("red", "green", "blue", "white", "gray")]
     sheet = contact_sheet(tiles, columns=2, thumb_width=64)
     assert sheet.size == (2 * 68 + 4, 3 * 36 + 4)
+
+
+def test_occluder_farther_than_what_it_hides_is_a_warning(copy):
+    ann = first_ann(copy, where=lambda a: a["occluded_by"])
+    front = first_ann(copy, where=lambda a: a["id"] == ann["occluded_by"][0])
+    if front["order"] < ann["order"]:  # make the occluder rank farther by swapping the two ranks
+        edit_ann(copy, ann["id"], lambda a: a.update(order=front["order"]))
+        edit_ann(copy, front["id"], lambda a: a.update(order=ann["order"]))
+        ann, front = dict(ann, order=front["order"]), dict(front, order=ann["order"])
+    proc = run_check(copy, "--no-pictures")
+    assert proc.returncode == 0, proc.stderr
+    assert (f"[order_vs_occlusion] train image {ann['image_id']} annotation {ann['id']}: order {ann['order']} "
+            f"but occluded by annotation {front['id']} of order {front['order']} (farther)") in proc.stdout

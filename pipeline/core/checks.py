@@ -22,7 +22,7 @@ from pycocotools import mask as mask_utils
 from .rle import mask_bbox
 from .writer import SPLITS
 
-__all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "OCCLUSION_BINS",
+__all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS", "OCCLUSION_BINS",
            "occlusion_bin", "check_dataset"]
 
 MASK_FIELDS = ("segmentation", "visible_mask", "occluded_mask", "inmodal_seg")
@@ -82,6 +82,7 @@ class Report:
         occlusion: {split: {bin name: instances}} over ``OCCLUSION_BINS``.
         rates: {split: [occlusion rate of every instance]}, fractions in [0, 1].
         violations: {check name: [violation strings]} for every check, empty when it passed.
+        warnings: {name: [strings]} for the ``WARNINGS`` checks, which do not fail a dataset.
     """
 
     root: str
@@ -89,6 +90,7 @@ class Report:
     occlusion: dict
     rates: dict
     violations: dict
+    warnings: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -435,6 +437,24 @@ def check_occluded_by(view: DatasetView) -> list[str]:
     return out
 
 
+def check_order_vs_occlusion(view: DatasetView) -> list[str]:
+    """An occluder is nearer (smaller ``order``) than what it hides.
+
+    A warning, not a violation: ``order`` ranks object centres by depth, and a long object
+    can hide part of one whose centre is nearer the camera.
+    """
+    out = []
+    for split in view.splits:
+        for im, anns in view.image_annotations(split):
+            order = {a.get("id"): a.get("order") for a in anns}
+            for a in anns:
+                for j in a.get("occluded_by", []):
+                    if isinstance(order.get(j), int) and isinstance(a.get("order"), int) and order[j] > a["order"]:
+                        out.append(f"{_where(split, im, a)}: order {a['order']} but occluded by annotation {j} "
+                                   f"of order {order[j]} (farther)")
+    return out
+
+
 CHECKS = {
     "files": check_files,
     "split_files": check_split_files,
@@ -448,6 +468,9 @@ CHECKS = {
     "order": check_order,
     "occluded_by": check_occluded_by,
 }
+
+
+WARNINGS = {"order_vs_occlusion": check_order_vs_occlusion}
 
 
 def occlusion_bin(rate: float) -> str:
@@ -474,4 +497,6 @@ def check_dataset(root: str) -> Report:
         for r in rates[split]:
             occlusion[split][occlusion_bin(r)] += 1
     violations = {name: fn(view) for name, fn in CHECKS.items()}
-    return Report(root=root, counts=counts, occlusion=occlusion, rates=rates, violations=violations)
+    warnings = {name: fn(view) for name, fn in WARNINGS.items()}
+    return Report(root=root, counts=counts, occlusion=occlusion, rates=rates, violations=violations,
+                  warnings=warnings)
