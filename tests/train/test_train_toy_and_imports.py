@@ -36,3 +36,12 @@ def test_train_never_imports_bpy():
     code = "import sys; sys.modules['bpy'] = None; import train.fit, train.evaluate, train.predict, train.engine, train.data.toy"
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_shipped_configs_load():
+    from train.config import load_config
+
+    paths = sorted((REPO / "train" / "configs").glob("*.toml"))
+    assert {p.stem for p in paths} >= {"toy", "cocoa", "synthetic", "kins"}
+    for p in paths:
+        load_config(p)
