@@ -7,6 +7,7 @@ preset -> config -> scene spec (core) -> Blender scene and passes (blender layer
 from __future__ import annotations
 
 import io
+import json
 import os
 import time
 from dataclasses import dataclass
@@ -50,8 +51,8 @@ def load_libraries(cfg: SceneConfig) -> dict:
 def prepare_output(cfg: SceneConfig, out_dir: str) -> dict:
     """Create or reopen a dataset folder; refuse one made from another preset or seed.
 
-    The image counts may differ (a rerun with a larger ``--num`` extends a dataset, since
-    every image's seed depends only on the master seed, its split and its index).
+    The image counts may differ as long as no image already there changes its id: image
+    ids run through train then val, so a new train count renumbers the val images.
     Returns the dataset ``info`` dict.
     """
     path = os.path.join(out_dir, "config.toml")
@@ -62,13 +63,17 @@ def prepare_output(cfg: SceneConfig, out_dir: str) -> dict:
         with open(path, "rb") as fh:
             theirs = tomllib.load(fh)
         created = theirs.pop("created", "")
-        theirs = config_to_dict(config_from_dict(theirs, source=path))
+        old_cfg = config_from_dict(theirs, source=path)
+        theirs = config_to_dict(old_cfg)
         for d in (theirs, mine):
             d["output"] = {k: v for k, v in d["output"].items() if k not in ("num_train", "num_val")}
         if theirs != mine:
-            diff = sorted(f"{s}.{k}" for s in mine for k in mine[s] if theirs.get(s, {}).get(k) != mine[s][k])
+            diff = [f"{s}.{k} = {_toml(theirs.get(s, {}).get(k))} there, {_toml(mine[s][k])} here"
+                    for s in mine for k in mine[s] if theirs.get(s, {}).get(k) != mine[s][k]]
+            more = f"; and {len(diff) - 4} more" if len(diff) > 4 else ""
             raise ConfigError(f"{out_dir}: holds a dataset made with another preset or seed "
-                              f"(differs in {', '.join(diff)}); use a new --out folder")
+                              f"({'; '.join(diff[:4])}{more}); use a new --out folder")
+        _check_numbering(out_dir, old_cfg, cfg)
     else:
         created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         os.makedirs(out_dir, exist_ok=True)
@@ -77,6 +82,30 @@ def prepare_output(cfg: SceneConfig, out_dir: str) -> dict:
     return {"description": "Amodal Studio synthetic bin-picking dataset (COCOA-style amodal masks)",
             "version": "1.0", "date_created": created, "seed": cfg.output.seed,
             "contributor": "Amodal Studio", "url": ""}
+
+
+def _toml(value) -> str:
+    return json.dumps(value)  # numbers, strings, booleans and lists read the same as in TOML
+
+
+def _check_numbering(out_dir: str, old_cfg: SceneConfig, cfg: SceneConfig) -> None:
+    """Refuse image counts that would give images already rendered in ``out_dir`` other ids."""
+    o, n = old_cfg.output, cfg.output
+    if (o.num_train, o.num_val) == (n.num_train, n.num_val):
+        return
+    old = {(j.split, j.image_id): j.seed for j in plan_images(old_cfg)}
+    new = {(j.split, j.image_id): j.seed for j in plan_images(cfg)}
+    for split in writer.SPLITS:
+        folder = os.path.join(out_dir, "records", split)
+        names = sorted(f for f in os.listdir(folder) if f.endswith(".json")) if os.path.isdir(folder) else []
+        for name in names:
+            key = (split, int(name.split(".")[0]))
+            if key not in new or old.get(key) != new[key]:
+                raise ConfigError(
+                    f"{out_dir}: holds images numbered for {o.num_train} train + {o.num_val} val; "
+                    f"{n.num_train} train + {n.num_val} val would renumber its {split} image {key[1]:06d} "
+                    f"(val ids follow the train ids); rerun with --num {o.num_train + o.num_val} "
+                    f"or use a new --out folder")
 
 
 def _object_facts(spec, poses: dict, K, R_cw, t_cw, width, height) -> list:
