@@ -1,0 +1,183 @@
+"""Render a dataset as Ray tasks, one per shard, then merge the shards.
+
+    python -m pipeline.farm --preset presets/default.toml --out out/big --num 50000 --shards 64
+    python -m pipeline.farm ... --address ray://head:10001   # an existing Ray cluster
+
+Each task runs ``pipeline/render.py --shard K/N --out OUT/shards/K`` in its own process
+(Blender holds one scene per process), so a task is exactly the command a user or a
+SLURM array job would run, and a failed or killed task resumes where it stopped when it
+is retried. The driver polls the shard folders for finished images to print progress
+and merges the shards into OUT when all are done. On a cluster, OUT and the repository
+must be at the same path on every node (a shared filesystem).
+
+Ray is an optional extra: ``pip install -r requirements-farm.txt``.
+Exit codes: 0 done, 1 a shard failed after its retries or the merge found gaps,
+2 bad input or Ray missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+from .cli import resolve_config
+from .core.config import ConfigError
+from .core.plan import plan_images
+
+__all__ = ["build_parser", "shard_command", "main"]
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pipeline.farm", description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", required=True, help="TOML preset (see presets/default.toml)")
+    p.add_argument("--out", required=True, help="merged dataset folder; shards go to OUT/shards/K")
+    p.add_argument("--shards", type=int, required=True, help="number of shards (Ray tasks)")
+    p.add_argument("--num", type=int, help="total images, split as the preset's train/val ratio")
+    p.add_argument("--seed", type=int, help="master seed (overrides [output] seed)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one preset value, as for render.py")
+    p.add_argument("--amodal-method", choices=("single_pass", "per_object"))
+    p.add_argument("--address", help="existing Ray cluster (e.g. ray://head:10001 or auto); default: a local one")
+    p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray instance (default: all)")
+    p.add_argument("--cpus-per-shard", type=float, default=1.0, help="Ray CPUs each task reserves (default 1)")
+    p.add_argument("--gpus-per-shard", type=float, default=0.0, help="Ray GPUs each task reserves (default 0)")
+    p.add_argument("--retries", type=int, default=2, help="reruns of a failed shard before giving up (default 2)")
+    p.add_argument("--poll", type=float, default=2.0, help="seconds between progress checks (default 2)")
+    return p
+
+
+def shard_command(args, k: int, python: str = sys.executable) -> list[str]:
+    """The render.py command of shard ``k`` (1-based): what one task, or one SLURM array job, runs."""
+    cmd = [python, os.path.join(_ROOT, "pipeline", "render.py"), "--preset", os.path.abspath(args.preset),
+           "--out", os.path.join(os.path.abspath(args.out), "shards", str(k)), "--shard", f"{k}/{args.shards}"]
+    for flag, value in (("--num", args.num), ("--seed", args.seed), ("--amodal-method", args.amodal_method)):
+        if value is not None:
+            cmd += [flag, str(value)]
+    for item in args.set:
+        cmd += ["--set", item]
+    return cmd
+
+
+def _run_shard(cmd: list[str], log_path: str) -> tuple[int, str]:
+    """Body of the Ray task: run one shard's renderer, its output in ``log_path``; (exit code, last lines)."""
+    os.makedirs(os.path.dirname(log_path), exist_ok=True)
+    with open(log_path, "ab") as log:
+        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=_ROOT).returncode
+    with open(log_path, "rb") as fh:
+        fh.seek(max(0, os.path.getsize(log_path) - 4000))
+        tail = fh.read().decode(errors="replace")
+    return rc, tail
+
+
+def _records(folder: str) -> int:
+    n = 0
+    for split in ("train", "val"):
+        d = os.path.join(folder, "records", split)
+        if os.path.isdir(d):
+            n += sum(1 for f in os.listdir(d) if f.endswith(".json") and f[0].isdigit())
+    return n
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.shards < 1:
+            raise ConfigError(f"--shards: expected at least 1, got {args.shards}")
+        if args.retries < 0:
+            raise ConfigError(f"--retries: expected 0 or more, got {args.retries}")
+        cfg = resolve_config(args)
+        from .generate import prepare_output
+
+        prepare_output(cfg, args.out)  # refuses an output folder of another dataset before any work
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        import ray
+    except ImportError:
+        print("error: pipeline.farm needs Ray, an optional extra: pip install -r requirements-farm.txt "
+              "(or run render.py --shard K/N yourself and merge with python -m pipeline.merge)", file=sys.stderr)
+        return 2
+
+    jobs = plan_images(cfg)
+    n = args.shards
+    expected = {k: sum(1 for j in jobs if (j.image_id - 1) % n == k - 1) for k in range(1, n + 1)}
+    out = os.path.abspath(args.out)
+    shard_dir = {k: os.path.join(out, "shards", str(k)) for k in expected}
+    log_path = {k: os.path.join(out, "shards", f"{k}.log") for k in expected}
+
+    if args.address:
+        ray.init(address=args.address, log_to_driver=False)
+    else:
+        ray.init(num_cpus=args.num_cpus or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    task = ray.remote(num_cpus=args.cpus_per_shard, num_gpus=args.gpus_per_shard, max_retries=0)(_run_shard)
+    print(f"farm: {len(jobs)} images in {n} shards on Ray {ray.__version__} "
+          f"({'cluster ' + args.address if args.address else 'local instance'}, "
+          f"{ray.cluster_resources().get('CPU', 0):g} CPUs) -> {out}", flush=True)
+
+    def submit(k):
+        return task.remote(shard_command(args, k), log_path[k])
+
+    running = {submit(k): k for k in expected if expected[k]}
+    attempts = {k: 1 for k in running.values()}
+    failed = {}
+    shown = {k: -1 for k in expected}
+    t0 = time.perf_counter()
+    try:
+        while running:
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=args.poll)
+            for k in expected:
+                done = _records(shard_dir[k])
+                if done != shown[k]:
+                    shown[k] = done
+                    print(f"shard {k}/{n}: {done}/{expected[k]} images ({time.perf_counter() - t0:.0f} s)",
+                          flush=True)
+            for ref in ready:
+                k = running.pop(ref)
+                try:
+                    rc, tail = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # the worker died (node lost, out of memory)
+                    rc, tail = -1, f"{type(exc).__name__}: {exc}"
+                if rc == 0:
+                    print(f"shard {k}/{n}: done", flush=True)
+                    continue
+                last = tail.strip().splitlines()[-1] if tail.strip() else ""
+                if attempts[k] <= args.retries:
+                    attempts[k] += 1
+                    print(f"shard {k}/{n}: failed (exit {rc}: {last}); retry {attempts[k] - 1} of {args.retries}",
+                          flush=True)
+                    running[submit(k)] = k
+                else:
+                    failed[k] = (rc, last)
+    finally:
+        for ref in running:
+            ray.cancel(ref, force=True)
+        ray.shutdown()
+    if failed:
+        for k, (rc, last) in sorted(failed.items()):
+            print(f"error: shard {k}/{n} failed {attempts[k]} times (exit {rc}: {last}); log: {log_path[k]}",
+                  file=sys.stderr)
+        print(f"error: not merged; rerun the same command to retry the failed shards "
+              f"(finished images are kept)", file=sys.stderr)
+        return 1
+
+    from .merge import IncompleteDataset, merge_shards
+
+    try:
+        merge_shards(out, [shard_dir[k] for k in expected if expected[k]])
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except IncompleteDataset as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

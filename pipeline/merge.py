@@ -1,0 +1,194 @@
+"""Merge shard folders into one dataset: ``python -m pipeline.merge OUT SHARD_DIR...``.
+
+Shards of one dataset (``--shard K/N`` runs of the same preset, seed and ``--num``) hold
+disjoint images whose ids are already unique over the whole dataset, so merging is a
+union: files are hard-linked where the filesystem allows (copied otherwise), records
+last, and the split files are rebuilt from the records as a single run would. Merging
+again after more shards finish is safe; it only adds what is new.
+
+Exit codes: 0 merged, 1 planned images are missing (unless ``--allow-partial``),
+2 bad input (not a dataset, configs differ, conflicting ids).
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import json
+import os
+import sys
+import tomllib
+
+from .core import writer
+from .core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict
+from .core.plan import plan_images
+
+__all__ = ["MergeError", "IncompleteDataset", "read_dataset_config", "merge_shards", "main"]
+
+
+class MergeError(ConfigError):
+    """Shards that cannot form one dataset; the message names the folders and the clash."""
+
+
+class IncompleteDataset(Exception):
+    """Planned images that no shard holds yet."""
+
+
+def read_dataset_config(folder: str) -> tuple[SceneConfig, str]:
+    """(config, created time) of a dataset folder made by the renderer."""
+    path = os.path.join(folder, "config.toml")
+    if not os.path.isfile(path):
+        raise MergeError(f"{folder}: no config.toml, so not a dataset folder made by pipeline/render.py")
+    with open(path, "rb") as fh:
+        data = tomllib.load(fh)
+    created = data.pop("created", "")
+    return config_from_dict(data, source=path), created
+
+
+def _differences(a: SceneConfig, b: SceneConfig) -> list[str]:
+    da, db = config_to_dict(a), config_to_dict(b)
+    return [f"{s}.{k} = {json.dumps(da[s][k])} vs {json.dumps(db[s].get(k))}"
+            for s in da for k in da[s] if da[s][k] != db.get(s, {}).get(k)]
+
+
+def _place(src: str, dst: str) -> None:
+    """Put ``src`` at ``dst`` atomically: a hard link when possible, else a copy."""
+    folder = os.path.dirname(dst)
+    os.makedirs(folder, exist_ok=True)
+    tmp = os.path.join(folder, f"{writer.TMP_PREFIX}merge-{os.getpid()}-{os.path.basename(dst)}")
+    try:
+        os.link(src, tmp)
+    except OSError:  # another filesystem, or one without hard links
+        with open(src, "rb") as fh:
+            writer.atomic_write(dst, fh.read())
+        return
+    os.replace(tmp, dst)
+
+
+def _same_file(a: str, b: str) -> bool:
+    return os.path.samefile(a, b) or filecmp.cmp(a, b, shallow=False)
+
+
+def _collect(shards: list[str]) -> dict:
+    """{(split, image id): (shard, record path)}; refuses an id held with different content."""
+    found = {}
+    for shard in shards:
+        for split in writer.SPLITS:
+            folder = os.path.join(shard, "records", split)
+            if not os.path.isdir(folder):
+                continue
+            for name in sorted(os.listdir(folder)):
+                if not name.endswith(".json") or name.startswith(writer.TMP_PREFIX):
+                    continue
+                image_id = int(name.split(".")[0])
+                path = os.path.join(folder, name)
+                other_split = next((s for s in writer.SPLITS if (s, image_id) in found), None)
+                if other_split is not None:
+                    other = found[(other_split, image_id)][1]
+                    if other_split == split and _same_file(other, path):
+                        continue  # the same image rendered twice (rendering is deterministic): keep one
+                    raise MergeError(f"image id {image_id} is in more than one shard with different content "
+                                     f"({other} vs {path}); were the shards made by different runs?")
+                found[(split, image_id)] = (shard, path)
+    return found
+
+
+def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, log=print) -> dict:
+    """Merge dataset folders ``shards`` into ``out_dir``; returns {split: (images, instances)}.
+
+    Raises:
+        MergeError: a shard is not a dataset, the configs differ, or ids conflict.
+    """
+    from .generate import prepare_output
+
+    if not shards:
+        raise MergeError("no shard folders given")
+    out_real = os.path.realpath(out_dir)
+    for s in shards:
+        if os.path.realpath(s) == out_real:
+            raise MergeError(f"{s}: a shard cannot also be the output folder")
+    configs = [read_dataset_config(s) for s in shards]
+    cfg = configs[0][0]
+    for s, (c, _) in zip(shards[1:], configs[1:]):
+        diff = _differences(cfg, c)
+        if diff:
+            raise MergeError(f"{s} was made with other settings than {shards[0]} ({'; '.join(diff[:4])}); "
+                             f"shards of one dataset need the same preset, seed and --num")
+    records = _collect(shards)
+    created = min(c for _, c in configs if c) if any(c for _, c in configs) else ""
+    if not os.path.exists(os.path.join(out_dir, "config.toml")):
+        with open(os.path.join(shards[0], "config.toml"), "rb") as fh:
+            text = b"\n".join(line for line in fh.read().split(b"\n") if not line.startswith(b"created = "))
+        writer.atomic_write(os.path.join(out_dir, "config.toml"), f'created = "{created}"\n'.encode() + text)
+    info = prepare_output(cfg, out_dir)  # refuses an output folder of another dataset
+    writer.remove_stray_temporaries(out_dir)
+    for (split, image_id), (_, path) in records.items():
+        existing = writer.record_path(out_dir, split, image_id)
+        if os.path.exists(existing) and not _same_file(existing, path):
+            raise MergeError(f"{out_dir} already holds {split} image {image_id:06d} with other content than "
+                             f"{path}; merge into a new folder")
+
+    new = 0
+    for (split, image_id), (shard, path) in sorted(records.items(), key=lambda kv: kv[0][1]):
+        dst_record = writer.record_path(out_dir, split, image_id)
+        if os.path.exists(dst_record):
+            continue
+        with open(path) as fh:
+            record = json.load(fh)
+        image = record["image"]
+        files = [image["file_name"], image["depth_file"], *sorted({a["mesh_file"] for a in record["annotations"]})]
+        for rel in files:
+            src, dst = os.path.join(shard, rel), os.path.join(out_dir, rel)
+            if not os.path.isfile(src):
+                raise MergeError(f"{shard}: {rel} is missing although record {os.path.relpath(path, shard)} "
+                                 f"lists it; rerun that shard to repair it")
+            if os.path.exists(dst):
+                if not _same_file(src, dst):
+                    raise MergeError(f"{rel} differs between {shard} and {out_dir}")
+                continue
+            _place(src, dst)
+        _place(path, dst_record)  # last: its presence marks the image merged
+        new += 1
+
+    planned = {(j.split, j.image_id) for j in plan_images(cfg)}
+    have = {(s, i) for s in writer.SPLITS for i in _record_ids(out_dir, s)}
+    missing = sorted(planned - have, key=lambda k: k[1])
+    counts = writer.write_split_files(out_dir, info)
+    log(f"merged {len(shards)} shard folders into {out_dir}: {new} new images, "
+        + ", ".join(f"{s} {ni} images / {na} instances" for s, (ni, na) in counts.items()))
+    if missing:
+        ids = ", ".join(f"{i:06d}" for _, i in missing[:10]) + (" ..." if len(missing) > 10 else "")
+        msg = f"{len(missing)} of {len(planned)} planned images are missing ({ids}); rerun their shards and merge again"
+        if not allow_partial:
+            raise IncompleteDataset(msg)
+        log(f"warning: {msg}")
+    return counts
+
+
+def _record_ids(root: str, split: str) -> list[int]:
+    folder = os.path.join(root, "records", split)
+    if not os.path.isdir(folder):
+        return []
+    return [int(f.split(".")[0]) for f in os.listdir(folder) if f.endswith(".json") and f[0].isdigit()]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pipeline.merge", description=__doc__.split("\n\n")[0])
+    p.add_argument("out", help="dataset folder to create or extend")
+    p.add_argument("shards", nargs="+", help="shard folders (render.py --shard K/N --out ...)")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="exit 0 even if some planned images are in no shard yet")
+    args = p.parse_args(argv)
+    try:
+        merge_shards(args.out, args.shards, args.allow_partial)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except IncompleteDataset as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
