@@ -1,0 +1,115 @@
+"""Crash safety: a run killed with SIGKILL and rerun equals an uninterrupted run."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT, render_cli
+
+pytestmark = [pytest.mark.blender]
+
+# Five tiny images with a plain grey world (the HDRI's importance map costs seconds per image).
+TINY = ["--num", "5", "--set", "camera.width_px=64", "--set", "camera.height_px=48",
+        "--set", "objects.count=[4,6]", "--set", "lighting.hdris=[]"]
+
+
+def dataset_files(root) -> dict:
+    """{relative path: content} of a dataset; only the creation time is left out."""
+    out = {}
+    for dirpath, _, files in os.walk(root):
+        for name in files:
+            path = os.path.join(dirpath, name)
+            rel = os.path.relpath(path, root)
+            with open(path, "rb") as fh:
+                data = fh.read()
+            if rel.startswith("annotations" + os.sep):
+                data = json.loads(data)
+                data["info"].pop("date_created")
+            elif rel == "config.toml":
+                data = b"\n".join(line for line in data.splitlines() if not line.startswith(b"created = "))
+            out[rel] = data
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    out = tmp_path_factory.mktemp("resume") / "whole"
+    proc = render_cli(out, *TINY)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return out
+
+
+@pytest.mark.slow
+def test_sigkilled_run_resumes_to_the_uninterrupted_dataset(uninterrupted, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
+           os.path.join(ROOT, "presets", "quick.toml"), "--out", str(out), *TINY]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in proc.stdout:  # the first finished image: the second is in flight
+            if line.startswith("[1/5]"):
+                break
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    done = [f for _, _, files in os.walk(out / "records") for f in files if f.endswith(".json")]
+    assert 1 <= len(done) < 5, f"the kill did not land mid-run: {len(done)} records"
+    assert not (out / "annotations").exists()
+    # What a kill inside atomic_write leaves: a temporary beside the file it was writing.
+    (out / "images" / "train" / ".tmp-half-written").write_bytes(b"\x89PNG half")
+
+    rerun = render_cli(out, *TINY)
+    assert rerun.returncode == 0, rerun.stdout[-2000:] + rerun.stderr[-2000:]
+    assert f"resuming: {len(done)} of 5 images already done" in rerun.stdout
+    assert not [f for _, _, files in os.walk(out) for f in files if f.startswith(".tmp-")]
+    resumed, whole = dataset_files(out), dataset_files(uninterrupted)
+    assert sorted(resumed) == sorted(whole)
+    assert [rel for rel in whole if resumed[rel] != whole[rel]] == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args, named", [
+    (["--seed", "1"], "output.seed = 0 there, 1 here"),
+    (["--set", "camera.width_px=96"], "camera.width_px = 64 there, 96 here"),
+    (["--preset", os.path.join(ROOT, "presets", "default.toml")], "objects.count"),
+])
+def test_run_refuses_a_folder_made_from_another_preset_or_seed(uninterrupted, args, named):
+    before = {p: os.stat(os.path.join(d, p)).st_mtime_ns for d, _, fs in os.walk(uninterrupted) for p in fs}
+    proc = render_cli(uninterrupted, *TINY, *args)
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "holds a dataset made with another preset or seed" in proc.stderr
+    assert named in proc.stderr and str(uninterrupted) in proc.stderr
+    after = {p: os.stat(os.path.join(d, p)).st_mtime_ns for d, _, fs in os.walk(uninterrupted) for p in fs}
+    assert after == before, "the refused run wrote into the folder"
+
+
+@pytest.mark.slow
+def test_shards_and_a_rerun_fill_one_folder_to_the_whole_dataset(uninterrupted, tmp_path):
+    out = tmp_path / "sharded"
+    for part in ("1/2", "2/2"):
+        proc = render_cli(out, *TINY, "--shard", part)
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    whole = render_cli(out, *TINY)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    assert "resuming: 5 of 5 images already done" in whole.stdout
+    assert dataset_files(out) == dataset_files(uninterrupted)
+
+
+def test_run_refuses_a_count_that_renumbers_rendered_images(uninterrupted, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(uninterrupted, out)
+    before = dataset_files(out)
+    args = [a for a in TINY if a not in ("--num", "5")]
+    proc = render_cli(out, *args, "--num", "7")  # 5 train + 2 val: val image 4 would become train 4
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "holds images numbered for 3 train + 2 val" in proc.stderr
+    assert "would renumber its val image 000004" in proc.stderr and "--num 5" in proc.stderr
+    assert dataset_files(out) == before
