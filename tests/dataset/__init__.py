@@ -1,0 +1,1 @@
+"""The dataset checks as a pytest suite (a package, so its conftest does not shadow tests/conftest.py)."""
