@@ -36,7 +36,7 @@ def dataset_command(render_script: str, preset: str, out_dir: str, extra=(), ble
     """
     args = ["--preset", preset, "--out", out_dir, *extra]
     if blender:
-        return [blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python", render_script, "--", *args]
+        return [blender, "-b", "--python-exit-code", "1", "--python", render_script, "--", *args]
     return [sys.executable, render_script, *args]
 
 
