@@ -7,9 +7,7 @@ import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
+from support import ROOT, render_cli  # noqa: F401  (tests import these from support)
 
 REAL_BLENDER = os.environ.get("AMODAL_REAL_BLENDER",
                               os.path.join(os.path.dirname(ROOT), "shared", "tools", "real-blender"))
@@ -49,13 +47,6 @@ def real_blender():
     if why:
         pytest.skip(f"real Blender unavailable: {why}")
     return [REAL_BLENDER]
-
-
-def render_cli(out_dir, *args, preset="presets/quick.toml", timeout=900) -> subprocess.CompletedProcess:
-    """Run ``python pipeline/render.py`` in a fresh process, as a batch user would."""
-    cmd = [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
-           os.path.join(ROOT, preset) if not os.path.isabs(preset) else preset, "--out", str(out_dir), *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
 @pytest.fixture(scope="session")

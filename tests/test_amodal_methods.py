@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from support import ROOT
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 

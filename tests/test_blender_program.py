@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
-from conftest import ROOT
+from support import ROOT
 from pipeline.core.rle import decode_rle
 
 pytestmark = [pytest.mark.real_blender, pytest.mark.slow]

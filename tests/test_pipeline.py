@@ -9,7 +9,7 @@ import pytest
 import trimesh
 from pycocotools.coco import COCO
 
-from conftest import ROOT, render_cli
+from support import ROOT, render_cli
 from pipeline.core.geometry import rasterize_silhouette
 from pipeline.core.rle import decode_rle, mask_bbox
 

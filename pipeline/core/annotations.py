@@ -16,7 +16,7 @@ from .masks import ObjectMasks, occluders
 from .rle import encode_rle, mask_bbox
 
 __all__ = ["ObjectFacts", "CATEGORY", "annotation_id", "build_annotations", "build_image_record",
-           "build_coco"]
+           "build_coco", "depth_order"]
 
 CATEGORY = {"id": 1, "name": "object", "supercategory": "object"}
 MAX_OBJECTS_PER_IMAGE = 1000  # annotation ids are image_id * 1000 + pass index
@@ -51,21 +51,45 @@ def annotation_id(image_id: int, pass_index: int) -> int:
     return image_id * MAX_OBJECTS_PER_IMAGE + pass_index
 
 
+def depth_order(depths: dict, occluded_by: dict) -> dict:
+    """1-based depth ranks (1 = front) that respect who hides whom.
+
+    An object is ranked only after every object that hides part of it; among those ready,
+    the one whose centre is nearest the camera goes first. Interlocking objects (each
+    hiding part of the other) are ordered by centre depth.
+
+    Args:
+        depths: {pass index: camera-frame z of the object's centre, m}.
+        occluded_by: {pass index: pass indices of the objects in front of it}.
+    """
+    remaining, rank = set(depths), {}
+    while remaining:
+        ready = [k for k in remaining if not (set(occluded_by.get(k, ())) & remaining)] or list(remaining)
+        k = min(ready, key=lambda i: (depths[i], i))
+        rank[k] = len(rank) + 1
+        remaining.remove(k)
+    return rank
+
+
 def build_annotations(image_id: int, instance_ids: np.ndarray, masks: list[ObjectMasks],
                       facts: list[ObjectFacts], min_visible_px: int = 1) -> list[dict]:
-    """COCO annotation dicts for one image, nearest object first in ``order``.
+    """COCO annotation dicts for one image; ``order`` ranks them front to back (see depth_order).
 
     Objects with fewer than ``min_visible_px`` visible pixels are left out, so are
     objects entirely outside the image (empty amodal mask).
     """
     keep = [(m, f) for m, f in zip(masks, facts)
             if m.amodal.any() and int(m.visible.sum()) >= max(min_visible_px, 0)]
-    depth_rank = {f.pass_index: r + 1 for r, (_, f) in
-                  enumerate(sorted(keep, key=lambda mf: (float(mf[1].t_cam[2]), mf[1].pass_index)))}
     kept_ids = {f.pass_index for _, f in keep}
-    records = []
+    fronts = {}
     for m, f in keep:
         front, bin_px = occluders(instance_ids, m, f.pass_index)
+        fronts[f.pass_index] = ([i for i in front if i in kept_ids], bin_px)
+    depth_rank = depth_order({f.pass_index: float(f.t_cam[2]) for _, f in keep},
+                             {k: v[0] for k, v in fronts.items()})
+    records = []
+    for m, f in keep:
+        front, bin_px = fronts[f.pass_index]
         amodal_rle, visible_rle = encode_rle(m.amodal), encode_rle(m.visible)
         visible_bbox, rate = mask_bbox(m.visible), m.occlusion_rate
         records.append({
@@ -86,7 +110,7 @@ def build_annotations(image_id: int, instance_ids: np.ndarray, masks: list[Objec
             "inmodal_seg": visible_rle,
             "inmodal_bbox": visible_bbox,
             "order": depth_rank[f.pass_index],
-            "occluded_by": [annotation_id(image_id, i) for i in front if i in kept_ids],
+            "occluded_by": [annotation_id(image_id, i) for i in front],
             "occluded_by_bin_px": bin_px,
             "truncated": bool(f.truncated),
             "pass_index": f.pass_index,

@@ -102,3 +102,15 @@ def test_bin_pixels_count_as_occlusion_by_the_bin():
     (_, m2, _) = derive_masks(ids, amodal, keys)
     front, bin_px = occluders(ids, m2, 2)
     assert front == [1] and bin_px == 8 * 5
+
+
+def test_depth_order_puts_occluders_first_even_when_their_centre_is_deeper():
+    from pipeline.core.annotations import depth_order
+
+    # A long bottle (centre deep) lies over a small box whose centre is nearer the camera.
+    assert depth_order({1: 0.95, 2: 0.90}, {2: [1]}) == {1: 1, 2: 2}
+    # No occlusion: centre depth decides.
+    assert depth_order({1: 0.95, 2: 0.90, 3: 0.99}, {}) == {2: 1, 1: 2, 3: 3}
+    # Interlocking pair (each hides the other) behind a third object: still a permutation.
+    ranks = depth_order({1: 0.9, 2: 0.8, 3: 0.7}, {1: [2, 3], 2: [1, 3]})
+    assert ranks[3] == 1 and sorted(ranks.values()) == [1, 2, 3]
