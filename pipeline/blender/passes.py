@@ -101,12 +101,12 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
         scene.render.threads = render_cfg.threads
 
 
-def _save_exr(scene, path: str) -> None:
+def _save_exr(scene, path: str, half: bool = False) -> None:
     s = scene.render.image_settings
     if hasattr(s, "media_type"):  # Blender 5.0 split media type from file format
         s.media_type = "MULTI_LAYER_IMAGE"
     s.file_format = "OPEN_EXR_MULTILAYER"
-    s.color_depth = "32"
+    s.color_depth = "16" if half else "32"
     s.exr_codec = "NONE"  # a temporary file: no time spent compressing it
     bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
 
@@ -144,10 +144,10 @@ def denoiser_available() -> bool:
     return bool(getattr(_cycles, "with_openimagedenoise", False))
 
 
-def _render(scene, tmpdir: str, tag: str, png: bool = False):
+def _render(scene, tmpdir: str, tag: str, png: bool = False, half: bool = False):
     bpy.ops.render.render(write_still=False, scene=scene.name)
     exr = os.path.join(tmpdir, f"{tag}.exr")
-    _save_exr(scene, exr)
+    _save_exr(scene, exr, half)
     channels = _read_exr(exr)
     os.unlink(exr)
     rgb = None
@@ -288,7 +288,8 @@ def _amodal_single_pass(built, tmp) -> tuple:
         # Every surface crossing is a transparent bounce: allow all of them for K objects.
         scene.cycles.transparent_max_bounces = min(1024, 8 * len(keys) + 16)
         _set_border(scene, box)
-        ch, _ = _render(scene, tmp, "amodal")
+        # Crossing counts are small integers, exact in half floats: half the bytes to write and read.
+        ch, _ = _render(scene, tmp, "amodal", half=True)
         x0, y0, x1, y1 = box
         crop = np.stack([ch[f"amodal_{k}.X"] > 0 for k in keys])
         if crop.shape[1:] != (y1 - y0 + 1, x1 - x0 + 1):
