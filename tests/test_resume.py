@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from conftest import ROOT, render_cli
+from support import ROOT, render_cli
 
 pytestmark = [pytest.mark.blender]
 
@@ -79,7 +79,7 @@ def test_sigkilled_run_resumes_to_the_uninterrupted_dataset(uninterrupted, tmp_p
 @pytest.mark.parametrize("args, named", [
     (["--seed", "1"], "output.seed = 0 there, 1 here"),
     (["--set", "camera.width_px=96"], "camera.width_px = 64 there, 96 here"),
-    (["--preset", os.path.join(ROOT, "presets", "default.toml")], "objects.count"),
+    (["--preset", os.path.join(ROOT, "presets", "default.toml")], "render.samples = 4 there, 64 here"),
 ])
 def test_run_refuses_a_folder_made_from_another_preset_or_seed(uninterrupted, args, named):
     before = {p: os.stat(os.path.join(d, p)).st_mtime_ns for d, _, fs in os.walk(uninterrupted) for p in fs}
