@@ -1,0 +1,191 @@
+"""What the annotation passes cost next to the photoreal render, and memory over many scenes.
+
+Renders the same scenes three ways: the photoreal image (RGB, depth, Object Index: the
+visible masks come from it at no extra cost), the amodal masks by the default method
+(one cropped 1-sample render of transparent AOV writers), and the amodal masks by one
+full-frame 1-sample render per object with every other object hidden. Then renders many
+scenes in one process, as a long batch run does, and reports how resident memory and
+Blender's data-block counts move after the first few scenes.
+
+    python benchmarks/render_cost.py                         # default preset, 20 objects, 640x480
+    python benchmarks/render_cost.py --scenes 1 --memory-scenes 10 --set render.samples=16
+
+Targets (issue 5): annotation time at most 5 % of the photoreal render, the default method
+at least 10x faster than the per-object passes, resident memory growth at most 10 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+TARGET_SHARE, TARGET_SPEEDUP, TARGET_GROWTH = 0.05, 10.0, 0.10
+DATA_BLOCKS = ("objects", "meshes", "materials", "images", "worlds", "lights", "cameras", "collections",
+               "node_groups", "textures")
+
+
+def rss_mib() -> float:
+    """Current resident set size of this process, MiB."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmRSS in /proc/self/status (Linux only)")
+
+
+def load_config(preset: str, sets: list[str], objects: int | None):
+    from pipeline.cli import build_parser, resolve_config
+
+    extra = [f"objects.count=[{objects},{objects}]"] if objects else []
+    argv = ["--preset", preset, "--out", "unused"] + [a for s in extra + sets for a in ("--set", s)]
+    return resolve_config(build_parser().parse_args(argv))
+
+
+def _iou(a, b) -> float:
+    union = (a | b).sum()
+    return 1.0 if union == 0 else float((a & b).sum() / union)
+
+
+def cost_table(cfg, scenes: int) -> list[dict]:
+    """Per scene: seconds of the photoreal render and of each annotation method."""
+    import bpy
+
+    from pipeline.blender.passes import render_amodal, render_photoreal
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.masks import derive_masks
+    from pipeline.core.plan import plan_images
+    from pipeline.core.sampling import sample_scene
+    from pipeline.generate import load_libraries
+
+    libraries = load_libraries(cfg)
+    jobs = [j for j in plan_images(cfg.replace(output={"num_train": scenes, "num_val": 0}))]
+    rows = []
+    for job in jobs:
+        spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+        built = build_scene(spec, bpy.context.scene)
+        simulate_drop(built, spec, cfg.physics)
+        t = time.perf_counter()
+        _, ids, _ = render_photoreal(built, cfg.render)
+        photoreal = time.perf_counter() - t
+        timed = {}
+        for method in ("single_pass", "per_object"):
+            t = time.perf_counter()
+            keys, amodal = render_amodal(built, cfg.render, method)
+            derive_masks(ids, amodal, keys)
+            timed[method] = (time.perf_counter() - t, amodal)
+        fast, ref = timed["single_pass"][1], timed["per_object"][1]
+        rows.append({"scene": job.image_id, "objects": len(keys), "photoreal": photoreal,
+                     "single_pass": timed["single_pass"][0], "per_object": timed["per_object"][0],
+                     "min_iou": min((_iou(a, b) for a, b in zip(fast, ref)), default=1.0)})
+        r = rows[-1]
+        print(f"  scene {r['scene']}: {r['objects']} objects, photoreal {r['photoreal']:.2f} s, "
+              f"single_pass {r['single_pass']:.3f} s, per_object {r['per_object']:.3f} s, "
+              f"min IoU {r['min_iou']:.4f}", flush=True)
+    return rows
+
+
+def memory_run(cfg, scenes: int, warm: int) -> dict:
+    """Render ``scenes`` scenes through generate.render_scene in this process; RSS and data-block counts."""
+    import bpy
+
+    from pipeline.blender.scene import clear_scene
+    from pipeline.core.plan import plan_images
+    from pipeline.generate import load_libraries, render_scene
+
+    libraries = load_libraries(cfg)
+    jobs = plan_images(cfg.replace(output={"num_train": scenes, "num_val": 0}))
+    scene = bpy.context.scene
+    rss, left = [], {}
+    for n, job in enumerate(jobs, 1):
+        render_scene(cfg, libraries, job, scene)
+        rss.append(rss_mib())
+        if n in (warm, scenes):
+            # What clearing leaves behind (the next build_scene clears the same way) must not pile up.
+            clear_scene(scene)
+            left[n] = {k: len(getattr(bpy.data, k)) for k in DATA_BLOCKS}
+        if n == 1 or n % 10 == 0 or n == warm:
+            print(f"  scene {n}: RSS {rss[-1]:.0f} MiB", flush=True)
+    base = rss[warm - 1]
+    return {"rss": rss, "left": left, "growth": (max(rss[warm - 1:]) - base) / base,
+            "end_growth": (rss[-1] - base) / base}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="presets/default.toml")
+    p.add_argument("--objects", type=int, default=20, help="objects per scene for the cost table (default 20)")
+    p.add_argument("--scenes", type=int, default=3, help="scenes in the cost table (default 3; 0 skips it)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a preset value for the cost table")
+    p.add_argument("--memory-scenes", type=int, default=50, help="scenes in the memory run (default 50; 0 skips it)")
+    p.add_argument("--memory-warmup", type=int, default=5, help="scenes before the memory baseline (default 5)")
+    p.add_argument("--memory-set", action="append",
+                   default=["camera.width_px=128", "camera.height_px=96", "render.samples=4", "render.denoise=false"],
+                   metavar="SECTION.KEY=VALUE",
+                   help="overrides for the memory run (default: 128x96, 4 samples, no denoiser, as memory "
+                        "does not depend on them)")
+    args = p.parse_args(argv)
+    if args.memory_scenes and not 1 <= args.memory_warmup < args.memory_scenes:
+        p.error("--memory-warmup must be at least 1 and below --memory-scenes")
+
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    cpu = platform.processor() or platform.machine()
+    print(f"Blender {bpy.app.version_string}, Python {platform.python_version()}, {os.cpu_count()} CPU cores "
+          f"({cpu})", flush=True)
+    ok = True
+    if args.scenes:
+        cfg = load_config(args.preset, args.set, args.objects)
+        c, r = cfg.camera, cfg.render
+        print(f"cost: {args.scenes} scenes of {args.preset}, {args.objects} objects, {c.width_px}x{c.height_px}, "
+              f"{r.samples} samples, denoise {str(r.denoise).lower()}, adaptive threshold {r.adaptive_threshold}",
+              flush=True)
+        rows = cost_table(cfg, args.scenes)
+        med = {k: statistics.median(row[k] for row in rows) for k in ("photoreal", "single_pass", "per_object")}
+        share, speedup = med["single_pass"] / med["photoreal"], med["per_object"] / med["single_pass"]
+        print()
+        print("| scenes | objects | photoreal render | annotation, single_pass (default) | "
+              "annotation, one full-frame pass per object | annotation / photoreal | per-object / single_pass |")
+        print("|---|---|---|---|---|---|---|")
+        print(f"| {len(rows)} | {statistics.median(row['objects'] for row in rows):g} | {med['photoreal']:.2f} s | "
+              f"{med['single_pass']:.3f} s | {med['per_object']:.3f} s | {100 * share:.2f} % | {speedup:.1f}x |")
+        print("(medians over the scenes; annotation times include turning the passes into masks)")
+        min_iou = min(row["min_iou"] for row in rows)
+        print(f"single_pass vs per_object masks: lowest IoU {min_iou:.4f}")
+        for name, good in (("annotation <= 5 % of photoreal", share <= TARGET_SHARE),
+                           ("single_pass >= 10x faster than per-object passes", speedup >= TARGET_SPEEDUP),
+                           ("masks agree (IoU >= 0.99)", min_iou >= 0.99)):
+            print(f"  {'met' if good else 'MISSED'}: {name}")
+            ok &= good
+    if args.memory_scenes:
+        mcfg = load_config(args.preset, args.memory_set, None)
+        print(f"\nmemory: {args.memory_scenes} scenes in one process ({', '.join(args.memory_set)}); "
+              f"baseline after scene {args.memory_warmup}", flush=True)
+        m = memory_run(mcfg, args.memory_scenes, args.memory_warmup)
+        first, last = m["left"][args.memory_warmup], m["left"][args.memory_scenes]
+        print(f"RSS {m['rss'][0]:.0f} MiB after scene 1, {m['rss'][args.memory_warmup - 1]:.0f} MiB after scene "
+              f"{args.memory_warmup}, {max(m['rss'][args.memory_warmup - 1:]):.0f} MiB at most after it, "
+              f"{m['rss'][-1]:.0f} MiB after scene {args.memory_scenes}: growth {100 * m['growth']:.1f} % "
+              f"(peak), {100 * m['end_growth']:.1f} % (end)")
+        grew = {k: (first[k], last[k]) for k in DATA_BLOCKS if last[k] > first[k]}
+        kept = ", ".join(f"{k} {v}" for k, v in last.items() if v) or "none"
+        print(f"Blender data left after clearing a scene (scene {args.memory_warmup} vs {args.memory_scenes}): "
+              + (f"the same ({kept})" if not grew else
+                 "GREW " + ", ".join(f"{k} {a}->{b}" for k, (a, b) in grew.items())))
+        good = m["growth"] <= TARGET_GROWTH and not grew
+        print(f"  {'met' if good else 'MISSED'}: resident memory growth <= 10 % and data blocks flat")
+        ok &= good
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
