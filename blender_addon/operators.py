@@ -11,7 +11,7 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 from bpy.types import Operator
 
-from . import jobs, overlay, preview
+from . import jobs, overlay, preview, props
 from ._pipeline import ROOT, pipeline, render_script
 
 config = pipeline("core.config")
@@ -66,6 +66,9 @@ class AMODAL_OT_load_preset(Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         _settings(context).from_config(cfg)
+        path = os.path.normpath(os.path.abspath(bpy.path.abspath(self.filepath)))
+        if path in props.bundled_presets():
+            _session(context).preset = path
         self.report({"INFO"}, f"Loaded preset {self.filepath}")
         return {"FINISHED"}
 

@@ -1,0 +1,58 @@
+"""Fixtures for the add-on tests: the registered add-on, the built zip, a real Blender with it installed."""
+
+import os
+import shutil
+import subprocess
+import uuid
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SCRATCH = os.path.join(ROOT, "build", "tests-addon")  # real-blender only sees the repository
+
+
+@pytest.fixture
+def addon(bpy_module):
+    """blender_addon registered on an empty factory file; unregistered afterwards."""
+    import blender_addon
+
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    blender_addon.register()
+    yield blender_addon
+    blender_addon.unregister()
+
+
+@pytest.fixture
+def scratch():
+    """A fresh folder under build/ (visible inside the real-blender chroot), removed after the test."""
+    path = os.path.join(SCRATCH, uuid.uuid4().hex[:10])
+    os.makedirs(path)
+    yield path
+    shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def extension_zip(bpy_module):
+    """The extension zip, built once per session by ``python -m blender_addon.build``."""
+    out = os.path.join(SCRATCH, "dist")
+    proc = subprocess.run([os.sys.executable, "-m", "blender_addon.build", "--out-dir", out],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    zips = [f for f in os.listdir(out) if f.endswith(".zip")]
+    assert len(zips) == 1, zips
+    return os.path.join(out, zips[0])
+
+
+@pytest.fixture
+def installed(real_blender, extension_zip, scratch):
+    """The zip installed and enabled (``install-file -e``) in a private Blender user folder.
+
+    Returns {"env": environment that uses that folder, "user": its path}.
+    """
+    user = os.path.join(scratch, "user")
+    env = dict(os.environ, BLENDER_USER_RESOURCES=user)
+    proc = subprocess.run([*real_blender, "--command", "extension", "install-file", "-r", "user_default", "-e",
+                           os.path.relpath(extension_zip, ROOT)], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and 'Installed "amodal_studio"' in proc.stdout, proc.stdout + proc.stderr
+    return {"env": env, "user": user}

@@ -1,0 +1,212 @@
+"""The add-on under the bpy module: registration, the settings <-> preset mapping, and the operators
+against the batch pipeline."""
+
+import dataclasses
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from pipeline.core import config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+QUICK = os.path.join(ROOT, "presets", "quick.toml")
+
+
+def test_register_and_unregister_twice(bpy_module):
+    import blender_addon
+
+    bpy = bpy_module
+    names = ("AMODAL_OT_build_scene", "AMODAL_OT_render_preview",
+             "AMODAL_OT_generate_dataset", "VIEW3D_PT_amodal_studio", "VIEW3D_PT_amodal_objects")
+    for _ in range(2):
+        blender_addon.register()
+        assert all(hasattr(bpy.types, n) for n in names)
+        assert blender_addon.props.AMODAL_PG_settings.is_registered
+        assert bpy.context.scene.amodal_settings.objects.count[0] == config.ObjectsConfig().count.lo
+        blender_addon.unregister()
+        assert not any(hasattr(bpy.types, n) for n in names)
+        assert not blender_addon.props.AMODAL_PG_settings.is_registered
+        assert not hasattr(bpy.types.Scene, "amodal_settings")
+
+
+def test_every_preset_key_is_one_property(addon, bpy_module):
+    settings = bpy_module.context.scene.amodal_settings
+    for (section, key), (doc, *_rest) in config.field_docs().items():
+        prop = getattr(settings, section).bl_rna.properties[key]
+        assert prop.description == doc
+    for section in addon.props.SECTIONS:
+        names = {p.identifier for p in getattr(settings, section).bl_rna.properties} - {"rna_type", "name"}
+        assert names == {k for s, k in config.field_docs() if s == section}
+
+
+def _random_config(rng, mesh_dir):
+    """A valid SceneConfig with every field drawn at random within its bounds (full float precision)."""
+    data = {}
+    for (section, key), (_doc, lo, hi, choices) in config.field_docs().items():
+        field = {f.name: f for f in dataclasses.fields(type(getattr(config.SceneConfig(), section)))}[key]
+        default = field.default
+        if isinstance(default, config.IntRange):
+            a, b = sorted(int(x) for x in rng.integers(lo, min(hi, lo + 50) + 1, 2))
+            value = [a, b]
+        elif isinstance(default, config.Range):
+            value = sorted(float(x) for x in rng.uniform(lo, min(hi, lo + 10.0), 2))
+        elif isinstance(default, bool):
+            value = bool(rng.integers(2))
+        elif isinstance(default, float):
+            value = float(rng.uniform(lo, min(hi, lo + 10.0)))
+        elif isinstance(default, int):
+            value = int(rng.integers(lo, min(hi, 2**62) + 1)) if key == "seed" else int(rng.integers(lo, min(hi, lo + 99) + 1))
+        elif isinstance(default, tuple):
+            value = [str(c) for c in rng.permutation(choices)[:int(rng.integers(1, len(choices) + 1))]]
+        elif choices:
+            value = str(rng.choice(choices))
+        else:
+            value = mesh_dir
+        data.setdefault(section, {})[key] = value
+    return config.config_from_dict(data)
+
+
+@pytest.mark.parametrize("which", ["default", "quick", "random"])
+def test_settings_preset_round_trip_is_lossless(addon, bpy_module, tmp_path, which):
+    bpy = bpy_module
+    mesh_dir = tmp_path / "meshes"
+    mesh_dir.mkdir()
+    cfg = {"default": config.SceneConfig(), "quick": config.load_preset(QUICK),
+           "random": _random_config(np.random.default_rng(7), str(mesh_dir))}[which]
+    settings = bpy.context.scene.amodal_settings
+    settings.from_config(cfg)
+    assert settings.to_config() == cfg
+
+    path = str(tmp_path / "saved.toml")
+    assert bpy.ops.amodal.save_preset(filepath=path) == {"FINISHED"}
+    assert config.load_preset(path) == cfg  # the batch command reads what the panel saved
+
+    settings.from_config(config.SceneConfig(objects=config.ObjectsConfig(count=config.IntRange(1, 1))))
+    assert bpy.ops.amodal.load_preset(filepath=path) == {"FINISHED"}
+    assert settings.to_config() == cfg
+
+
+def test_typed_values_read_back_as_typed_and_lists_keep_their_order(addon, bpy_module):
+    s = bpy_module.context.scene.amodal_settings
+    s.bin.wall_thickness_m = 0.013  # stored as float32 by the widget
+    s.camera.roll_deg = (-2.7, 4.1)
+    s.bin.materials = {"wood", "plastic"}  # the default order is plastic, cardboard, metal
+    cfg = s.to_config()
+    assert cfg.bin.wall_thickness_m == 0.013
+    assert cfg.camera.roll_deg == config.Range(-2.7, 4.1)
+    assert cfg.bin.materials == ("plastic", "wood")
+    s.output.seed = str(2**62 + 1)  # beyond Blender's 32-bit integers
+    assert s.to_config().output.seed == 2**62 + 1
+
+
+def test_bad_settings_are_errors_that_name_the_key(addon, bpy_module):
+    s = bpy_module.context.scene.amodal_settings
+    s.bin.inner_length_m = (0.5, 0.4)
+    with pytest.raises(config.ConfigError, match=r"\[bin\] inner_length_m: min 0.5 > max 0.4"):
+        s.to_config()
+    with pytest.raises(RuntimeError, match=r"inner_length_m"):  # the operator reports it as an error
+        bpy_module.ops.amodal.build_scene()
+    s.bin.inner_length_m = (0.4, 0.5)
+    s.output.seed = "twelve"
+    with pytest.raises(config.ConfigError, match=r"\[output\] seed: expected an integer"):
+        s.to_config()
+
+
+def test_disabled_buttons_say_why(addon, bpy_module):
+    ops = bpy_module.ops.amodal
+    assert ops.build_scene.poll()
+    assert not ops.render_preview.poll()  # nothing built yet
+    assert not ops.generate_dataset.poll()  # no output folder
+    bpy_module.context.scene.amodal_session.output_dir = "/tmp/somewhere"
+    assert ops.generate_dataset.poll()
+    assert not ops.cancel_dataset.poll()
+
+
+def _small_config():
+    return config.load_preset(QUICK).replace(camera={"width_px": 64, "height_px": 48}, objects={"count": [4, 5]},
+                                             output={"num_train": 1, "num_val": 1, "seed": 3})
+
+
+@pytest.mark.slow
+def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_module):
+    """The operators' scene and masks equal what generate.render_scene (the batch path) makes."""
+    bpy = bpy_module
+    from pipeline import generate
+    from pipeline.blender.scene import COLLECTION
+    from pipeline.core.masks import derive_masks
+    from pipeline.core.plan import plan_images
+
+    cfg = _small_config()
+    job = plan_images(cfg)[1]  # the val image
+    batch = generate.render_scene(cfg, generate.load_libraries(cfg), job, bpy.context.scene)
+    batch_masks = derive_masks(batch.passes.instance_ids, batch.passes.amodal_masks, batch.passes.pass_indices)
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_cube_add(size=2.0)  # the artist's own object: left out of the preview render
+    scene = bpy.context.scene
+    scene.amodal_settings.from_config(cfg)
+    scene.amodal_session.preview_image = job.image_id
+    assert bpy.ops.amodal.build_scene() == {"FINISHED"}
+    coll = bpy.data.collections[COLLECTION]
+    poses = {ob.pass_index: np.array(ob.matrix_world) for ob in coll.objects if ob.pass_index > 0}
+    assert sorted(poses) == sorted(batch.poses)
+    for k, pose in batch.poses.items():
+        np.testing.assert_allclose(poses[k], pose, atol=1e-6)
+    assert "Cube" in bpy.data.objects  # Build Scene replaced only its own collection
+
+    assert bpy.ops.amodal.render_preview() == {"FINISHED"}
+    result = addon.preview.last_preview()
+    assert result.pass_indices == list(batch.passes.pass_indices)
+    np.testing.assert_array_equal(result.instance_ids, batch.passes.instance_ids)
+    for mine, theirs in zip(result.masks, batch_masks):
+        for name in ("visible", "amodal", "occluded"):
+            np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name))
+    assert np.abs(result.rgb.astype(int) - batch.passes.rgb).max() <= 2
+    assert not bpy.data.objects["Cube"].hide_render  # restored after the preview
+
+    overlay_img = bpy.data.images[addon.preview.OVERLAY_IMAGE]
+    assert tuple(overlay_img.size) == (64, 48)
+    pixels = np.array(overlay_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3]
+    np.testing.assert_allclose(pixels * 255, addon.overlay.compose_overlay(result.rgb, result.masks), atol=0.51)
+    rgb_img = bpy.data.images[addon.preview.RGB_IMAGE]
+    np.testing.assert_allclose(np.array(rgb_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3] * 255, result.rgb,
+                               atol=0.51)
+
+
+def test_dataset_command_is_the_batch_command(addon):
+    jobs, where = addon.jobs, addon._pipeline
+    script = where.render_script()
+    assert os.path.isfile(script)
+    assert jobs.dataset_command(script, "p.toml", "out", blender="/opt/blender") == [
+        "/opt/blender", "-b", "--python-exit-code", "1", "--python", script, "--", "--preset", "p.toml", "--out", "out"]
+    assert jobs.dataset_command(script, "p.toml", "out", extra=("--num", "1"), blender="") == [
+        sys.executable, script, "--preset", "p.toml", "--out", "out", "--num", "1"]
+
+
+def test_dataset_job_reports_bad_input(addon, tmp_path):
+    jobs, where = addon.jobs, addon._pipeline
+    argv = jobs.dataset_command(where.render_script(), QUICK, str(tmp_path / "ds"), extra=("--set", "camera.width_px=2"))
+    job = jobs.DatasetJob(argv, cwd=where.ROOT)
+    assert job.wait(120) == "failed"
+    assert job.returncode == 2
+    assert "width_px" in job.error_summary() and "below the minimum" in job.error_summary()
+    assert job.status_line().startswith("Failed (exit 2)")
+
+
+@pytest.mark.slow
+def test_dataset_job_cancels_and_parses_progress(addon, tmp_path):
+    jobs, where = addon.jobs, addon._pipeline
+    argv = jobs.dataset_command(where.render_script(), QUICK, str(tmp_path / "ds"),
+                                extra=("--num", "3", "--set", "camera.width_px=64", "--set", "camera.height_px=48"))
+    job = jobs.DatasetJob(argv, cwd=where.ROOT)
+    while job.running and job.done < 1:
+        job.wait(0.2)
+    assert job.running, job.lines[-20:]
+    assert (job.done, job.total) == (1, 3) and abs(job.fraction - 1 / 3) < 1e-9
+    job.cancel()
+    job.wait(30)
+    assert job.state == "cancelled"
+    assert job.status_line().startswith("Cancelled")
+    assert os.path.isfile(tmp_path / "ds" / "records" / "train" / "000001.json")  # kept for resuming
