@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from conftest import ROOT, render_cli
+from support import ROOT, render_cli
 
 pytestmark = [pytest.mark.blender]
 
