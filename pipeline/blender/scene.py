@@ -90,6 +90,10 @@ def studio_light_path(name: str) -> str:
 def _world(scene, lighting) -> None:
     world = bpy.data.worlds.new("amodal_world")
     scene.world = world
+    # Cycles' automatic importance map is rebuilt at the HDRI's full size on every render
+    # (about 1.5 s each); a 512 map samples these small studio lights as well.
+    world.cycles.sampling_method = "MANUAL"
+    world.cycles.sample_map_resolution = 512
     if bpy.app.version < (5, 0, 0):
         world.use_nodes = True
     nodes, links = world.node_tree.nodes, world.node_tree.links
