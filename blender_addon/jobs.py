@@ -142,8 +142,8 @@ class DatasetJob:
                 return "Writing the split files"
             return f"Rendering image {self.done + 1} of {self.total}"
         if self.state == "done":
-            splits = [ln for ln in self.lines if re.match(r"^(train|val): \d+ images", ln)]
-            return "Done: " + "; ".join(s.split(" ->")[0] for s in splits) if splits else "Done"
+            counts = dict(re.findall(r"^(train|val): (\d+) images", "\n".join(self.lines), re.M))
+            return f"Done: {counts.get('train', 0)} train + {counts.get('val', 0)} val images"
         if self.state == "cancelled":
             return "Cancelled: finished images are kept; Generate again to resume"
         return f"Failed (exit {self.returncode}): {self.error_summary()}"

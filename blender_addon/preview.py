@@ -39,9 +39,8 @@ class PreviewResult:
     overlay: np.ndarray
 
     def summary(self) -> str:
-        seen = sum(1 for m in self.masks if m.visible.any())
         hidden = sum(1 for m in self.masks if m.occlusion_rate > 0.5)
-        return f"{len(self.masks)} objects, {seen} visible, {hidden} more than half occluded"
+        return f"{len(self.masks)} objects, {hidden} over half occluded"
 
 
 _LAST: list = []

@@ -12,6 +12,7 @@ panel was registered and really drawn.
 import json
 import math
 import os
+import sys
 import traceback
 
 import addon_utils
@@ -77,10 +78,14 @@ def setup():
     if PREVIEW:
         with bpy.context.temp_override(window=win, screen=win.screen, area=view, region=window_region(view)):
             bpy.ops.screen.area_split(direction="VERTICAL", factor=0.62)
-    views = [a for a in win.screen.areas if a.type == "VIEW_3D"]
+
+
+def arrange():
+    """Runs after a redraw, once the split areas have their new positions."""
+    win = bpy.context.window_manager.windows[0]
     if PREVIEW:
-        max(views, key=lambda a: a.x).type = "IMAGE_EDITOR"
-    view = min(views, key=lambda a: a.x)
+        max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.x).type = "IMAGE_EDITOR"
+    view = area_of("VIEW_3D")
     space = view.spaces.active
     space.show_region_ui = True
     space.shading.type = "SOLID"
@@ -88,15 +93,15 @@ def setup():
     space.overlay.show_floor = False
     r3d = space.region_3d
     r3d.view_perspective = "PERSP"
-    r3d.view_location = (0.0, 0.0, 0.06)
-    r3d.view_distance = 0.95
+    r3d.view_location = (0.13, 0.075, 0.06)  # the bin left of the sidebar
+    r3d.view_distance = 1.1
     r3d.view_rotation = Euler((math.radians(50), 0.0, math.radians(30))).to_quaternion()
 
 
 def build_and_preview():
     win = bpy.context.window_manager.windows[0]
     view = next(a for a in win.screen.areas if a.type == "VIEW_3D")
-    quick = os.path.join(os.path.dirname(addon_utils.enable(MODULE).__file__), "presets", "quick.toml")
+    quick = os.path.join(os.path.dirname(sys.modules[MODULE].__file__), "presets", "quick.toml")
     with bpy.context.temp_override(window=win, area=view):
         assert bpy.ops.amodal.load_preset(filepath=quick) == {"FINISHED"}
         out = bpy.context.scene.amodal_settings.output
@@ -136,6 +141,12 @@ def open_tab(tries=[0]):
 
 def start():
     step("setup", setup)
+    bpy.app.timers.register(then, first_interval=0.5)
+    return None
+
+
+def then():
+    step("arrange", arrange)
     step("build", build_and_preview)
     if DATASET:
         step("generate", generate)

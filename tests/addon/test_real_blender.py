@@ -79,7 +79,7 @@ def test_panel_is_drawn_in_the_gui_and_generates_a_dataset(real_blender, install
     assert not seen["errors"], seen["errors"]
     assert seen["panel"] == "VIEW3D_PT_amodal_studio" and seen["category"] == "Amodal" and seen["draws"] >= 1
     assert seen["built_objects"] >= 6
-    assert any(s.startswith("Done: train: 1 images") for s in seen["statuses"]), seen["statuses"]
+    assert any(s == "Done: 1 train + 0 val images" for s in seen["statuses"]), seen["statuses"]
     check_dataset(dataset, size=(128, 96))
 
     from PIL import Image
