@@ -9,6 +9,12 @@ from __future__ import annotations
 import numpy as np
 from pycocotools import mask as mask_utils
 
+# The exporter's own helpers (pure numpy + pycocotools, no Blender): one implementation.
+from pipeline.core.rle import decode_rle as decode_mask
+from pipeline.core.rle import encode_rle, mask_bbox
+
+__all__ = ["to_rle", "encode_mask", "decode_mask", "rle_bbox", "rle_area", "mask_bbox"]
+
 
 def to_rle(segm, height: int, width: int) -> dict:
     """Any COCO segmentation as a compressed RLE with bytes counts (pycocotools' own form).
@@ -40,16 +46,8 @@ def to_rle(segm, height: int, width: int) -> dict:
 
 def encode_mask(mask: np.ndarray, as_str: bool = True) -> dict:
     """Compressed RLE of an (H, W) bool mask; ``as_str`` gives JSON-ready string counts."""
-    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-    counts = rle["counts"].decode("ascii") if as_str else rle["counts"]
-    return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": counts}
-
-
-def decode_mask(rle: dict) -> np.ndarray:
-    """(H, W) bool mask from a compressed RLE (bytes or str counts)."""
-    if isinstance(rle["counts"], str):
-        rle = {"size": rle["size"], "counts": rle["counts"].encode("ascii")}
-    return mask_utils.decode(rle).astype(bool)
+    rle = encode_rle(mask)
+    return rle if as_str else {"size": rle["size"], "counts": rle["counts"].encode("ascii")}
 
 
 def rle_bbox(rle: dict) -> tuple[float, float, float, float]:
@@ -60,12 +58,3 @@ def rle_bbox(rle: dict) -> tuple[float, float, float, float]:
 def rle_area(rle: dict) -> int:
     """Pixel count of a compressed RLE."""
     return int(mask_utils.area(rle))
-
-
-def mask_bbox(mask: np.ndarray) -> list[float]:
-    """COCO ``[x, y, w, h]`` of an (H, W) bool mask; zeros when empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [0.0, 0.0, 0.0, 0.0]
-    x0, y0 = int(xs.min()), int(ys.min())
-    return [float(x0), float(y0), float(xs.max() - x0 + 1), float(ys.max() - y0 + 1)]
