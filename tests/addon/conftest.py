@@ -33,7 +33,13 @@ def scratch():
 
 @pytest.fixture(scope="session")
 def extension_zip(bpy_module):
-    """The extension zip, built once per session by ``python -m blender_addon.build``."""
+    """The extension zip, built once per session by ``python -m blender_addon.build``.
+
+    $AMODAL_TEST_EXTENSION_ZIP tests a zip built elsewhere instead (it must lie under the repository).
+    """
+    given = os.environ.get("AMODAL_TEST_EXTENSION_ZIP")
+    if given:
+        return os.path.abspath(given)
     out = os.path.join(SCRATCH, "dist")
     proc = subprocess.run([os.sys.executable, "-m", "blender_addon.build", "--out-dir", out],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -43,16 +49,15 @@ def extension_zip(bpy_module):
     return os.path.join(out, zips[0])
 
 
-@pytest.fixture
-def installed(real_blender, extension_zip, scratch):
-    """The zip installed and enabled (``install-file -e``) in a private Blender user folder.
-
-    Returns {"env": environment that uses that folder, "user": its path}.
-    """
-    user = os.path.join(scratch, "user")
-    env = dict(os.environ, BLENDER_USER_RESOURCES=user)
-    proc = subprocess.run([*real_blender, "--command", "extension", "install-file", "-r", "user_default", "-e",
-                           os.path.relpath(extension_zip, ROOT)], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0 and 'Installed "amodal_studio"' in proc.stdout, proc.stdout + proc.stderr
-    return {"env": env, "user": user}
+@pytest.fixture(scope="session")
+def install_extension(real_blender, extension_zip):
+    """A function that installs the zip and enables it (``install-file -e``) in a private Blender
+    user folder; it returns the environment that uses that folder."""
+    def install(user_dir: str) -> dict:
+        env = dict(os.environ, BLENDER_USER_RESOURCES=user_dir)
+        proc = subprocess.run([*real_blender, "--command", "extension", "install-file", "-r", "user_default", "-e",
+                               os.path.relpath(extension_zip, ROOT)], cwd=ROOT, env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0 and 'Installed "amodal_studio"' in proc.stdout, proc.stdout + proc.stderr
+        return env
+    return install

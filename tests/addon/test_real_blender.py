@@ -4,6 +4,7 @@ import json
 import os
 import shutil
 import subprocess
+import uuid
 
 import numpy as np
 import pytest
@@ -41,8 +42,9 @@ def check_dataset(folder, split="train", size=(64, 48)):
 
 
 @pytest.mark.slow
-def test_installed_extension_generates_a_dataset_in_blender_b(real_blender, installed, scratch):
-    env, user = installed["env"], installed["user"]
+def test_installed_extension_generates_a_dataset_in_blender_b(real_blender, install_extension, scratch):
+    user = os.path.join(scratch, "user")
+    env = install_extension(user)
     out, result_path = os.path.join(scratch, "dataset"), os.path.join(scratch, "result.json")
     proc = subprocess.run([*real_blender, "-b", "--python-exit-code", "1", "--python-expr", ENABLE,
                            "--python", os.path.join(HERE, "real_blender_generate.py"), "--", out, result_path,
@@ -54,16 +56,20 @@ def test_installed_extension_generates_a_dataset_in_blender_b(real_blender, inst
     log = "\n".join(line for line in result["lines"] if not line.startswith("Fra:"))[-4000:]
     assert result["argv"][1:6] == ["-b", "--python-exit-code", "1", "--python", result["argv"][5]]
     assert result["argv"][5].endswith(os.path.join("amodal_studio", "pipeline", "render.py"))
-    assert result["state"] == "done" and (result["done"], result["total"]) == (1, 1), log
+    assert result["state"] == "done" and (result["done"], result["total"]) == (1, 1), \
+        log + "\n(missing modules mid-run mean the batch command uninstalled the extension's wheels)"
     check_dataset(out)
     # The batch command must leave the extension's wheels installed for the next run.
     assert any(os.path.isdir(os.path.join(p, "trimesh")) for p in _site_packages(user)), \
         "the batch command uninstalled the extension's wheels"
 
 
-@pytest.mark.slow
-def test_panel_is_drawn_in_the_gui_and_generates_a_dataset(real_blender, installed, scratch):
-    env = installed["env"]
+@pytest.fixture(scope="module")
+def gui_session(real_blender, install_extension):
+    """One GUI session under Xvfb running gui_session.py; returns what it recorded and its files."""
+    scratch = os.path.join(ROOT, "build", "tests-addon", "gui-" + uuid.uuid4().hex[:8])
+    os.makedirs(scratch)
+    env = install_extension(os.path.join(scratch, "user"))
     blend = os.path.join(scratch, "start.blend")  # opening a file skips the splash screen
     subprocess.run([*real_blender, "-b", "--factory-startup", "--python-expr",
                     f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={blend!r})"],
@@ -76,15 +82,29 @@ def test_panel_is_drawn_in_the_gui_and_generates_a_dataset(real_blender, install
     assert os.path.isfile(marker), proc.stdout[-3000:] + proc.stderr[-3000:]
     with open(marker) as fh:
         seen = json.load(fh)
+    yield {"seen": seen, "dataset": dataset, "shot": shot}
+    shutil.rmtree(scratch, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_panel_is_registered_and_drawn_in_the_gui(gui_session):
+    seen = gui_session["seen"]
     assert not seen["errors"], seen["errors"]
     assert seen["panel"] == "VIEW3D_PT_amodal_studio" and seen["category"] == "Amodal" and seen["draws"] >= 1
-    assert seen["built_objects"] >= 6
-    assert any(s == "Done: 1 train + 0 val images" for s in seen["statuses"]), seen["statuses"]
-    check_dataset(dataset, size=(128, 96))
+    assert seen["built_objects"] >= 6  # Build Scene ran in the GUI
+    assert {"setup", "arrange", "build", "generate"} <= set(seen["steps"])
 
     from PIL import Image
 
-    with Image.open(shot) as im:
+    with Image.open(gui_session["shot"]) as im:
         pixels = np.asarray(im.convert("RGB"))
     assert pixels.shape == (900, 1600, 3) and pixels.std() > 20  # a drawn screen, not a blank one
-    shutil.copy(shot, os.path.join(ROOT, "build", "tests-addon", "panel.png"))  # for docs/panel.png
+    shutil.copy(gui_session["shot"], os.path.join(ROOT, "build", "tests-addon", "panel.png"))  # for docs/panel.png
+
+
+@pytest.mark.slow
+def test_generate_dataset_runs_from_the_gui(gui_session):
+    """The modal operator: progress from the background process, then the finished dataset."""
+    statuses = gui_session["seen"]["statuses"]
+    assert "Rendering image 1 of 1" in statuses and statuses[-1] == "Done: 1 train + 0 val images", statuses
+    check_dataset(gui_session["dataset"], size=(128, 96))
