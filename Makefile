@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out/default
 BLENDER ?= blender
 
-.PHONY: demo test test-fast setup blender-deps clean
+.PHONY: demo test test-fast setup blender-deps extension bench-render bench-inference clean
 
 $(VENV)/.installed: requirements.txt requirements-farm.txt
 	$(PYTHON) -m venv $(VENV)
@@ -30,5 +30,16 @@ test-fast: setup
 blender-deps: setup
 	$(BIN)/python -m pipeline.deps --blender "$(BLENDER)"
 
+# The Blender extension zip (add-on + pipeline + presets + wheels), built and validated
+# with Blender's own extension tool: dist/amodal_studio-<version>.zip
+extension: setup
+	$(BIN)/python -m blender_addon.build
+
+bench-render: setup
+	$(BIN)/python benchmarks/render_cost.py
+
+bench-inference: setup
+	$(BIN)/python benchmarks/inference.py
+
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out build dist .pytest_cache

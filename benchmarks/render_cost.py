@@ -178,7 +178,7 @@ def main(argv=None) -> int:
 
     import bpy
 
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     cpu = platform.processor() or platform.machine()
     print(f"Blender {bpy.app.version_string}, Python {platform.python_version()}, {os.cpu_count()} CPU cores "
           f"({cpu})", flush=True)

@@ -143,9 +143,7 @@ command builds it"""
             return {"CANCELLED"}
         job = planned[index - 1]
         libraries = pipeline("generate").load_libraries(cfg)
-        spec = pipeline("core.sampling").sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
-        built = pipeline("blender.scene").build_scene(spec, context.scene)
-        settle = pipeline("blender.physics").simulate_drop(built, spec, cfg.physics)
+        _, built, settle = pipeline("generate").build_and_drop(cfg, libraries, job, context.scene)
         preview.forget()
         self.report({"INFO"}, f"Built {job.split} image {job.image_id}: {len(built.objects)} objects, settled in "
                               f"{settle.frames} frames, {len(settle.removed)} left the bin"

@@ -79,7 +79,9 @@ def main(argv=None) -> int:
     try:
         import bpy
 
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        # An empty factory scene without factory *preferences*: resetting preferences would
+        # disable installed extensions and make Blender uninstall their wheels mid-run.
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
         print(f"Amodal Studio: {len(jobs)} images ({cfg.output.num_train} train + {cfg.output.num_val} val"
               f"{f', shard {k}/{n}' if n > 1 else ''}) -> {args.out}, Blender {bpy.app.version_string}",
               flush=True)

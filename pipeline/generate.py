@@ -23,7 +23,7 @@ from .core.masks import derive_masks
 from .core.plan import ImageJob, plan_images
 from .core.sampling import sample_scene
 
-__all__ = ["ImageResult", "prepare_output", "load_libraries", "render_scene", "write_image",
+__all__ = ["ImageResult", "prepare_output", "load_libraries", "build_and_drop", "render_scene", "write_image",
            "generate_dataset"]
 
 
@@ -125,17 +125,27 @@ def _object_facts(spec, poses: dict, K, R_cw, t_cw, width, height) -> list:
     return facts
 
 
+def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None):
+    """Sample one image's scene, build it in ``scene`` and let the objects settle.
+
+    Returns (SceneSpec, BuiltScene, SettleResult); the add-on's Build Scene stops here.
+    """
+    from .blender.physics import simulate_drop
+    from .blender.scene import build_scene
+
+    spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+    built = build_scene(spec, scene)
+    return spec, built, simulate_drop(built, spec, cfg.physics)
+
+
 def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
                  amodal_method: str | None = None) -> ImageResult:
     """Build, drop, render and annotate one scene in ``scene`` (the current one if None)."""
     from .blender.passes import RenderPasses, render_amodal, render_photoreal
-    from .blender.physics import simulate_drop
-    from .blender.scene import build_scene, object_poses
+    from .blender.scene import object_poses
 
-    spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
     t0 = time.perf_counter()
-    built = build_scene(spec, scene)
-    settle = simulate_drop(built, spec, cfg.physics)
+    spec, built, settle = build_and_drop(cfg, libraries, job, scene)
     t1 = time.perf_counter()
     rgb, ids, depth = render_photoreal(built, cfg.render)
     t2 = time.perf_counter()
