@@ -80,13 +80,20 @@ def setup():
             bpy.ops.screen.area_split(direction="VERTICAL", factor=0.62)
 
 
+def split_done() -> bool:
+    """Whether the viewport split has reached the screen (it lands on a later redraw)."""
+    win = bpy.context.window_manager.windows[0]
+    return not PREVIEW or sum(a.type == "VIEW_3D" for a in win.screen.areas) >= 2
+
+
 def arrange():
     """Runs after a redraw, once the split areas have their new positions."""
     win = bpy.context.window_manager.windows[0]
+    views = sorted((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.x)
     if PREVIEW:
-        max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.x).type = "IMAGE_EDITOR"
-    view = area_of("VIEW_3D")
-    space = view.spaces.active
+        views[-1].type = "IMAGE_EDITOR"
+    view = views[0]
+    space = next(s for s in view.spaces if s.type == "VIEW_3D")
     space.show_region_ui = True
     space.shading.type = "SOLID"
     space.shading.color_type = "RANDOM"
@@ -145,7 +152,10 @@ def start():
     return None
 
 
-def then():
+def then(waited=[0]):
+    if not split_done() and waited[0] < 40:  # under load a redraw can take seconds
+        waited[0] += 1
+        return 0.25
     step("arrange", arrange)
     step("build", build_and_preview)
     if DATASET:
