@@ -1,9 +1,6 @@
 """Shared test set-up: markers, and fixtures for the bpy module and a real Blender program."""
 
 import os
-import shutil
-import subprocess
-import sys
 
 import pytest
 
