@@ -57,6 +57,13 @@ def prepare_output(cfg: SceneConfig, out_dir: str) -> dict:
     """
     path = os.path.join(out_dir, "config.toml")
     mine = config_to_dict(cfg)
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ConfigError(f"{out_dir}: is a file, not a dataset folder")
+    if os.path.isdir(out_dir) and not os.path.exists(path):
+        others = [f for f in os.listdir(out_dir) if not f.startswith(writer.TMP_PREFIX)]
+        if others:
+            raise ConfigError(f"{out_dir}: is not empty and holds no Amodal Studio dataset "
+                              f"(no config.toml; found {', '.join(sorted(others)[:3])}); use a new --out folder")
     if os.path.exists(path):
         import tomllib
 

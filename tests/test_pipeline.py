@@ -168,3 +168,20 @@ def test_user_mesh_folder_renders_and_skips_bad_files(tmp_path):
     assets = {s: {a["asset"] for a in anns[s]} for s in anns}
     assert all(a.startswith("user_") for s in assets for a in assets[s])
     assert assets["train"] and not assets["train"] & assets["val"]
+
+
+@pytest.mark.parametrize("make", ["file", "foreign folder"])
+def test_out_must_be_a_new_folder_or_a_dataset(tmp_path, make):
+    out = tmp_path / "out"
+    if make == "file":
+        out.write_text("not a folder")
+    else:
+        out.mkdir()
+        (out / "holiday.jpg").write_bytes(b"\xff\xd8")
+    proc = render_cli(out, "--num", "1")
+    assert proc.returncode == 2
+    if make == "file":
+        assert "is a file, not a dataset folder" in proc.stderr and out.read_text() == "not a folder"
+    else:
+        assert "holds no Amodal Studio dataset" in proc.stderr
+        assert [p.name for p in out.iterdir()] == ["holiday.jpg"]
