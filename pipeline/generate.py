@@ -60,7 +60,8 @@ def prepare_output(cfg: SceneConfig, out_dir: str) -> dict:
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ConfigError(f"{out_dir}: is a file, not a dataset folder")
     if os.path.isdir(out_dir) and not os.path.exists(path):
-        others = [f for f in os.listdir(out_dir) if not f.startswith(writer.TMP_PREFIX)]
+        # Temporaries of a killed first run and a farm's shards/ folder are a dataset in the making.
+        others = [f for f in os.listdir(out_dir) if not f.startswith(writer.TMP_PREFIX) and f != "shards"]
         if others:
             raise ConfigError(f"{out_dir}: is not empty and holds no Amodal Studio dataset "
                               f"(no config.toml; found {', '.join(sorted(others)[:3])}); use a new --out folder")
