@@ -13,6 +13,7 @@ import numpy as np
 
 from .config import SceneConfig
 from .geometry import look_down_rotation, random_quaternion
+from .materials import sample_bin_material, sample_material
 
 __all__ = ["BinSpec", "ObjectSpec", "CameraSpec", "AreaLightSpec", "LightingSpec", "SceneSpec",
            "image_seed", "sample_scene", "spawn_positions", "kelvin_to_rgb"]
@@ -121,8 +122,6 @@ def spawn_positions(radii, half_x: float, half_y: float, z0: float, spacing: flo
 
 def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, seed: int) -> SceneSpec:
     """Draw one scene. ``library`` holds this split's assets (train and val are disjoint)."""
-    from .materials import sample_bin_material, sample_material
-
     if not library:
         raise ValueError(f"no object models for split {split!r}")
     rng = np.random.default_rng(seed)

@@ -46,3 +46,20 @@ def test_rasterised_sphere_area_matches_its_projected_disc():
     m = rasterize_silhouette(sphere.vertices + [0, 0, 1.0], sphere.faces, K, 200, 200)
     r_px = K[0, 0] * 0.1 / np.sqrt(1 - 0.1 ** 2)
     assert m.sum() == pytest.approx(np.pi * r_px ** 2, rel=0.03)
+
+
+def test_pixel_box_bounds_the_rasterised_silhouette_and_clips_to_the_image():
+    from pipeline.core.geometry import pixel_box
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    K = intrinsics(35, 36, 120, 90)
+    for offset in ([0, 0, 1.0], [0.03, -0.02, 0.8], [0.47, 0.0, 1.0]):  # the last one is cut by the border
+        v = sphere.vertices + offset
+        mask = rasterize_silhouette(v, sphere.faces, K, 90, 120)
+        x0, y0, x1, y1 = pixel_box(v, K, 120, 90, pad=0)
+        ys, xs = np.nonzero(mask)
+        assert x0 <= xs.min() and xs.max() <= x1 and y0 <= ys.min() and ys.max() <= y1
+        assert 0 <= x0 and x1 <= 119 and 0 <= y0 and y1 <= 89
+        assert (x1 - xs.max()) <= 1 and (xs.min() - x0) <= 1  # tight, not the whole frame
+    assert pixel_box(sphere.vertices + [5.0, 0, 1.0], K, 120, 90) is None  # off to the side
+    assert pixel_box(sphere.vertices - [0, 0, 1.0], K, 120, 90) is None  # behind the camera
