@@ -44,7 +44,8 @@ def load_libraries(cfg: SceneConfig) -> dict:
     """{split: [Asset]} with disjoint models per split."""
     libs = {s: build_library(cfg.objects, cfg.output.seed, s) for s in writer.SPLITS}
     shared = {a.name for a in libs["train"]} & {a.name for a in libs["val"]}
-    assert not shared, f"object models in both splits: {sorted(shared)}"
+    if shared:  # build_library draws disjoint seeds per split; this guards that promise
+        raise RuntimeError(f"object models in both splits: {sorted(shared)}")
     return libs
 
 
