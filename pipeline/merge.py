@@ -39,8 +39,11 @@ def read_dataset_config(folder: str) -> tuple[SceneConfig, str]:
     path = os.path.join(folder, "config.toml")
     if not os.path.isfile(path):
         raise MergeError(f"{folder}: no config.toml, so not a dataset folder made by pipeline/render.py")
-    with open(path, "rb") as fh:
-        data = tomllib.load(fh)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise MergeError(f"{path}: not valid TOML: {exc}") from None
     created = data.pop("created", "")
     return config_from_dict(data, source=path), created
 
@@ -115,12 +118,14 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
             raise MergeError(f"{s} was made with other settings than {shards[0]} ({'; '.join(diff[:4])}); "
                              f"shards of one dataset need the same preset, seed and --num")
     records = _collect(shards)
-    created = min(c for _, c in configs if c) if any(c for _, c in configs) else ""
-    if not os.path.exists(os.path.join(out_dir, "config.toml")):
+    fresh = not os.path.exists(os.path.join(out_dir, "config.toml"))
+    info = prepare_output(cfg, out_dir)  # refuses an output folder of another dataset, before writing to it
+    if fresh:  # a new dataset was created when its earliest shard was
+        created = min(c for _, c in configs if c) if any(c for _, c in configs) else ""
         with open(os.path.join(shards[0], "config.toml"), "rb") as fh:
             text = b"\n".join(line for line in fh.read().split(b"\n") if not line.startswith(b"created = "))
         writer.atomic_write(os.path.join(out_dir, "config.toml"), f'created = "{created}"\n'.encode() + text)
-    info = prepare_output(cfg, out_dir)  # refuses an output folder of another dataset
+        info["date_created"] = created
     writer.remove_stray_temporaries(out_dir)
     for (split, image_id), (_, path) in records.items():
         existing = writer.record_path(out_dir, split, image_id)
