@@ -37,10 +37,14 @@ def _config(op, context):
 
 
 def _abspath(path: str) -> str:
+    """``path`` made absolute: ``//`` is the .blend file's folder, any other relative path Blender's cwd.
+
+    Absolute because the background job runs in another folder (the repository root).
+    """
     if path.startswith("//") and not bpy.data.filepath:
         raise config.ConfigError(f"{path!r} is relative to the .blend file, which is not saved yet; "
                                  "save it or choose an absolute folder")
-    return os.path.normpath(bpy.path.abspath(path))
+    return os.path.abspath(bpy.path.abspath(path))
 
 
 class AMODAL_OT_load_preset(Operator):
@@ -61,12 +65,12 @@ class AMODAL_OT_load_preset(Operator):
 
     def execute(self, context):
         try:
-            cfg = config.load_preset(_abspath(self.filepath))
+            path = _abspath(self.filepath)
+            cfg = config.load_preset(path)
         except config.ConfigError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         _settings(context).from_config(cfg)
-        path = os.path.normpath(os.path.abspath(bpy.path.abspath(self.filepath)))
         if path in props.bundled_presets():
             _session(context).preset = path
         self.report({"INFO"}, f"Loaded preset {self.filepath}")
