@@ -214,6 +214,16 @@ def _masks(im: dict, ann: dict) -> dict | None:
     return out
 
 
+def _decoded_annotations(view: DatasetView):
+    """Yield (split, image, annotation, ``_masks`` dict) for every annotation whose masks all decode."""
+    for split in view.splits:
+        for im, anns in view.image_annotations(split):
+            for ann in anns:
+                m = _masks(im, ann)
+                if m is not None:
+                    yield split, im, ann, m
+
+
 def check_files(view: DatasetView) -> list[str]:
     """config.toml, split files, every image and depth file and every referenced mesh exist."""
     out = list(view.load_problems)
@@ -293,54 +303,39 @@ def check_masks_decode(view: DatasetView) -> list[str]:
 def check_visible_inside_amodal(view: DatasetView) -> list[str]:
     """No visible pixel lies outside the amodal mask."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                m = _masks(im, ann)
-                if m is None:
-                    continue
-                n = int((m["visible_mask"] & ~m["segmentation"]).sum())
-                if n:
-                    out.append(f"{_where(split, im, ann)}: visible mask has {n} px outside the amodal mask")
-                if not np.array_equal(m["inmodal_seg"], m["visible_mask"]):
-                    out.append(f"{_where(split, im, ann)}: inmodal_seg differs from visible_mask")
+    for split, im, ann, m in _decoded_annotations(view):
+        n = int((m["visible_mask"] & ~m["segmentation"]).sum())
+        if n:
+            out.append(f"{_where(split, im, ann)}: visible mask has {n} px outside the amodal mask")
+        if not np.array_equal(m["inmodal_seg"], m["visible_mask"]):
+            out.append(f"{_where(split, im, ann)}: inmodal_seg differs from visible_mask")
     return out
 
 
 def check_occluded_is_difference(view: DatasetView) -> list[str]:
     """occluded_mask == amodal and not visible, pixel for pixel."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                m = _masks(im, ann)
-                if m is None:
-                    continue
-                n = int((m["occluded_mask"] != (m["segmentation"] & ~m["visible_mask"])).sum())
-                if n:
-                    out.append(f"{_where(split, im, ann)}: occluded mask differs from amodal - visible in {n} px")
+    for split, im, ann, m in _decoded_annotations(view):
+        n = int((m["occluded_mask"] != (m["segmentation"] & ~m["visible_mask"])).sum())
+        if n:
+            out.append(f"{_where(split, im, ann)}: occluded mask differs from amodal - visible in {n} px")
     return out
 
 
 def check_area_bbox(view: DatasetView) -> list[str]:
     """area/bbox match the amodal mask; visible_area/visible_bbox/inmodal_bbox the visible one."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                m = _masks(im, ann)
-                if m is None:
-                    continue
-                amodal, visible = m["segmentation"], m["visible_mask"]
-                want = {"area": int(amodal.sum()), "bbox": mask_bbox(amodal),
-                        "visible_area": int(visible.sum()), "visible_bbox": mask_bbox(visible),
-                        "inmodal_bbox": mask_bbox(visible), "occluded_area": int(m["occluded_mask"].sum())}
-                for key, value in want.items():
-                    got = ann.get(key)
-                    same = (isinstance(got, list) and len(got) == 4 and np.allclose(got, value)
-                            if isinstance(value, list) else got == value)
-                    if not same:
-                        out.append(f"{_where(split, im, ann)}: {key} is {got}, the mask gives {value}")
+    for split, im, ann, m in _decoded_annotations(view):
+        amodal, visible = m["segmentation"], m["visible_mask"]
+        want = {"area": int(amodal.sum()), "bbox": mask_bbox(amodal),
+                "visible_area": int(visible.sum()), "visible_bbox": mask_bbox(visible),
+                "inmodal_bbox": mask_bbox(visible), "occluded_area": int(m["occluded_mask"].sum())}
+        for key, value in want.items():
+            got = ann.get(key)
+            same = (isinstance(got, list) and len(got) == 4 and np.allclose(got, value)
+                    if isinstance(value, list) else got == value)
+            if not same:
+                out.append(f"{_where(split, im, ann)}: {key} is {got}, the mask gives {value}")
     return out
 
 
