@@ -14,8 +14,8 @@ import json
 import sys
 from pathlib import Path
 
-from .cli import run_cli
-from .data import CropSpec, load_annotations, resolve_split
+from .cli import annotation_source, run_cli
+from .data import CropSpec, load_annotations
 from .metrics import BINS, PROTOCOLS
 from .predictor import Predictor
 from .scoring import score_split
@@ -66,12 +66,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     a = parse_args(argv)
-    if a.ann:
-        ann, images = Path(a.ann), Path(a.images) if a.images else Path(a.ann).parent
-    elif a.data:
-        ann, images = resolve_split(a.data, a.split)
-    else:
-        raise ValueError("give --data DIR (with annotations/<split>.json) or --ann FILE")
+    ann, images = annotation_source(a)
     for path in a.checkpoint:
         if not Path(path).is_file():
             raise FileNotFoundError(f"checkpoint not found: {path}")

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import run_cli
-from .data import load_annotations, read_rgb, resolve_split
+from .cli import annotation_source, run_cli
+from .data import load_annotations, read_rgb
 from .data.rle import decode_mask, encode_mask, mask_bbox, to_rle
 from .predictor import Predictor
 
@@ -57,12 +57,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int, default=32)
     a = p.parse_args(argv)
-    if a.ann:
-        ann, images = Path(a.ann), Path(a.images) if a.images else Path(a.ann).parent
-    elif a.data:
-        ann, images = resolve_split(a.data, a.split)
-    else:
-        raise ValueError("give --data DIR (with annotations/<split>.json) or --ann FILE")
+    ann, images = annotation_source(a)
     data = load_annotations(ann, images, a.format)
     if a.detections:
         groups = read_detections(Path(a.detections), data.images)
