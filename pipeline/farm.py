@@ -26,6 +26,8 @@ import time
 from .cli import resolve_config
 from .core.config import ConfigError
 from .core.plan import plan_images
+from .core.writer import SPLITS
+from .merge import record_ids, run_merge
 
 __all__ = ["build_parser", "shard_command", "main"]
 
@@ -72,15 +74,6 @@ def _run_shard(cmd: list[str], log_path: str) -> tuple[int, str]:
         fh.seek(max(0, os.path.getsize(log_path) - 4000))
         tail = fh.read().decode(errors="replace")
     return rc, tail
-
-
-def _records(folder: str) -> int:
-    n = 0
-    for split in ("train", "val"):
-        d = os.path.join(folder, "records", split)
-        if os.path.isdir(d):
-            n += sum(1 for f in os.listdir(d) if f.endswith(".json") and f[0].isdigit())
-    return n
 
 
 def main(argv=None) -> int:
@@ -132,7 +125,7 @@ def main(argv=None) -> int:
         while running:
             ready, _ = ray.wait(list(running), num_returns=1, timeout=args.poll)
             for k in expected:
-                done = _records(shard_dir[k])
+                done = sum(len(record_ids(shard_dir[k], s)) for s in SPLITS)
                 if done != shown[k]:
                     shown[k] = done
                     print(f"shard {k}/{n}: {done}/{expected[k]} images ({time.perf_counter() - t0:.0f} s)",
@@ -166,17 +159,7 @@ def main(argv=None) -> int:
               f"(finished images are kept)", file=sys.stderr)
         return 1
 
-    from .merge import IncompleteDataset, merge_shards
-
-    try:
-        merge_shards(out, [shard_dir[k] for k in expected if expected[k]])
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except IncompleteDataset as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    return run_merge(out, [shard_dir[k] for k in expected if expected[k]])
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from .core import writer
 from .core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict
 from .core.plan import plan_images
 
-__all__ = ["MergeError", "IncompleteDataset", "read_dataset_config", "merge_shards", "main"]
+__all__ = ["MergeError", "IncompleteDataset", "read_dataset_config", "merge_shards", "record_ids", "run_merge", "main"]
 
 
 class MergeError(ConfigError):
@@ -156,7 +156,7 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
         new += 1
 
     planned = {(j.split, j.image_id) for j in plan_images(cfg)}
-    have = {(s, i) for s in writer.SPLITS for i in _record_ids(out_dir, s)}
+    have = {(s, i) for s in writer.SPLITS for i in record_ids(out_dir, s)}
     missing = sorted(planned - have, key=lambda k: k[1])
     counts = writer.write_split_files(out_dir, info)
     log(f"merged {len(shards)} shard folders into {out_dir}: {new} new images, "
@@ -170,11 +170,25 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
     return counts
 
 
-def _record_ids(root: str, split: str) -> list[int]:
+def record_ids(root: str, split: str) -> list[int]:
+    """Ids of the finished images of a split of dataset folder ``root`` (those with a record)."""
     folder = os.path.join(root, "records", split)
     if not os.path.isdir(folder):
         return []
     return [int(f.split(".")[0]) for f in os.listdir(folder) if f.endswith(".json") and f[0].isdigit()]
+
+
+def run_merge(out_dir: str, shards: list[str], allow_partial: bool = False) -> int:
+    """``merge_shards`` as a command: prints why it failed and returns the exit code (module docstring)."""
+    try:
+        merge_shards(out_dir, shards, allow_partial)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except IncompleteDataset as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def main(argv=None) -> int:
@@ -184,15 +198,7 @@ def main(argv=None) -> int:
     p.add_argument("--allow-partial", action="store_true",
                    help="exit 0 even if some planned images are in no shard yet")
     args = p.parse_args(argv)
-    try:
-        merge_shards(args.out, args.shards, args.allow_partial)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except IncompleteDataset as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    return run_merge(args.out, args.shards, args.allow_partial)
 
 
 if __name__ == "__main__":
