@@ -81,7 +81,7 @@ def _collect(shards: list[str]) -> dict:
             if not os.path.isdir(folder):
                 continue
             for name in sorted(os.listdir(folder)):
-                if not name.endswith(".json") or name.startswith(writer.TMP_PREFIX):
+                if not name.endswith(".json") or not name[0].isdigit():  # temporaries, strays: as record_ids
                     continue
                 image_id = int(name.split(".")[0])
                 path = os.path.join(folder, name)
