@@ -10,7 +10,7 @@ import sys
 import tomllib
 
 from .core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict, load_preset
-from .core.plan import parse_shard, plan_images, split_counts
+from .core.plan import parse_shard, plan_images, shard_jobs, split_counts
 
 __all__ = ["main", "build_parser", "resolve_config"]
 
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    jobs = [j for j in plan_images(cfg) if (j.image_id - 1) % n == k - 1]
+    jobs = shard_jobs(plan_images(cfg), k, n)
     from .generate import generate_dataset
 
     try:

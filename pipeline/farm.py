@@ -25,7 +25,7 @@ import time
 
 from .cli import resolve_config
 from .core.config import ConfigError
-from .core.plan import plan_images
+from .core.plan import plan_images, shard_jobs
 from .core.writer import SPLITS
 from .merge import record_ids, run_merge
 
@@ -65,11 +65,15 @@ def shard_command(args, k: int, python: str = sys.executable) -> list[str]:
     return cmd
 
 
-def _run_shard(cmd: list[str], log_path: str) -> tuple[int, str]:
-    """Body of the Ray task: run one shard's renderer, its output in ``log_path``; (exit code, last lines)."""
+def _run_shard(cmd: list[str], log_path: str, cwd: str) -> tuple[int, str]:
+    """Body of the Ray task: run one shard's renderer, its output in ``log_path``; (exit code, last lines).
+
+    It runs in the driver's working folder, so relative paths in ``--set`` overrides (a
+    mesh_dir, say) mean in every shard what they meant on the driver's command line.
+    """
     os.makedirs(os.path.dirname(log_path), exist_ok=True)
     with open(log_path, "ab") as log:
-        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=_ROOT).returncode
+        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=cwd).returncode
     with open(log_path, "rb") as fh:
         fh.seek(max(0, os.path.getsize(log_path) - 4000))
         tail = fh.read().decode(errors="replace")
@@ -99,7 +103,7 @@ def main(argv=None) -> int:
 
     jobs = plan_images(cfg)
     n = args.shards
-    expected = {k: sum(1 for j in jobs if (j.image_id - 1) % n == k - 1) for k in range(1, n + 1)}
+    expected = {k: len(shard_jobs(jobs, k, n)) for k in range(1, n + 1)}
     out = os.path.abspath(args.out)
     shard_dir = {k: os.path.join(out, "shards", str(k)) for k in expected}
     log_path = {k: os.path.join(out, "shards", f"{k}.log") for k in expected}
@@ -114,7 +118,7 @@ def main(argv=None) -> int:
           f"{ray.cluster_resources().get('CPU', 0):g} CPUs) -> {out}", flush=True)
 
     def submit(k):
-        return task.remote(shard_command(args, k), log_path[k])
+        return task.remote(shard_command(args, k), log_path[k], os.getcwd())
 
     running = {submit(k): k for k in expected if expected[k]}
     attempts = {k: 1 for k in running.values()}

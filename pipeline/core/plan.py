@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from .config import ConfigError, SceneConfig
 from .sampling import image_seed
 
-__all__ = ["ImageJob", "plan_images", "parse_shard", "split_counts"]
+__all__ = ["ImageJob", "plan_images", "parse_shard", "shard_jobs", "split_counts"]
 
 
 @dataclass(frozen=True)
@@ -52,3 +52,8 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     if not 1 <= k <= n:
         raise ConfigError(f"--shard: need 1 <= K <= N, got {text!r}")
     return k, n
+
+
+def shard_jobs(jobs: list, k: int, n: int) -> list:
+    """Shard K of N (1-based): images K, K + N, K + 2N, ... of the plan, by image id."""
+    return [j for j in jobs if (j.image_id - 1) % n == k - 1]
