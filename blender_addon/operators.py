@@ -108,8 +108,7 @@ class AMODAL_OT_save_preset(Operator):
                                             f"Render it: python pipeline/render.py --preset {os.path.basename(path)} "
                                             "--out DIR")
         try:
-            with open(path, "w", encoding="utf-8") as fh:
-                fh.write(text)
+            pipeline("core.writer").atomic_write(path, text.encode("utf-8"))
         except OSError as exc:
             self.report({"ERROR"}, f"cannot write {path}: {exc}")
             return {"CANCELLED"}
