@@ -88,9 +88,6 @@ def main(argv=None) -> int:
         if args.retries < 0:
             raise ConfigError(f"--retries: expected 0 or more, got {args.retries}")
         cfg = resolve_config(args)
-        from .generate import prepare_output
-
-        prepare_output(cfg, args.out)  # refuses an output folder of another dataset before any work
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -100,7 +97,13 @@ def main(argv=None) -> int:
         print("error: pipeline.farm needs Ray, an optional extra: pip install -r requirements-farm.txt "
               "(or run render.py --shard K/N yourself and merge with python -m pipeline.merge)", file=sys.stderr)
         return 2
+    try:
+        from .generate import prepare_output
 
+        prepare_output(cfg, args.out)  # refuses an output folder of another dataset before any work
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     jobs = plan_images(cfg)
     n = args.shards
     expected = {k: len(shard_jobs(jobs, k, n)) for k in range(1, n + 1)}
