@@ -4,6 +4,7 @@ They live here rather than in conftest.py: a sub-folder's conftest.py would shad
 name ``conftest`` for modules collected after it.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -18,3 +19,27 @@ def render_cli(out_dir, *args, preset="presets/quick.toml", timeout=900) -> subp
     cmd = [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
            os.path.join(ROOT, preset) if not os.path.isabs(preset) else preset, "--out", str(out_dir), *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+# Five tiny images with a plain grey world (the HDRI's importance map costs time per image).
+TINY = ["--num", "5", "--set", "camera.width_px=64", "--set", "camera.height_px=48",
+        "--set", "objects.count=[4,6]", "--set", "lighting.hdris=[]"]
+
+
+def dataset_files(root) -> dict:
+    """{relative path: content} of a dataset without its shards; only the creation time is left out."""
+    out = {}
+    for dirpath, dirs, files in os.walk(root):
+        if os.path.samefile(dirpath, root) and "shards" in dirs:
+            dirs.remove("shards")
+        for name in files:
+            rel = os.path.relpath(os.path.join(dirpath, name), root)
+            with open(os.path.join(dirpath, name), "rb") as fh:
+                data = fh.read()
+            if rel.startswith("annotations" + os.sep):
+                data = json.loads(data)
+                data["info"].pop("date_created")
+            elif rel == "config.toml":
+                data = b"\n".join(line for line in data.splitlines() if not line.startswith(b"created = "))
+            out[rel] = data
+    return out

@@ -8,32 +8,9 @@ import sys
 
 import pytest
 
-from support import ROOT, render_cli
+from support import ROOT, TINY, dataset_files, render_cli
 
 pytestmark = [pytest.mark.blender]
-
-TINY = ["--num", "5", "--set", "camera.width_px=64", "--set", "camera.height_px=48",
-        "--set", "objects.count=[4,6]", "--set", "lighting.hdris=[]"]
-
-
-def dataset_files(root) -> dict:
-    """{relative path: content} of a dataset without its shards; only the creation time is left out."""
-    out = {}
-    for dirpath, dirs, files in os.walk(root):
-        if os.path.samefile(dirpath, root) and "shards" in dirs:
-            dirs.remove("shards")
-        for name in files:
-            rel = os.path.relpath(os.path.join(dirpath, name), root)
-            with open(os.path.join(dirpath, name), "rb") as fh:
-                data = fh.read()
-            if rel.startswith("annotations" + os.sep):
-                data = json.loads(data)
-                data["info"].pop("date_created")
-            elif rel == "config.toml":
-                data = b"\n".join(line for line in data.splitlines() if not line.startswith(b"created = "))
-            out[rel] = data
-    return out
-
 
 def python_module(*args, timeout=600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)

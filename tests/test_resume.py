@@ -1,6 +1,5 @@
 """Crash safety: a run killed with SIGKILL and rerun equals an uninterrupted run."""
 
-import json
 import os
 import shutil
 import signal
@@ -9,32 +8,9 @@ import sys
 
 import pytest
 
-from support import ROOT, render_cli
+from support import ROOT, TINY, dataset_files, render_cli
 
 pytestmark = [pytest.mark.blender]
-
-# Five tiny images with a plain grey world (the HDRI's importance map costs seconds per image).
-TINY = ["--num", "5", "--set", "camera.width_px=64", "--set", "camera.height_px=48",
-        "--set", "objects.count=[4,6]", "--set", "lighting.hdris=[]"]
-
-
-def dataset_files(root) -> dict:
-    """{relative path: content} of a dataset; only the creation time is left out."""
-    out = {}
-    for dirpath, _, files in os.walk(root):
-        for name in files:
-            path = os.path.join(dirpath, name)
-            rel = os.path.relpath(path, root)
-            with open(path, "rb") as fh:
-                data = fh.read()
-            if rel.startswith("annotations" + os.sep):
-                data = json.loads(data)
-                data["info"].pop("date_created")
-            elif rel == "config.toml":
-                data = b"\n".join(line for line in data.splitlines() if not line.startswith(b"created = "))
-            out[rel] = data
-    return out
-
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
