@@ -65,13 +65,21 @@ def main(argv=None) -> int:
         return 2
     report = check_dataset(root)
     print(format_report(report))
+    pictures_failed = False
     if not args.no_pictures:
         from .core.pictures import write_pictures
 
         out = args.pictures or os.path.join(root, "check")
-        pics = write_pictures(load_dataset(root), out)
-        print(f"\npictures: {len(pics['overlays'])} overlays in {os.path.join(out, 'overlays')}, "
-              f"contact sheet {pics['contact_sheet']}, histogram {pics['histogram']}")
+        try:
+            pics = write_pictures(load_dataset(root), out)
+        except OSError as exc:  # an unwritable --pictures folder: bad input, not a bad dataset
+            print(f"error: cannot write pictures to {out}: {exc}", file=sys.stderr)
+            pictures_failed = True
+        except Exception as exc:  # data the checks below name; still report them
+            print(f"\npictures not drawn: {type(exc).__name__}: {exc}", file=sys.stderr)
+        else:
+            print(f"\npictures: {len(pics['overlays'])} overlays in {os.path.join(out, 'overlays')}, "
+                  f"contact sheet {pics['contact_sheet']}, histogram {pics['histogram']}")
     warned = [f"[{name}] {w}" for name, ws in report.warnings.items() for w in ws]
     if warned:
         print(f"\n{len(warned)} warnings (they do not fail the check):")
@@ -79,7 +87,7 @@ def main(argv=None) -> int:
             print(f"  {w}")
     if report.ok:
         print("\nno violations")
-        return 0
+        return 2 if pictures_failed else 0
     vs = report.all_violations
     print(f"\n{len(vs)} violations:", file=sys.stderr)
     for v in vs:

@@ -310,3 +310,12 @@ def test_occluder_farther_than_what_it_hides_is_a_warning(copy):
     assert proc.returncode == 0, proc.stderr
     assert (f"[order_vs_occlusion] train image {ann['image_id']} annotation {ann['id']}: order {ann['order']} "
             f"but occluded by annotation {front['id']} of order {front['order']} (farther)") in proc.stdout
+
+
+def test_unwritable_pictures_folder_exits_2_after_checking(quick_dataset, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    proc = subprocess.run([sys.executable, "-m", "pipeline.check", str(quick_dataset), "--pictures",
+                           str(blocker / "pics")], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2
+    assert "cannot write pictures" in proc.stderr and "no violations" in proc.stdout
