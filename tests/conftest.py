@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from support import ROOT, render_cli  # noqa: F401  (tests import these from support)
+from support import ROOT, TINY, render_cli
 
 REAL_BLENDER = os.environ.get("AMODAL_REAL_BLENDER",
                               os.path.join(os.path.dirname(ROOT), "shared", "tools", "real-blender"))
@@ -53,4 +53,15 @@ def quick_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("quick") / "dataset"
     proc = render_cli(out)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """Five 64x48 images rendered once per session with support.TINY (the resume and farm
+    tests compare their runs with it; none may change it)."""
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    out = tmp_path_factory.mktemp("tiny") / "dataset"
+    proc = render_cli(out, *TINY)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     return out

@@ -12,17 +12,9 @@ from support import ROOT, TINY, dataset_files, render_cli
 
 pytestmark = [pytest.mark.blender]
 
+
 def python_module(*args, timeout=600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
-
-
-@pytest.fixture(scope="module")
-def unsharded(tmp_path_factory):
-    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
-    out = tmp_path_factory.mktemp("farm") / "unsharded"
-    proc = render_cli(out, *TINY)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +29,7 @@ def farmed(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_two_ray_shards_merge_to_the_unsharded_dataset(unsharded, farmed):
+def test_two_ray_shards_merge_to_the_unsharded_dataset(tiny_dataset, farmed):
     out, log = farmed
     assert "shard 1/2: 3/3 images" in log and "shard 2/2: 2/2 images" in log
     assert "shard 1/2: done" in log and "shard 2/2: done" in log
@@ -45,7 +37,7 @@ def test_two_ray_shards_merge_to_the_unsharded_dataset(unsharded, farmed):
     for k, ids in ((1, {1, 3, 5}), (2, {2, 4})):
         records = {int(f[:6]) for _, _, fs in os.walk(out / "shards" / str(k) / "records") for f in fs}
         assert records == ids
-    merged, whole = dataset_files(out), dataset_files(unsharded)
+    merged, whole = dataset_files(out), dataset_files(tiny_dataset)
     assert sorted(merged) == sorted(whole)
     assert [rel for rel in whole if merged[rel] != whole[rel]] == []
 
@@ -72,7 +64,7 @@ def test_merge_is_idempotent_and_refuses_conflicting_ids(farmed, tmp_path):
 
 
 @pytest.mark.slow
-def test_merge_refuses_shards_of_different_settings_and_reports_gaps(farmed, unsharded, tmp_path):
+def test_merge_refuses_shards_of_different_settings_and_reports_gaps(farmed, tiny_dataset, tmp_path):
     out, _ = farmed
     other = tmp_path / "seed1"
     shutil.copytree(out / "shards" / "2", other)
@@ -88,7 +80,7 @@ def test_merge_refuses_shards_of_different_settings_and_reports_gaps(farmed, uns
     assert "2 of 5 planned images are missing (000002, 000004)" in partial.stderr
     ok = python_module("pipeline.merge", str(tmp_path / "m2"), str(out / "shards" / "2"))
     assert ok.returncode == 0, ok.stderr
-    assert dataset_files(tmp_path / "m2") == dataset_files(unsharded)
+    assert dataset_files(tmp_path / "m2") == dataset_files(tiny_dataset)
 
 
 @pytest.mark.slow
