@@ -24,7 +24,7 @@ from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_cam
 from .materials import make_amodal_material
 
 __all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device",
-           "denoiser_available"]
+           "denoiser_available", "photoreal_sampling"]
 
 
 @dataclass
@@ -79,22 +79,51 @@ def pick_device(preference: str) -> str:
     return found
 
 
+_DENOISE_PASSES = {"albedo_normal": "RGB_ALBEDO_NORMAL", "albedo": "RGB_ALBEDO", "none": "RGB"}
+
+
+def photoreal_sampling(render_cfg) -> tuple:
+    """(samples, adaptive threshold, denoise) the photoreal render uses with this Blender build.
+
+    A build without OpenImageDenoise (Debian's Blender, for one) gets the preset's fallback
+    sampling instead, which the benchmark measured to reach the denoised image's quality.
+    """
+    if render_cfg.denoise and not denoiser_available():
+        return render_cfg.fallback_samples, render_cfg.fallback_adaptive_threshold, False
+    return render_cfg.samples, render_cfg.adaptive_threshold, render_cfg.denoise
+
+
 def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True) -> None:
     scene.render.engine = "CYCLES"
     c = scene.cycles
     c.device = pick_device(render_cfg.device)
-    c.samples = render_cfg.samples if samples is None else samples
-    c.use_adaptive_sampling = adaptive and render_cfg.adaptive_threshold > 0
-    if c.use_adaptive_sampling:
-        c.adaptive_threshold = render_cfg.adaptive_threshold
-    c.use_denoising = render_cfg.denoise if denoise is None else denoise
-    if c.use_denoising and not denoiser_available():
+    want_denoise = render_cfg.denoise if denoise is None else denoise
+    threshold = render_cfg.adaptive_threshold
+    if want_denoise and not denoiser_available():
+        fallback_samples, threshold, _ = photoreal_sampling(render_cfg)
+        if samples is None:
+            samples = fallback_samples
         if not _WARNED.get("oidn"):
-            print("warning: this Blender build has no OpenImageDenoise; rendering without denoising", flush=True)
+            print(f"note: this Blender build has no OpenImageDenoise; rendering {fallback_samples} samples, "
+                  f"adaptive threshold {threshold:g}, undenoised instead of {render_cfg.samples} denoised "
+                  f"(render.fallback_samples; about the same quality, slower)", flush=True)
             _WARNED["oidn"] = True
-        c.use_denoising = False
+        want_denoise = False
+    c.samples = render_cfg.samples if samples is None else samples
+    c.use_adaptive_sampling = adaptive and threshold > 0
+    if c.use_adaptive_sampling:
+        c.adaptive_threshold = threshold
+        c.adaptive_min_samples = min(render_cfg.adaptive_min_samples, c.samples)
+    c.use_denoising = want_denoise
     if c.use_denoising:
         c.denoiser = "OPENIMAGEDENOISE"
+        c.denoising_input_passes = _DENOISE_PASSES[render_cfg.denoise_passes]
+        c.denoising_prefilter = render_cfg.denoise_prefilter.upper()
+        if hasattr(c, "denoising_quality"):  # 4.1+
+            c.denoising_quality = render_cfg.denoise_quality.upper()
+    c.use_light_tree = render_cfg.light_tree
+    c.sample_clamp_indirect = render_cfg.clamp_indirect
+    c.caustics_reflective = c.caustics_refractive = render_cfg.caustics
     c.seed = 0
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:

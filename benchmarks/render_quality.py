@@ -1,0 +1,311 @@
+"""Seconds per image next to image quality, for Cycles settings side by side in one run.
+
+Each scene of the preset is built and dropped once, then rendered by every candidate
+setting (full frame, exactly as the pipeline renders it: ``render_photoreal``) and by a
+converged reference. The reference is affordable because it renders only a centred
+region of the frame (``render.use_border``; Cycles' samples depend on the pixel, not on
+the border, so the region's pixels are the ones a full-frame render would give), with
+many samples and a very low adaptive threshold. PSNR and SSIM of the display-referred RGB
+(the 8-bit image the dataset stores) are taken over that region, less a margin where a
+cropped denoise sees fewer neighbours; a denoised candidate is compared with the denoised
+reference, an undenoised one with the undenoised reference ("after the same denoiser").
+
+Candidates run one after another on the same scene, in an order rotated from scene to
+scene, so a shared machine's load falls on all of them alike; the table gives medians
+over the scenes, wall seconds and the process's CPU seconds (all render threads). The
+images/hour column adds the scene's physics and mask time (the same for every render
+setting) to the render time.
+
+    python benchmarks/render_quality.py                        # 3 default-preset scenes, 640x480
+    python benchmarks/render_quality.py --scenes 1 --set camera.width_px=320 --set camera.height_px=240
+    python benchmarks/render_quality.py --levers               # also every lever alone, from today's settings
+    python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"
+
+Target (issue 13): the preset's settings give at least 2x the images per hour of
+"today" (64 samples, threshold 0.02, OpenImageDenoise) at a PSNR at most 0.5 dB lower.
+Exit code 1 when it is missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+TARGET_SPEEDUP, TARGET_PSNR_DROP = 2.0, 0.5
+
+# The settings the pipeline rendered with before issue 13 (Cycles' own defaults for the rest).
+TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
+         "denoise_passes": "albedo_normal", "denoise_prefilter": "accurate", "denoise_quality": "high",
+         "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True}
+
+# One lever at a time, each from TODAY.
+LEVERS = [
+    ("samples 32", {"samples": 32}),
+    ("samples 16", {"samples": 16}),
+    ("threshold 0.05", {"adaptive_threshold": 0.05}),
+    ("threshold 0.1", {"adaptive_threshold": 0.1}),
+    ("min samples 8, threshold 0.1", {"adaptive_min_samples": 8, "adaptive_threshold": 0.1}),
+    ("prefilter fast", {"denoise_prefilter": "fast"}),
+    ("denoiser guides: albedo only", {"denoise_passes": "albedo"}),
+    ("denoiser quality balanced", {"denoise_quality": "balanced"}),
+    ("light tree off", {"light_tree": False}),
+    ("max bounces 4", {"max_bounces": 4}),
+    ("max bounces 2", {"max_bounces": 2}),
+    ("clamp indirect 2", {"clamp_indirect": 2.0}),
+    ("caustics off", {"caustics": False}),
+]
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio of two uint8 images, dB (inf when equal)."""
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255.0 ** 2 / mse))
+
+
+def _gaussian_blur(x: np.ndarray, sigma: float = 1.5, radius: int = 5) -> np.ndarray:
+    """Separable Gaussian filter over the first two axes, 'valid' region only."""
+    t = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-t ** 2 / (2 * sigma ** 2))
+    k /= k.sum()
+    n = 2 * radius + 1
+    rows = sum(k[i] * x[i:x.shape[0] - n + 1 + i] for i in range(n))
+    return sum(k[i] * rows[:, i:x.shape[1] - n + 1 + i] for i in range(n))
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean structural similarity (Wang et al. 2004: 11-tap Gaussian window, sigma 1.5, K1 0.01,
+    K2 0.03, L 255) of two uint8 images, averaged over the colour channels."""
+    x, y = a.astype(np.float64), b.astype(np.float64)
+    if x.ndim == 2:
+        x, y = x[..., None], y[..., None]
+    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
+    mx, my = _gaussian_blur(x), _gaussian_blur(y)
+    vx = _gaussian_blur(x * x) - mx ** 2
+    vy = _gaussian_blur(y * y) - my ** 2
+    cov = _gaussian_blur(x * y) - mx * my
+    s = ((2 * mx * my + c1) * (2 * cov + c2)) / ((mx ** 2 + my ** 2 + c1) * (vx + vy + c2))
+    return float(s.mean())
+
+
+def parse_candidate(text: str) -> tuple[str, dict]:
+    """'name:key=value,key=value' -> (name, {render field: value}), values read as TOML."""
+    import tomllib
+
+    name, sep, body = text.partition(":")
+    if not sep or not name:
+        raise SystemExit(f"error: --candidate {text!r}: expected NAME:KEY=VALUE[,KEY=VALUE...]")
+    values = {}
+    for item in filter(None, body.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise SystemExit(f"error: --candidate {text!r}: {item!r} is not KEY=VALUE")
+        try:
+            values[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            values[key.strip()] = value.strip()
+    return name, values
+
+
+def centred_region(width: int, height: int, fraction: float) -> tuple:
+    """Inclusive pixel box (x0, y0, x1, y1), rows from the top, of a centred ``fraction`` of each side."""
+    w, h = max(16, round(width * fraction)), max(16, round(height * fraction))
+    x0, y0 = (width - w) // 2, (height - h) // 2
+    return x0, y0, x0 + w - 1, y0 + h - 1
+
+
+def render_region(built, render_cfg, box) -> np.ndarray:
+    """The photoreal RGB of pixel box ``box`` only (Cycles' render border, cropped)."""
+    from pipeline.blender.passes import _set_border, render_photoreal
+
+    r = built.scene.render
+    saved = (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y)
+    _set_border(built.scene, box)
+    try:
+        rgb, _, _ = render_photoreal(built, render_cfg)
+    finally:
+        (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y,
+         r.border_max_y) = saved
+    x0, y0, x1, y1 = box
+    if rgb.shape[:2] != (y1 - y0 + 1, x1 - x0 + 1):
+        raise RuntimeError(f"reference region came back {rgb.shape[1]}x{rgb.shape[0]} px, expected {box}")
+    return rgb
+
+
+def timed_render(built, render_cfg):
+    from pipeline.blender.passes import render_photoreal
+
+    w, c = time.perf_counter(), time.process_time()
+    rgb, _, _ = render_photoreal(built, render_cfg)
+    return rgb, time.perf_counter() - w, time.process_time() - c
+
+
+def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_samples: int,
+        ref_threshold: float, save_dir: str | None) -> dict:
+    import bpy
+
+    from pipeline.blender.passes import denoiser_available, photoreal_sampling, render_amodal
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.plan import plan_images
+    from pipeline.core.sampling import sample_scene
+    from pipeline.generate import load_libraries
+
+    libraries = load_libraries(cfg)
+    jobs = plan_images(cfg.replace(output={"num_train": scenes, "num_val": 0}))
+    oidn = denoiser_available()
+    results = {name: [] for name, _ in candidates}
+    overhead = []
+    for n, job in enumerate(jobs):
+        spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+        t = time.perf_counter()
+        built = build_scene(spec, bpy.context.scene)
+        settle = simulate_drop(built, spec, cfg.physics)
+        physics = time.perf_counter() - t
+        t = time.perf_counter()
+        render_amodal(built, cfg.render)
+        masks = time.perf_counter() - t
+        overhead.append(physics + masks)
+        W, H = cfg.camera.width_px, cfg.camera.height_px
+        box = centred_region(W, H, fraction)
+        x0, y0, x1, y1 = box
+        refs = {}
+        for denoised in sorted({rc.denoise and oidn for _, rc in candidates}):
+            ref_cfg = cfg.render.__class__(**{**cfg.render.__dict__, "samples": ref_samples,
+                                              "adaptive_threshold": ref_threshold, "adaptive_min_samples": 64,
+                                              "denoise": denoised, "clamp_indirect": 0.0, "caustics": True,
+                                              "light_tree": True, "max_bounces": max(cfg.render.max_bounces, 16),
+                                              "fallback_samples": ref_samples,
+                                              "fallback_adaptive_threshold": ref_threshold})
+            t = time.perf_counter()
+            refs[denoised] = render_region(built, ref_cfg, box)
+            print(f"  scene {job.image_id}: reference {'denoised' if denoised else 'undenoised'} "
+                  f"({ref_samples} samples, threshold {ref_threshold:g}, {x1 - x0 + 1}x{y1 - y0 + 1} px region) "
+                  f"{time.perf_counter() - t:.1f} s", flush=True)
+        m = margin
+        order = candidates[n % len(candidates):] + candidates[:n % len(candidates)]
+        for name, rc in order:
+            rgb, wall, cpu = timed_render(built, rc)
+            s, _, d = photoreal_sampling(rc)
+            ref = refs[bool(d)]
+            crop = rgb[y0:y1 + 1, x0:x1 + 1]
+            inner = (slice(m, -m or None), slice(m, -m or None))
+            row = {"wall": wall, "cpu": cpu, "psnr": psnr(crop[inner], ref[inner]),
+                   "ssim": ssim(crop[inner], ref[inner]), "image": wall + overhead[-1]}
+            results[name].append(row)
+            print(f"  scene {job.image_id}: {name}: {wall:.2f} s ({cpu:.1f} CPU s), PSNR {row['psnr']:.2f} dB, "
+                  f"SSIM {row['ssim']:.4f}", flush=True)
+            if save_dir:
+                from PIL import Image
+
+                os.makedirs(save_dir, exist_ok=True)
+                Image.fromarray(crop).save(os.path.join(save_dir, f"{job.image_id}_{name.replace(' ', '_')}.png"))
+        if save_dir:
+            from PIL import Image
+
+            for d, ref in refs.items():
+                Image.fromarray(ref).save(os.path.join(save_dir, f"{job.image_id}_reference_{int(d)}.png"))
+        print(f"  scene {job.image_id}: {len(built.objects)} objects, physics {physics:.2f} s "
+              f"({settle.frames} frames), masks {masks:.2f} s", flush=True)
+    return {"rows": results, "overhead": overhead}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="presets/default.toml")
+    p.add_argument("--scenes", type=int, default=3, help="scenes to render (default 3)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a preset value for every candidate (e.g. camera.width_px=320)")
+    p.add_argument("--candidate", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="another setting to measure: [render] fields changed from the preset's")
+    p.add_argument("--levers", action="store_true", help="also each lever alone, changed from today's settings")
+    p.add_argument("--no-fallback", action="store_true",
+                   help="leave out the preset's no-OpenImageDenoise fallback (undenoised) candidate")
+    p.add_argument("--region", type=float, default=0.25,
+                   help="side of the reference's centred region as a fraction of the frame's (default 0.25)")
+    p.add_argument("--margin", type=int, default=6, help="pixels left out at the region's edges (default 6)")
+    p.add_argument("--reference-samples", type=int, default=2048)
+    p.add_argument("--reference-threshold", type=float, default=0.002)
+    p.add_argument("--save", metavar="DIR", help="write each candidate's region and the references as PNG")
+    args = p.parse_args(argv)
+
+    import bpy
+
+    from benchmarks.render_cost import load_config
+    from pipeline.blender.passes import denoiser_available
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    cfg = load_config(args.preset, args.set, None)
+    base = cfg.render
+    R = base.__class__
+
+    def make(values):
+        try:
+            return cfg.replace(render={**base.__dict__, **values}).render
+        except Exception as exc:
+            raise SystemExit(f"error: {exc}")
+
+    candidates = [("today (64 samples, OIDN)", make(TODAY)), ("preset", base)]
+    if not args.no_fallback and base.denoise:
+        candidates.append(("preset, no OIDN (fallback)", make({"denoise": False, "samples": base.fallback_samples,
+                                                                "adaptive_threshold":
+                                                                    base.fallback_adaptive_threshold})))
+    if args.levers:
+        candidates += [(name, make({**TODAY, **v})) for name, v in LEVERS]
+    for text in args.candidate:
+        name, values = parse_candidate(text)
+        candidates.append((name, make(values)))
+    assert all(isinstance(rc, R) for _, rc in candidates)
+    oidn = denoiser_available()
+    c = cfg.camera
+    print(f"Blender {bpy.app.version_string}, Python {platform.python_version()}, {os.cpu_count()} CPU cores "
+          f"({platform.processor() or platform.machine()}); OpenImageDenoise {'yes' if oidn else 'NO'}", flush=True)
+    print(f"{args.scenes} scenes of {args.preset}, {c.width_px}x{c.height_px}; reference: {args.reference_samples} "
+          f"samples, adaptive threshold {args.reference_threshold:g}, on the centred {args.region:g} x "
+          f"{args.region:g} region, PSNR/SSIM without a {args.margin} px margin", flush=True)
+    out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
+              args.reference_threshold, args.save)
+    rows = out["rows"]
+    med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
+    today = med[candidates[0][0]]
+    print()
+    print("| setting | render s (wall) | render CPU s | s/image | images/hour | vs today | PSNR dB | SSIM |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, rc in candidates:
+        m = med[name]
+        print(f"| {name} | {m['wall']:.2f} | {m['cpu']:.1f} | {m['image']:.2f} | {3600 / m['image']:.0f} | "
+              f"{today['image'] / m['image']:.2f}x | {m['psnr']:.2f} | {m['ssim']:.4f} |")
+    print(f"(medians of {args.scenes} scenes; s/image = render + physics and masks, median "
+          f"{statistics.median(out['overhead']):.2f} s; the machine may be shared: compare rows, and CPU s)")
+    print("settings:")
+    for name, rc in candidates:
+        diff = {k: v for k, v in rc.__dict__.items() if TODAY.get(k, base.__dict__[k]) != v or k in ("samples",)}
+        print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in diff.items()))
+    pre = med["preset"]
+    speed = today["image"] / pre["image"]
+    drop = today["psnr"] - pre["psnr"]
+    ok = speed >= TARGET_SPEEDUP and drop <= TARGET_PSNR_DROP
+    print(f"  {'met' if ok else 'MISSED'}: the preset renders {speed:.2f}x the images per hour of today's "
+          f"settings (target >= {TARGET_SPEEDUP:g}x) at {drop:+.2f} dB PSNR below them (target <= "
+          f"{TARGET_PSNR_DROP:g} dB)")
+    fb = "preset, no OIDN (fallback)"
+    if fb in med:
+        good = med[fb]["psnr"] >= today["psnr"] - TARGET_PSNR_DROP
+        print(f"  {'met' if good else 'MISSED'}: without OpenImageDenoise the fallback reaches {med[fb]['psnr']:.2f} "
+              f"dB (today's denoised {today['psnr']:.2f} dB) at {med[fb]['image'] / today['image']:.2f}x today's "
+              f"time per image")
+        ok &= good
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
