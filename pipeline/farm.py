@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -49,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpus-per-shard", type=float, default=1.0, help="Ray CPUs each task reserves (default 1)")
     p.add_argument("--gpus-per-shard", type=float, default=0.0, help="Ray GPUs each task reserves (default 0)")
     p.add_argument("--retries", type=int, default=2, help="reruns of a failed shard before giving up (default 2)")
+    p.add_argument("--shard-timeout", type=float, default=0.0, metavar="SECONDS",
+                   help="end a shard's renderer that runs longer than this and count it as failed (it resumes "
+                        "when retried); default 0: no limit")
     p.add_argument("--poll", type=float, default=2.0, help="seconds between progress checks (default 2)")
     return p
 
@@ -65,19 +69,61 @@ def shard_command(args, k: int, python: str = sys.executable) -> list[str]:
     return cmd
 
 
-def _run_shard(cmd: list[str], log_path: str, cwd: str) -> tuple[int, str]:
-    """Body of the Ray task: run one shard's renderer, its output in ``log_path``; (exit code, last lines).
+def _die_with_parent() -> None:
+    """In the renderer's process before exec: get SIGKILL when the task's process dies (Linux).
 
-    It runs in the driver's working folder, so relative paths in ``--set`` overrides (a
-    mesh_dir, say) mean in every shard what they meant on the driver's command line.
+    A force-cancelled or killed Ray worker cannot end its child itself; without this the
+    renderer would keep rendering (and writing into its shard) after the farm gave up on it.
     """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _end(proc: subprocess.Popen) -> None:
+    """Kill the renderer's process group (it runs in a session of its own) and reap it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait()
+
+
+def _run_shard(cmd: list[str], log_path: str, cwd: str, timeout: float = 0.0) -> tuple[int, str, str]:
+    """Body of the Ray task: run one shard's renderer, its output in ``log_path``.
+
+    Returns (exit code, last lines of the log, node). It runs in the driver's working
+    folder, so relative paths in ``--set`` overrides (a mesh_dir, say) mean in every shard
+    what they meant on the driver's command line. A renderer past ``timeout`` seconds
+    (0: none), or whose task is cancelled, is killed with its process group.
+    """
+    try:
+        import ray
+
+        node = ray.get_runtime_context().get_node_id()[:8] if ray.is_initialized() else "local"
+    except ImportError:
+        node = "local"
     os.makedirs(os.path.dirname(log_path), exist_ok=True)
     with open(log_path, "ab") as log:
-        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=cwd).returncode
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=cwd, start_new_session=True,
+                                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        try:
+            rc = proc.wait(timeout=timeout or None)
+        except subprocess.TimeoutExpired:
+            _end(proc)
+            msg = f"farm: shard timed out after {timeout:g} s (--shard-timeout); its renderer was killed\n"
+            log.write(msg.encode())
+            rc = 124
+        except BaseException:  # cancelled (KeyboardInterrupt, TaskCancelledError): the renderer goes too
+            _end(proc)
+            raise
     with open(log_path, "rb") as fh:
         fh.seek(max(0, os.path.getsize(log_path) - 4000))
         tail = fh.read().decode(errors="replace")
-    return rc, tail
+    return rc, tail, node
 
 
 def main(argv=None) -> int:
@@ -87,6 +133,8 @@ def main(argv=None) -> int:
             raise ConfigError(f"--shards: expected at least 1, got {args.shards}")
         if args.retries < 0:
             raise ConfigError(f"--retries: expected 0 or more, got {args.retries}")
+        if not args.shard_timeout >= 0:
+            raise ConfigError(f"--shard-timeout: expected 0 (no limit) or more seconds, got {args.shard_timeout:g}")
         cfg = resolve_config(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -112,7 +160,16 @@ def main(argv=None) -> int:
     log_path = {k: os.path.join(out, "shards", f"{k}.log") for k in expected}
 
     if args.address:
-        ray.init(address=args.address, log_to_driver=False)
+        try:
+            ray.init(address=args.address, log_to_driver=False)
+        except ray.exceptions.AuthenticationError:
+            print(f"error: the Ray cluster at {args.address} uses token authentication and this machine has "
+                  f"no token: copy the head's token (`ray get-auth-token` there) to ~/.ray/auth_token or to a "
+                  f"file RAY_AUTH_TOKEN_PATH names", file=sys.stderr)
+            return 2
+        except ConnectionError as exc:
+            print(f"error: no Ray cluster at --address {args.address}: {exc}", file=sys.stderr)
+            return 2
     else:
         ray.init(num_cpus=args.num_cpus or os.cpu_count(), include_dashboard=False, log_to_driver=False)
     task = ray.remote(num_cpus=args.cpus_per_shard, num_gpus=args.gpus_per_shard, max_retries=0)(_run_shard)
@@ -121,7 +178,7 @@ def main(argv=None) -> int:
           f"{ray.cluster_resources().get('CPU', 0):g} CPUs) -> {out}", flush=True)
 
     def submit(k):
-        return task.remote(shard_command(args, k), log_path[k], os.getcwd())
+        return task.remote(shard_command(args, k), log_path[k], os.getcwd(), args.shard_timeout)
 
     running = {submit(k): k for k in expected if expected[k]}
     attempts = {k: 1 for k in running.values()}
@@ -140,23 +197,27 @@ def main(argv=None) -> int:
             for ref in ready:
                 k = running.pop(ref)
                 try:
-                    rc, tail = ray.get(ref)
+                    rc, tail, node = ray.get(ref)
                 except ray.exceptions.RayError as exc:  # the worker died (node lost, out of memory)
-                    rc, tail = -1, f"{type(exc).__name__}: {exc}"
+                    rc, tail, node = -1, f"{type(exc).__name__}: {exc}", "?"
                 if rc == 0:
-                    print(f"shard {k}/{n}: done", flush=True)
+                    print(f"shard {k}/{n}: done (node {node})", flush=True)
                     continue
                 last = tail.strip().splitlines()[-1] if tail.strip() else ""
                 if attempts[k] <= args.retries:
                     attempts[k] += 1
-                    print(f"shard {k}/{n}: failed (exit {rc}: {last}); retry {attempts[k] - 1} of {args.retries}",
-                          flush=True)
+                    print(f"shard {k}/{n}: failed (exit {rc}: {last}) on node {node}; "
+                          f"retry {attempts[k] - 1} of {args.retries}", flush=True)
                     running[submit(k)] = k
                 else:
                     failed[k] = (rc, last)
     finally:
+        # Interrupted (Ctrl-C) or failed: end the shards still running, renderers included
+        # (a force-cancelled task's renderer gets SIGKILL with it; see _die_with_parent).
         for ref in running:
             ray.cancel(ref, force=True)
+        if running:
+            ray.wait(list(running), num_returns=len(running), timeout=30)
         ray.shutdown()
     if failed:
         for k, (rc, last) in sorted(failed.items()):

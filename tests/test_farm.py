@@ -2,9 +2,15 @@
 
 import json
 import os
+import re
+import secrets
 import shutil
+import signal
+import socket
 import subprocess
 import sys
+import tempfile
+import time
 
 import pytest
 
@@ -107,3 +113,231 @@ def test_farm_rejects_bad_input_before_starting_ray(tmp_path):
                          "--shards", "2", "--set", "camera.width_px=-5")
     assert proc.returncode == 2 and "camera" in proc.stderr and "width_px" in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def _wait_for(predicate, timeout: float, what: str, poll: float = 0.1):
+    """Poll until ``predicate()`` is truthy; fail naming ``what`` after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+_SLEEPER = ("import os, subprocess, sys, time\n"
+            "child = subprocess.Popen(['sleep', '120'])\n"
+            "open(sys.argv[1], 'w').write(f'{os.getpid()} {child.pid}')\n"
+            "time.sleep(120)\n")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_shard_past_its_timeout_is_killed_with_its_children(tmp_path):
+    from pipeline.farm import _run_shard
+
+    pids = tmp_path / "pids"
+    t = time.monotonic()
+    rc, tail, node = _run_shard([sys.executable, "-c", _SLEEPER, str(pids)], str(tmp_path / "s" / "1.log"),
+                                str(tmp_path), timeout=3)
+    assert time.monotonic() - t < 60
+    assert rc == 124 and "timed out after 3 s" in tail and node == "local"
+    for pid in map(int, pids.read_text().split()):  # the renderer and what it started
+        _wait_for(lambda: not _alive(pid), 30, f"process {pid} to end")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
+def test_a_killed_task_process_takes_its_renderer_with_it(tmp_path):
+    """What a force-cancelled Ray task does to the shard: its process dies without cleaning up."""
+    pids = tmp_path / "pids"
+    task = subprocess.Popen([sys.executable, "-c",
+                             "import sys; from pipeline.farm import _run_shard; "
+                             "_run_shard([sys.executable, '-c', sys.argv[1], sys.argv[2]], sys.argv[3], '.')",
+                             _SLEEPER, str(pids), str(tmp_path / "1.log")], cwd=ROOT)
+    try:
+        _wait_for(lambda: pids.exists() and len(pids.read_text().split()) == 2, 60, "the renderer to start")
+        renderer = int(pids.read_text().split()[0])
+        os.kill(task.pid, signal.SIGKILL)
+        task.wait(30)
+        _wait_for(lambda: not _alive(renderer), 30, "the orphaned renderer to end")
+    finally:
+        task.kill()
+        task.wait()
+        if pids.exists():
+            for pid in map(int, pids.read_text().split()):
+                if _alive(pid):
+                    os.kill(pid, signal.SIGKILL)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _descendants(pid: int) -> list:
+    children = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(ppid, []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        out += kids
+        todo += kids
+    return out
+
+
+class RayCluster:
+    """A real two-node Ray cluster on this machine: ``ray start --head`` and one ``ray start
+    --address`` worker node, each with 1 CPU, its own temp folder and explicit loopback ports,
+    token authentication with a token of its own. ``close`` ends exactly what it started."""
+
+    def __init__(self):
+        import ray  # noqa: F401  (the ray command comes with it)
+
+        self.ray = os.path.join(os.path.dirname(sys.executable), "ray")
+        self.root = tempfile.mkdtemp(prefix="amodal-ray-", dir="/tmp")  # unix socket paths must stay short
+        self.token = os.path.join(self.root, "token")
+        with open(os.open(self.token, os.O_WRONLY | os.O_CREAT, 0o600), "w") as fh:
+            fh.write(secrets.token_hex(32))
+        self.env = {**os.environ, "RAY_AUTH_TOKEN_PATH": self.token, "RAY_USAGE_STATS_ENABLED": "0"}
+        self.env.pop("RAY_ADDRESS", None)
+        self.port = _free_port()
+        self.address = f"127.0.0.1:{self.port}"
+        self.procs = []
+
+    def _node(self, name: str, *args) -> None:
+        temp = os.path.join(self.root, name)
+        os.makedirs(temp)
+        ports = ["--node-manager-port", "--object-manager-port", "--dashboard-agent-listen-port",
+                 "--dashboard-agent-grpc-port", "--runtime-env-agent-port", "--metrics-export-port"]
+        cmd = [self.ray, "start", *args, "--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--temp-dir", temp,
+               "--object-store-memory", str(100 * 2 ** 20), "--disable-usage-stats", "--block",
+               *[a for flag in ports for a in (flag, str(_free_port()))]]
+        log = open(os.path.join(self.root, f"{name}.log"), "wb")
+        self.procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                           start_new_session=True))
+        log.close()
+
+    def log(self) -> str:
+        text = ""
+        for name in ("head", "worker"):
+            path = os.path.join(self.root, f"{name}.log")
+            if os.path.exists(path):
+                with open(path, errors="replace") as fh:
+                    text += f"--- {name}\n" + fh.read()[-1500:]
+        return text
+
+    def _nodes_alive(self) -> int:
+        proc = subprocess.run([sys.executable, "-c", "import ray; ray.init(address=__import__('sys').argv[1], "
+                               "log_to_driver=False); print(sum(n['Alive'] for n in ray.nodes()))", self.address],
+                              capture_output=True, text=True, env=self.env, timeout=120)
+        return int(proc.stdout.split()[-1]) if proc.returncode == 0 and proc.stdout.split() else 0
+
+    def start(self) -> "RayCluster":
+        self._node("head", "--head", "--port", str(self.port), "--include-dashboard", "false",
+                   "--ray-client-server-port", str(_free_port()))
+        _wait_for(lambda: os.path.exists(os.path.join(self.root, "head.log"))
+                  and "Ray runtime started" in open(os.path.join(self.root, "head.log"), errors="replace").read()
+                  or self.procs[0].poll() is not None, 180, "the Ray head node to start", poll=0.5)
+        assert self.procs[0].poll() is None, self.log()
+        self._node("worker", "--address", self.address)
+        deadline = time.monotonic() + 180
+        while self._nodes_alive() < 2:
+            assert all(p.poll() is None for p in self.procs), self.log()
+            assert time.monotonic() < deadline, "the Ray worker node never joined\n" + self.log()
+            time.sleep(1)
+        return self
+
+    def close(self) -> None:
+        for proc in reversed(self.procs):  # worker first, then the head
+            started = _descendants(proc.pid)
+            proc.terminate()  # `ray start --block` drains and stops its node on SIGTERM
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            for pid in started:  # anything the node left behind
+                if _alive(pid):
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+@pytest.fixture
+def ray_cluster():
+    pytest.importorskip("ray", reason="ray is not installed; `pip install -r requirements-farm.txt`")
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the cluster test reads /proc")
+    cluster = RayCluster()
+    try:
+        yield cluster.start()
+    finally:
+        cluster.close()
+
+
+def _renderer_of(out, k):
+    """Pid of the render.py process writing shard ``k`` of ``out``, or None."""
+    want = os.path.join(str(out), "shards", str(k)).encode()
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/cmdline", "rb") as fh:
+                    argv = fh.read().split(b"\0")
+            except OSError:
+                continue
+            if any(a.endswith(b"render.py") for a in argv) and want in argv:
+                return int(d)
+    return None
+
+
+@pytest.mark.slow
+def test_farm_on_a_two_node_ray_cluster_survives_a_killed_shard(ray_cluster, tiny_dataset, tmp_path):
+    out = tmp_path / "cluster"
+    farm = subprocess.Popen([sys.executable, "-m", "pipeline.farm", "--preset", "presets/quick.toml", "--out",
+                             str(out), "--shards", "2", "--address", ray_cluster.address, "--poll", "0.5",
+                             "--retries", "2", *TINY], cwd=ROOT, env=ray_cluster.env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        # Shard 1 renders images 1, 3 and 5: kill its renderer once the first is written.
+        first = out / "shards" / "1" / "records" / "train" / "000001.json"
+        _wait_for(lambda: first.exists() or farm.poll() is not None, 600, "shard 1's first image", poll=0.05)
+        pid = _renderer_of(out, 1)
+        assert pid is not None and farm.poll() is None, "shard 1 finished before it could be killed"
+        os.kill(pid, signal.SIGKILL)
+        stdout, _ = farm.communicate(timeout=900)
+    finally:
+        if farm.poll() is None:
+            farm.kill()
+            farm.communicate()
+    assert farm.returncode == 0, stdout[-4000:] + ray_cluster.log()
+    assert "2 CPUs" in stdout and f"cluster {ray_cluster.address}" in stdout
+    assert "shard 1/2: failed (exit -9" in stdout and "retry 1 of 2" in stdout, stdout
+    assert "shard 2/2: retry" not in stdout
+    with open(out / "shards" / "1.log") as fh:
+        assert "resuming: 1 of 3 images already done" in fh.read()
+    # Both nodes rendered: the two shards report different node ids when they finish.
+    # Both nodes rendered: shard 1's first try and shard 2 ran at once, one on each 1-CPU node.
+    failed_on = re.search(r"shard 1/2: failed .* on node (\w+);", stdout).group(1)
+    done_on = re.search(r"shard 2/2: done \(node (\w+)\)", stdout).group(1)
+    assert failed_on != done_on, stdout
+    merged, whole = dataset_files(out), dataset_files(tiny_dataset)
+    assert sorted(merged) == sorted(whole)
+    assert [rel for rel in whole if merged[rel] != whole[rel]] == []
