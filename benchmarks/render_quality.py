@@ -19,7 +19,7 @@ setting) to the render time.
     python benchmarks/render_quality.py                        # 3 default-preset scenes, 640x480
     python benchmarks/render_quality.py --scenes 1 --set camera.width_px=320 --set camera.height_px=240
     python benchmarks/render_quality.py --levers               # also every lever alone, from today's settings
-    python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"
+    python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"   # from today's
 
 Target (issue 13): the preset's settings give at least 2x the images per hour of
 "today" (64 samples, threshold 0.02, OpenImageDenoise) at a PSNR at most 0.5 dB lower.
@@ -226,7 +226,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a preset value for every candidate (e.g. camera.width_px=320)")
     p.add_argument("--candidate", action="append", default=[], metavar="NAME:KEY=VALUE,...",
-                   help="another setting to measure: [render] fields changed from the preset's")
+                   help="another setting to measure: [render] fields changed from today's settings")
     p.add_argument("--levers", action="store_true", help="also each lever alone, changed from today's settings")
     p.add_argument("--no-fallback", action="store_true",
                    help="leave out the preset's no-OpenImageDenoise fallback (undenoised) candidate")
@@ -263,7 +263,7 @@ def main(argv=None) -> int:
         candidates += [(name, make({**TODAY, **v})) for name, v in LEVERS]
     for text in args.candidate:
         name, values = parse_candidate(text)
-        candidates.append((name, make(values)))
+        candidates.append((name, make({**TODAY, **values})))
     assert all(isinstance(rc, R) for _, rc in candidates)
     oidn = denoiser_available()
     c = cfg.camera

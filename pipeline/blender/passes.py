@@ -303,7 +303,7 @@ def _amodal_single_pass(built, tmp) -> tuple:
     if box is None:  # nothing in view: every amodal mask is empty, no render needed
         return keys, np.zeros((len(keys), r.resolution_y, r.resolution_x), bool)
     saved_mats = {k: list(built.objects[k].data.materials) for k in keys}
-    saved_passes = (vl.use_pass_z, vl.use_pass_object_index)
+    saved_passes = (vl.use_pass_z, vl.use_pass_object_index, vl.use_pass_combined)
     aovs = []
     try:
         for k in keys:
@@ -313,7 +313,8 @@ def _amodal_single_pass(built, tmp) -> tuple:
             me = built.objects[k].data
             me.materials.clear()
             me.materials.append(make_amodal_material(aov.name))
-        vl.use_pass_z = vl.use_pass_object_index = False
+        # Only the AOVs: no Combined pass to fill, write and read back.
+        vl.use_pass_z = vl.use_pass_object_index = vl.use_pass_combined = False
         # Every surface crossing is a transparent bounce: allow all of them for K objects.
         scene.cycles.transparent_max_bounces = min(1024, 8 * len(keys) + 16)
         _set_border(scene, box)
@@ -331,7 +332,7 @@ def _amodal_single_pass(built, tmp) -> tuple:
     finally:
         for aov in aovs:
             vl.aovs.remove(aov)
-        vl.use_pass_z, vl.use_pass_object_index = saved_passes
+        vl.use_pass_z, vl.use_pass_object_index, vl.use_pass_combined = saved_passes
         for k in keys:
             me = built.objects[k].data
             amodal_mat = me.materials[0] if len(me.materials) else None

@@ -75,6 +75,35 @@ def _unzip(data: bytes, expected: int) -> bytes:
     return out.tobytes()
 
 
+def _uncompressed_rows(buf: bytes, h: dict, offsets, chans, multipart: bool, row_bytes: int):
+    """All channels of an uncompressed part in one numpy view, or None if its layout is not
+    the plain one (one scanline per chunk, chunks back to back in row order).
+
+    Blender writes its temporary pass files this way; reading them row by row and channel
+    by channel costs more than the annotation render itself at 20+ AOV channels.
+    """
+    x0, y0, x1, y1 = h["dataWindow"]
+    width, height = x1 - x0 + 1, y1 - y0 + 1
+    head = 12 if multipart else 8
+    stride = head + row_bytes
+    if h.get("compression", 0) != 0 or len(offsets) != height or not chans:
+        return None
+    first = offsets[0]
+    if any(off != first + i * stride for i, off in enumerate(offsets)) or first + height * stride > len(buf):
+        return None
+    fields = [("part", "<i4")] if multipart else []
+    fields += [("y", "<i4"), ("size", "<i4")]
+    fields += [(f"c{i}", _DTYPES[t], (width,)) for i, (_, t) in enumerate(chans)]
+    rows = np.frombuffer(buf, np.dtype(fields), height, first)
+    if not (np.array_equal(rows["y"], np.arange(y0, y1 + 1)) and (rows["size"] == row_bytes).all()):
+        return None
+    out = {}
+    for i, (name, _) in enumerate(chans):
+        a = rows[f"c{i}"]
+        out[name] = a.astype(np.float32) if a.dtype == np.float16 else a.copy()
+    return out
+
+
 def read_exr(path: str) -> dict:
     """{channel name: (H, W) array} of every channel in every part, row 0 at the top.
 
@@ -114,8 +143,12 @@ def read_exr(path: str) -> dict:
         width, height = x1 - x0 + 1, y1 - y0 + 1
         chans = sorted(h["channels"])
         comp, lines = h.get("compression", 0), _LINES[h.get("compression", 0)]
-        arrays = {name: np.zeros((height, width), _DTYPES[t]) for name, t in chans}
         row_bytes = sum(width * _DTYPES[t].itemsize for _, t in chans)
+        fast = _uncompressed_rows(buf, h, offsets, chans, multipart, row_bytes)
+        if fast is not None:
+            out.update(fast)
+            continue
+        arrays = {name: np.zeros((height, width), _DTYPES[t]) for name, t in chans}
         for off in offsets:
             p = off + (4 if multipart else 0)
             y, size = struct.unpack_from("<ii", buf, p)

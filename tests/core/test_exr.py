@@ -14,7 +14,12 @@ def channels(rng, h=37, w=29):
 
 
 @pytest.mark.parametrize("compression", ["NO_COMPRESSION", "ZIPS_COMPRESSION", "ZIP_COMPRESSION"])
-def test_single_and_multi_part_files_read_back_exactly(tmp_path, compression):
+def test_single_and_multi_part_files_read_back_exactly(tmp_path, compression, monkeypatch):
+    import pipeline.core.exr as exr
+
+    fast = []
+    real = exr._uncompressed_rows
+    monkeypatch.setattr(exr, "_uncompressed_rows", lambda *a: fast.append(real(*a)) or fast[-1])
     rng = np.random.default_rng(3)
     a, b = channels(rng), channels(rng)
     header = {"compression": getattr(OpenEXR, compression), "type": OpenEXR.scanlineimage}
@@ -33,6 +38,9 @@ def test_single_and_multi_part_files_read_back_exactly(tmp_path, compression):
         f.write(str(multi))
     got = read_exr(str(multi))
     assert np.array_equal(got["L.B.R"], b["R"]) and np.array_equal(got["L.A.X"], a["X"])
+    assert np.array_equal(got["L.B.Z"], b["Z"].astype(np.float32))
+    # Uncompressed files (Blender's temporary pass files) are read in one piece, the others row by row.
+    assert len(fast) == 3 and all((f is not None) == (compression == "NO_COMPRESSION") for f in fast)
 
 
 def test_not_an_exr_is_a_clear_error(tmp_path):
