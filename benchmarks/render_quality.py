@@ -19,6 +19,7 @@ setting) to the render time.
     python benchmarks/render_quality.py                        # 3 default-preset scenes, 640x480
     python benchmarks/render_quality.py --scenes 1 --set camera.width_px=320 --set camera.height_px=240
     python benchmarks/render_quality.py --levers               # also every lever alone, from today's settings
+    real-blender -b --python benchmarks/render_quality.py -- --scenes 1   # inside a Blender program
     python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"   # from today's
 
 Target (issue 13): the preset's settings give at least 2x the images per hour of
@@ -37,9 +38,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+if __name__ == "__main__":
+    from pipeline.render import _find_dependencies
+
+    _find_dependencies()  # inside a Blender program: the packages `make blender-deps` vendored
+
+import numpy as np  # noqa: E402
 
 TARGET_SPEEDUP, TARGET_PSNR_DROP = 2.0, 0.5
 
@@ -219,6 +224,67 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
     return {"rows": results, "overhead": overhead}
 
 
+def hull_penetration_mm(built) -> float:
+    """Deepest vertex of one object inside another's convex hull, mm (0 when none overlap).
+
+    The default presets collide objects as convex hulls, so this is the overlap the
+    physics engine was asked to prevent.
+    """
+    from scipy.spatial import ConvexHull
+
+    shapes = []
+    for ob in built.objects.values():
+        v = np.empty(len(ob.data.vertices) * 3, np.float64)
+        ob.data.vertices.foreach_get("co", v)
+        m = np.array(ob.matrix_world)
+        w = v.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+        shapes.append((w, ConvexHull(w).equations, w.min(0), w.max(0)))
+    deepest = 0.0
+    for i, (va, _, lo_a, hi_a) in enumerate(shapes):
+        for j, (_, eq, lo_b, hi_b) in enumerate(shapes):
+            if i == j or (hi_a < lo_b).any() or (hi_b < lo_a).any():
+                continue
+            dist = va @ eq[:, :3].T + eq[:, 3]  # signed distance to each face plane, < 0 inside
+            inside = (dist < 0).all(axis=1)
+            if inside.any():
+                deepest = max(deepest, float((-dist[inside]).min(axis=1).max()))
+    return 1000.0 * deepest
+
+
+def physics_table(cfg, scenes: int, variants: list) -> None:
+    """Seconds, frames and deepest hull overlap of the drop under each [physics] variant."""
+    import bpy
+
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.plan import plan_images
+    from pipeline.core.sampling import sample_scene
+    from pipeline.generate import load_libraries
+
+    libraries = load_libraries(cfg)
+    jobs = plan_images(cfg.replace(output={"num_train": scenes, "num_val": 0}))
+    rows = {name: [] for name, _ in variants}
+    for n, job in enumerate(jobs):
+        for name, values in variants[n % len(variants):] + variants[:n % len(variants)]:
+            pc = cfg.replace(physics=values)
+            spec = sample_scene(pc, libraries[job.split], job.image_id, job.split, job.seed)
+            built = build_scene(spec, bpy.context.scene)
+            w, c = time.perf_counter(), time.process_time()
+            settle = simulate_drop(built, spec, pc.physics)
+            row = (time.perf_counter() - w, time.process_time() - c, settle.frames, hull_penetration_mm(built),
+                   len(settle.removed), settle.settled)
+            rows[name].append(row)
+            print(f"  physics scene {job.image_id}: {name}: {row[0]:.2f} s ({row[1]:.1f} CPU s), {row[2]} frames, "
+                  f"deepest hull overlap {row[3]:.2f} mm, {row[4]} left the bin", flush=True)
+    print()
+    print("| physics | s (wall) | CPU s | frames | deepest hull overlap, mm (worst scene) | left the bin |")
+    print("|---|---|---|---|---|---|")
+    for name, values in variants:
+        r = rows[name]
+        print(f"| {name} | {statistics.median(x[0] for x in r):.2f} | {statistics.median(x[1] for x in r):.1f} | "
+              f"{statistics.median(x[2] for x in r):g} | {max(x[3] for x in r):.2f} | {sum(x[4] for x in r)} |")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="presets/default.toml")
@@ -235,7 +301,11 @@ def main(argv=None) -> int:
     p.add_argument("--margin", type=int, default=6, help="pixels left out at the region's edges (default 6)")
     p.add_argument("--reference-samples", type=int, default=2048)
     p.add_argument("--reference-threshold", type=float, default=0.002)
+    p.add_argument("--physics", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="only time the drop: today's [physics] and this variant of it (repeatable)")
     p.add_argument("--save", metavar="DIR", help="write each candidate's region and the references as PNG")
+    if argv is None and "--" in sys.argv:  # inside Blender: our arguments follow "--"
+        argv = sys.argv[sys.argv.index("--") + 1:]
     args = p.parse_args(argv)
 
     import bpy
@@ -265,6 +335,10 @@ def main(argv=None) -> int:
         name, values = parse_candidate(text)
         candidates.append((name, make({**TODAY, **values})))
     assert all(isinstance(rc, R) for _, rc in candidates)
+    if args.physics:
+        variants = [("preset", {})] + [parse_candidate(t) for t in args.physics]
+        physics_table(cfg, args.scenes, variants)
+        return 0
     oidn = denoiser_available()
     c = cfg.camera
     print(f"Blender {bpy.app.version_string}, Python {platform.python_version()}, {os.cpu_count()} CPU cores "
