@@ -53,6 +53,9 @@ TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "
          "denoise_passes": "albedo_normal", "denoise_prefilter": "accurate", "denoise_quality": "high",
          "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True}
 
+# Today's physics, where the preset changed it (the drop is timed with both).
+TODAY_PHYSICS = {"substeps": 10}
+
 # One lever at a time, each from TODAY.
 LEVERS = [
     ("samples 32", {"samples": 32}),
@@ -172,14 +175,27 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
     overhead = []
     for n, job in enumerate(jobs):
         spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
-        t = time.perf_counter()
+        old_physics = cfg.replace(physics=TODAY_PHYSICS).physics
+        t, ct = time.perf_counter(), time.process_time()
+        if old_physics != cfg.physics:  # time today's drop too, for today's s/image
+            built = build_scene(spec, bpy.context.scene)
+            simulate_drop(built, spec, old_physics)
+            t_old, c_old = time.perf_counter() - t, time.process_time() - ct
+            t, ct = time.perf_counter(), time.process_time()
         built = build_scene(spec, bpy.context.scene)
         settle = simulate_drop(built, spec, cfg.physics)
-        physics = time.perf_counter() - t
-        t = time.perf_counter()
+        physics, c_physics = time.perf_counter() - t, time.process_time() - ct
+        if old_physics == cfg.physics:
+            t_old, c_old = physics, c_physics
+        t, ct = time.perf_counter(), time.process_time()
         render_amodal(built, cfg.render)
-        masks = time.perf_counter() - t
+        masks, c_masks = time.perf_counter() - t, time.process_time() - ct
         overhead.append(physics + masks)
+        today_overhead = t_old + masks
+        # What an image costs on an idle machine of this many cores, from CPU seconds: the
+        # render's threads use every core, the physics and the rest run on one.
+        cores = os.cpu_count() or 1
+        idle_over, idle_today = c_physics + c_masks, c_old + c_masks
         W, H = cfg.camera.width_px, cfg.camera.height_px
         box = centred_region(W, H, fraction)
         x0, y0, x1, y1 = box
@@ -205,7 +221,9 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
             crop = rgb[y0:y1 + 1, x0:x1 + 1]
             inner = (slice(m, -m or None), slice(m, -m or None))
             row = {"wall": wall, "cpu": cpu, "psnr": psnr(crop[inner], ref[inner]),
-                   "ssim": ssim(crop[inner], ref[inner]), "image": wall + overhead[-1]}
+                   "ssim": ssim(crop[inner], ref[inner]),
+                   "image": wall + (today_overhead if name == candidates[0][0] else overhead[-1]),
+                   "idle": cpu / cores + (idle_today if name == candidates[0][0] else idle_over)}
             results[name].append(row)
             print(f"  scene {job.image_id}: {name}: {wall:.2f} s ({cpu:.1f} CPU s), PSNR {row['psnr']:.2f} dB, "
                   f"SSIM {row['ssim']:.4f}", flush=True)
@@ -220,7 +238,7 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
             for d, ref in refs.items():
                 Image.fromarray(ref).save(os.path.join(save_dir, f"{job.image_id}_reference_{int(d)}.png"))
         print(f"  scene {job.image_id}: {len(built.objects)} objects, physics {physics:.2f} s "
-              f"({settle.frames} frames), masks {masks:.2f} s", flush=True)
+              f"({settle.frames} frames; today's physics {t_old:.2f} s), masks {masks:.2f} s", flush=True)
     return {"rows": results, "overhead": overhead}
 
 
@@ -352,30 +370,33 @@ def main(argv=None) -> int:
     med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
     today = med[candidates[0][0]]
     print()
-    print("| setting | render s (wall) | render CPU s | s/image | images/hour | vs today | PSNR dB | SSIM |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| setting | render s (wall) | render CPU s | s/image (wall) | s/image, idle machine (from CPU s) | "
+          "images/hour, idle | vs today | PSNR dB | SSIM |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, rc in candidates:
         m = med[name]
-        print(f"| {name} | {m['wall']:.2f} | {m['cpu']:.1f} | {m['image']:.2f} | {3600 / m['image']:.0f} | "
-              f"{today['image'] / m['image']:.2f}x | {m['psnr']:.2f} | {m['ssim']:.4f} |")
+        print(f"| {name} | {m['wall']:.2f} | {m['cpu']:.1f} | {m['image']:.2f} | {m['idle']:.2f} | "
+              f"{3600 / m['idle']:.0f} | {today['idle'] / m['idle']:.2f}x (wall {today['image'] / m['image']:.2f}x) | "
+              f"{m['psnr']:.2f} | {m['ssim']:.4f} |")
     print(f"(medians of {args.scenes} scenes; s/image = render + physics and masks, median "
-          f"{statistics.median(out['overhead']):.2f} s; the machine may be shared: compare rows, and CPU s)")
+          f"{statistics.median(out['overhead']):.2f} s with the preset's physics, today's physics for today's "
+          f"row; the machine may be shared: compare rows, and CPU s)")
     print("settings:")
     for name, rc in candidates:
         diff = {k: v for k, v in rc.__dict__.items() if TODAY.get(k, base.__dict__[k]) != v or k in ("samples",)}
         print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in diff.items()))
     pre = med["preset"]
-    speed = today["image"] / pre["image"]
+    speed = today["idle"] / pre["idle"]
     drop = today["psnr"] - pre["psnr"]
     ok = speed >= TARGET_SPEEDUP and drop <= TARGET_PSNR_DROP
     print(f"  {'met' if ok else 'MISSED'}: the preset renders {speed:.2f}x the images per hour of today's "
-          f"settings (target >= {TARGET_SPEEDUP:g}x) at {drop:+.2f} dB PSNR below them (target <= "
-          f"{TARGET_PSNR_DROP:g} dB)")
+          f"settings on an idle machine, from CPU seconds ({today['image'] / pre['image']:.2f}x by wall time "
+          f"here; target >= {TARGET_SPEEDUP:g}x), at {drop:+.2f} dB PSNR below them (target <= {TARGET_PSNR_DROP:g} dB)")
     fb = "preset, no OIDN (fallback)"
     if fb in med:
         good = med[fb]["psnr"] >= today["psnr"] - TARGET_PSNR_DROP
         print(f"  {'met' if good else 'MISSED'}: without OpenImageDenoise the fallback reaches {med[fb]['psnr']:.2f} "
-              f"dB (today's denoised {today['psnr']:.2f} dB) at {med[fb]['image'] / today['image']:.2f}x today's "
+              f"dB (today's denoised {today['psnr']:.2f} dB) at {med[fb]['idle'] / today['idle']:.2f}x today's "
               f"time per image")
         ok &= good
     return 0 if ok else 1

@@ -59,3 +59,23 @@ def test_blender_b_bad_preset_exits_2(real_blender, scratch):
     assert proc.returncode == 2, proc.stdout[-1000:] + proc.stderr[-1000:]
     assert "[objects] count: min 9 > max 3" in proc.stdout + proc.stderr
     assert not os.path.exists(scratch)
+
+
+def test_a_build_without_openimagedenoise_renders_the_fallback_and_says_so(real_blender, scratch):
+    """Debian's Blender has no OpenImageDenoise: the denoised preset renders its fallback sampling."""
+    blender_deps(real_blender)
+    probe = subprocess.run([*real_blender, "-b", "--factory-startup", "--python-expr",
+                            "import _cycles; print('AMODAL-OIDN', _cycles.with_openimagedenoise)"],
+                           capture_output=True, text=True, cwd=ROOT, timeout=300)
+    if "AMODAL-OIDN True" in probe.stdout:
+        pytest.skip("this Blender build has OpenImageDenoise")
+    assert "AMODAL-OIDN False" in probe.stdout, probe.stdout[-1000:] + probe.stderr[-1000:]
+    cmd = [*real_blender, "-b", "--python-exit-code", "1", "--python", "pipeline/render.py", "--",
+           "--preset", "presets/quick.toml", "--out", os.path.relpath(scratch, ROOT), "--num", "1",
+           "--set", "camera.width_px=64", "--set", "camera.height_px=48", "--set", "render.denoise=true",
+           "--set", "render.fallback_samples=6", "--set", "render.fallback_adaptive_threshold=0.05"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert ("note: this Blender build has no OpenImageDenoise; rendering 6 samples, adaptive threshold 0.05, "
+            "undenoised instead of 4 denoised") in proc.stdout
+    assert proc.stdout.count("no OpenImageDenoise") == 1  # said once, not per render

@@ -70,6 +70,7 @@ def pick_device(preference: str) -> str:
                 for d in prefs.devices:
                     d.use = d.type != "CPU"
                 found = "GPU"
+                _DEVICE_CACHE["backend"] = backend  # OptiX also brings a denoiser (see _denoiser)
                 break
     except KeyError:
         pass
@@ -82,15 +83,27 @@ def pick_device(preference: str) -> str:
 _DENOISE_PASSES = {"albedo_normal": "RGB_ALBEDO_NORMAL", "albedo": "RGB_ALBEDO", "none": "RGB"}
 
 
-def photoreal_sampling(render_cfg) -> tuple:
-    """(samples, adaptive threshold, denoise) the photoreal render uses with this Blender build.
+def _denoiser(render_cfg) -> str | None:
+    """The denoiser a denoised render gets: OpenImageDenoise where the build has it, else
+    OptiX's when rendering on an OptiX GPU, else None (the fallback sampling renders instead)."""
+    if denoiser_available():
+        return "OPENIMAGEDENOISE"
+    if pick_device(render_cfg.device) == "GPU" and _DEVICE_CACHE.get("backend") == "OPTIX":
+        return "OPTIX"
+    return None
 
-    A build without OpenImageDenoise (Debian's Blender, for one) gets the preset's fallback
-    sampling instead, which the benchmark measured to reach the denoised image's quality.
+
+def photoreal_sampling(render_cfg) -> tuple:
+    """(samples, adaptive threshold, denoiser or None) the photoreal render uses with this build.
+
+    A build without OpenImageDenoise (Debian's Blender, for one) and no OptiX GPU gets the
+    preset's fallback sampling instead, which benchmarks/render_quality.py measured to reach
+    about the denoised image's quality.
     """
-    if render_cfg.denoise and not denoiser_available():
-        return render_cfg.fallback_samples, render_cfg.fallback_adaptive_threshold, False
-    return render_cfg.samples, render_cfg.adaptive_threshold, render_cfg.denoise
+    name = _denoiser(render_cfg) if render_cfg.denoise else None
+    if render_cfg.denoise and name is None:
+        return render_cfg.fallback_samples, render_cfg.fallback_adaptive_threshold, None
+    return render_cfg.samples, render_cfg.adaptive_threshold, name
 
 
 def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True) -> None:
@@ -99,16 +112,20 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     c.device = pick_device(render_cfg.device)
     want_denoise = render_cfg.denoise if denoise is None else denoise
     threshold = render_cfg.adaptive_threshold
-    if want_denoise and not denoiser_available():
+    name = _denoiser(render_cfg) if want_denoise else None
+    if want_denoise and name is None:
         fallback_samples, threshold, _ = photoreal_sampling(render_cfg)
         if samples is None:
             samples = fallback_samples
         if not _WARNED.get("oidn"):
             print(f"note: this Blender build has no OpenImageDenoise; rendering {fallback_samples} samples, "
                   f"adaptive threshold {threshold:g}, undenoised instead of {render_cfg.samples} denoised "
-                  f"(render.fallback_samples; about the same quality, slower)", flush=True)
+                  f"(render.fallback_samples: about the same quality, slower)", flush=True)
             _WARNED["oidn"] = True
         want_denoise = False
+    elif name == "OPTIX" and not _WARNED.get("optix"):
+        print("note: this Blender build has no OpenImageDenoise; denoising with OptiX on the GPU", flush=True)
+        _WARNED["optix"] = True
     c.samples = render_cfg.samples if samples is None else samples
     c.use_adaptive_sampling = adaptive and threshold > 0
     if c.use_adaptive_sampling:
@@ -116,11 +133,13 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
         c.adaptive_min_samples = min(render_cfg.adaptive_min_samples, c.samples)
     c.use_denoising = want_denoise
     if c.use_denoising:
-        c.denoiser = "OPENIMAGEDENOISE"
+        c.denoiser = name
         c.denoising_input_passes = _DENOISE_PASSES[render_cfg.denoise_passes]
         c.denoising_prefilter = render_cfg.denoise_prefilter.upper()
         if hasattr(c, "denoising_quality"):  # 4.1+
             c.denoising_quality = render_cfg.denoise_quality.upper()
+        if hasattr(c, "denoising_use_gpu"):  # denoise on the GPU that renders
+            c.denoising_use_gpu = c.device == "GPU"
     c.use_light_tree = render_cfg.light_tree
     c.sample_clamp_indirect = render_cfg.clamp_indirect
     c.caustics_reflective = c.caustics_refractive = render_cfg.caustics
