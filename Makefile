@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out/default
 BLENDER ?= blender
 
-.PHONY: demo test test-fast setup blender-deps extension bench-render bench-inference clean
+.PHONY: demo test test-fast setup blender-deps extension bench-render bench-quality bench-inference clean
 
 $(VENV)/.installed: requirements.txt requirements-farm.txt
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,10 @@ extension: setup
 
 bench-render: setup
 	$(BIN)/python benchmarks/render_cost.py
+
+# Seconds per image next to PSNR/SSIM against a converged reference, per Cycles setting.
+bench-quality: setup
+	$(BIN)/python benchmarks/render_quality.py
 
 bench-inference: setup
 	$(BIN)/python benchmarks/inference.py

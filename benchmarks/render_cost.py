@@ -6,7 +6,7 @@ visible masks come from it at no extra cost), the amodal masks by the default me
 full-frame 1-sample render per object with every other object hidden, two ways: the
 photoreal scene as it is (materials, world, lights: what render-each-object-alone
 pipelines pay) and the pipeline's own per_object reference, which strips the scene down
-to the annotation settings first. The 10x target is checked against the first; the
+to the annotation settings first. The 15x target is checked against the first; the
 table prints both ratios. Then renders many
 scenes in one process, as a long batch run does, and reports how resident memory and
 Blender's data-block counts move after the first few scenes.
@@ -14,8 +14,10 @@ Blender's data-block counts move after the first few scenes.
     python benchmarks/render_cost.py                         # default preset, 20 objects, 640x480
     python benchmarks/render_cost.py --scenes 1 --memory-scenes 10 --set render.samples=16
 
-Targets (issue 5): annotation time at most 5 % of the photoreal render, the default method
-at least 10x faster than the per-object passes, resident memory growth at most 10 %.
+Targets (issues 5 and 13): annotation time at most 1 % of the photoreal render, the default
+method at least 15x faster than the full-frame per-object passes, resident memory growth at
+most 10 %. Wall and process CPU seconds are both printed (CPU seconds hold better on a
+shared machine).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-TARGET_SHARE, TARGET_SPEEDUP, TARGET_GROWTH = 0.05, 10.0, 0.10
+TARGET_SHARE, TARGET_SPEEDUP, TARGET_GROWTH = 0.01, 15.0, 0.10
 DATA_BLOCKS = ("objects", "meshes", "materials", "images", "worlds", "lights", "cameras", "collections",
                "node_groups", "textures")
 
@@ -107,28 +109,32 @@ def cost_table(cfg, scenes: int) -> list[dict]:
         spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
         built = build_scene(spec, bpy.context.scene)
         simulate_drop(built, spec, cfg.physics)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         _, ids, _ = render_photoreal(built, cfg.render)
-        photoreal = time.perf_counter() - t
+        photoreal, cpu = time.perf_counter() - t, {"photoreal": time.process_time() - c}
         timed = {}
         for method in ("single_pass", "per_object"):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             keys, amodal = render_amodal(built, cfg.render, method)
             derive_masks(ids, amodal, keys)
             timed[method] = (time.perf_counter() - t, amodal)
-        t = time.perf_counter()
+            cpu[method] = time.process_time() - c
+        t, c = time.perf_counter(), time.process_time()
         naive = naive_per_object(built, cfg.render)
         derive_masks(ids, naive, keys)
         timed["naive"] = (time.perf_counter() - t, naive)
+        cpu["naive"] = time.process_time() - c
         fast, ref = timed["single_pass"][1], timed["per_object"][1]
         rows.append({"scene": job.image_id, "objects": len(keys), "photoreal": photoreal,
                      "single_pass": timed["single_pass"][0], "per_object": timed["per_object"][0],
-                     "naive": timed["naive"][0],
+                     "naive": timed["naive"][0], **{f"{k}_cpu": v for k, v in cpu.items()},
                      "min_iou": min((_iou(a, b) for a, b in zip(fast, ref)), default=1.0)})
         r = rows[-1]
         print(f"  scene {r['scene']}: {r['objects']} objects, photoreal {r['photoreal']:.2f} s, "
               f"single_pass {r['single_pass']:.3f} s, per_object {r['per_object']:.3f} s, "
-              f"naive per-object {r['naive']:.3f} s, min IoU {r['min_iou']:.4f}", flush=True)
+              f"naive per-object {r['naive']:.3f} s, min IoU {r['min_iou']:.4f}; CPU s: photoreal "
+              f"{r['photoreal_cpu']:.2f}, single_pass {r['single_pass_cpu']:.3f}, naive {r['naive_cpu']:.3f}",
+              flush=True)
     return rows
 
 
@@ -191,7 +197,8 @@ def main(argv=None) -> int:
               flush=True)
         rows = cost_table(cfg, args.scenes)
         med = {k: statistics.median(row[k] for row in rows)
-               for k in ("photoreal", "single_pass", "per_object", "naive")}
+               for k in ("photoreal", "single_pass", "per_object", "naive", "photoreal_cpu", "single_pass_cpu",
+                         "naive_cpu", "per_object_cpu")}
         share = med["single_pass"] / med["photoreal"]
         speedup, speedup_ref = med["naive"] / med["single_pass"], med["per_object"] / med["single_pass"]
         print()
@@ -204,10 +211,15 @@ def main(argv=None) -> int:
               f"{med['single_pass']:.3f} s | {med['naive']:.3f} s | {med['per_object']:.3f} s | {100 * share:.2f} % | "
               f"{speedup:.1f}x (reference: {speedup_ref:.1f}x) |")
         print("(medians over the scenes; annotation times include turning the passes into masks)")
+        print(f"by process CPU seconds (all render threads; steadier on a shared machine): photoreal "
+              f"{med['photoreal_cpu']:.2f}, single_pass {med['single_pass_cpu']:.3f}, full-frame passes "
+              f"{med['naive_cpu']:.3f}, reference {med['per_object_cpu']:.3f}: annotation / photoreal "
+              f"{100 * med['single_pass_cpu'] / med['photoreal_cpu']:.2f} %, full-frame passes / single_pass "
+              f"{med['naive_cpu'] / med['single_pass_cpu']:.1f}x")
         min_iou = min(row["min_iou"] for row in rows)
         print(f"single_pass vs per_object masks: lowest IoU {min_iou:.4f}")
-        for name, good in (("annotation <= 5 % of photoreal", share <= TARGET_SHARE),
-                           ("single_pass >= 10x faster than full-frame per-object passes", speedup >= TARGET_SPEEDUP),
+        for name, good in (("annotation <= 1 % of photoreal", share <= TARGET_SHARE),
+                           ("single_pass >= 15x faster than full-frame per-object passes", speedup >= TARGET_SPEEDUP),
                            ("masks agree (IoU >= 0.99)", min_iou >= 0.99)):
             print(f"  {'met' if good else 'MISSED'}: {name}")
             ok &= good

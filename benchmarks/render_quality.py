@@ -30,6 +30,7 @@ Exit code 1 when it is missed.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
@@ -158,7 +159,7 @@ def timed_render(built, render_cfg):
 
 
 def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_samples: int,
-        ref_threshold: float, save_dir: str | None) -> dict:
+        ref_threshold: float, save_dir: str | None, only: int | None = None) -> dict:
     import bpy
 
     from pipeline.blender.passes import denoiser_available, photoreal_sampling, render_amodal
@@ -174,6 +175,8 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
     results = {name: [] for name, _ in candidates}
     overhead = []
     for n, job in enumerate(jobs):
+        if only is not None and n != only:
+            continue
         spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
         old_physics = cfg.replace(physics=TODAY_PHYSICS).physics
         t, ct = time.perf_counter(), time.process_time()
@@ -303,6 +306,33 @@ def physics_table(cfg, scenes: int, variants: list) -> None:
               f"{statistics.median(x[2] for x in r):g} | {max(x[3] for x in r):.2f} | {sum(x[4] for x in r)} |")
 
 
+def _parallel(argv: list, args) -> dict:
+    """Run each scene in a process of its own, ``args.jobs`` at a time; merge their rows in scene order."""
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        procs, pending, parts = [], list(range(args.scenes)), {}
+        while pending or procs:
+            while pending and len(procs) < args.jobs:
+                i = pending.pop(0)
+                path = os.path.join(tmp, f"{i}.json")
+                cmd = [sys.executable, os.path.abspath(__file__), *argv, "--only-scene", str(i), "--json", path]
+                procs.append((i, path, subprocess.Popen(cmd)))
+            time.sleep(0.5)
+            for item in [x for x in procs if x[2].poll() is not None]:
+                procs.remove(item)
+                i, path, proc = item
+                if proc.returncode != 0:
+                    raise SystemExit(f"error: scene {i + 1}'s process failed (exit {proc.returncode})")
+                with open(path) as fh:
+                    parts[i] = json.load(fh)
+    rows = {}
+    for i in sorted(parts):
+        for name, r in parts[i]["rows"].items():
+            rows.setdefault(name, []).extend(r)
+    return {"rows": rows, "overhead": [o for i in sorted(parts) for o in parts[i]["overhead"]]}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="presets/default.toml")
@@ -311,6 +341,9 @@ def main(argv=None) -> int:
                    help="override a preset value for every candidate (e.g. camera.width_px=320)")
     p.add_argument("--candidate", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                    help="another setting to measure: [render] fields changed from today's settings")
+    p.add_argument("--today-set", default="", metavar="KEY=VALUE,...",
+                   help="change today's row, e.g. denoise=false for what a build without OpenImageDenoise "
+                        "rendered before")
     p.add_argument("--levers", action="store_true", help="also each lever alone, changed from today's settings")
     p.add_argument("--no-fallback", action="store_true",
                    help="leave out the preset's no-OpenImageDenoise fallback (undenoised) candidate")
@@ -321,6 +354,11 @@ def main(argv=None) -> int:
     p.add_argument("--reference-threshold", type=float, default=0.002)
     p.add_argument("--physics", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                    help="only time the drop: today's [physics] and this variant of it (repeatable)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="scenes rendered at once, each in a process of its own (default 1); every scene still "
+                        "renders all candidates in turn, and the CPU-second columns do not depend on it")
+    p.add_argument("--only-scene", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--json", help=argparse.SUPPRESS)
     p.add_argument("--save", metavar="DIR", help="write each candidate's region and the references as PNG")
     if argv is None and "--" in sys.argv:  # inside Blender: our arguments follow "--"
         argv = sys.argv[sys.argv.index("--") + 1:]
@@ -342,7 +380,11 @@ def main(argv=None) -> int:
         except Exception as exc:
             raise SystemExit(f"error: {exc}")
 
-    candidates = [("today (64 samples, OIDN)", make(TODAY)), ("preset", base)]
+    today_name, today_values = "today (64 samples, OIDN)", dict(TODAY)
+    if args.today_set:
+        today_values.update(parse_candidate(f"today:{args.today_set}")[1])
+        today_name = f"today (64 samples, {args.today_set})"
+    candidates = [(today_name, make(today_values)), ("preset", base)]
     if not args.no_fallback and base.denoise:
         candidates.append(("preset, no OIDN (fallback)", make({"denoise": False, "samples": base.fallback_samples,
                                                                 "adaptive_threshold":
@@ -364,8 +406,15 @@ def main(argv=None) -> int:
     print(f"{args.scenes} scenes of {args.preset}, {c.width_px}x{c.height_px}; reference: {args.reference_samples} "
           f"samples, adaptive threshold {args.reference_threshold:g}, on the centred {args.region:g} x "
           f"{args.region:g} region, PSNR/SSIM without a {args.margin} px margin", flush=True)
-    out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
-              args.reference_threshold, args.save)
+    if args.jobs > 1 and args.only_scene is None:
+        out = _parallel(argv if argv is not None else sys.argv[1:], args)
+    else:
+        out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
+                  args.reference_threshold, args.save, args.only_scene)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh)
+        return 0
     rows = out["rows"]
     med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
     today = med[candidates[0][0]]
