@@ -1,47 +1,65 @@
-"""Convert an exported dataset for other amodal tools.
+"""Convert an exported dataset into a folder that public amodal code reads as it is.
 
-    python -m pipeline.convert DIR --to cocoa --out OUTDIR    # COCO_amodal_<split>.json (regions)
-    python -m pipeline.convert DIR --to kins --out OUTDIR     # update_<split>_2020.json (a_segm, i_segm)
-    python -m pipeline.convert DIR --to kins --split val --out val_kins.json
+    python -m pipeline.convert DIR --to vitaseg   --out OUT   # ViTA-Seg, data.vitasim
+    python -m pipeline.convert DIR --to cocoa-cls --out OUT   # ViTA-Seg, data.cocoa
+    python -m pipeline.convert DIR --to kins      --out OUT   # ViTA-Seg, data.kins (and train/)
+    python -m pipeline.convert DIR --to c2f-cocoa --out OUT   # C2F-Seg --dataset COCOA
+    python -m pipeline.convert DIR --to c2f-kins  --out OUT   # C2F-Seg --dataset KINS
+    python -m pipeline.convert DIR --to cocoa-regions --out OUT   # the original COCOA format
 
-Image ``file_name`` entries stay relative to DIR, so DIR is the image root for readers.
-Exit status: 0 written, 1 a dataset it cannot convert, 2 no dataset folder.
+OUT gets the annotation files under the names the code opens, the images in the folders it
+looks in (hard links where possible, else copies) and the side files its loaders open.
+docs/dataset.md lists, per repository, the one setting to change and what you still provide.
+Exit status: 0 written, 2 bad input (nothing is written), 1 writing failed (nothing is left at OUT).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
-from .core.convert import FORMATS, convert_dataset
+from .core.convert_targets import IMAGE_MODES, TARGETS, BadInput, convert_dataset
 
 __all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pipeline.convert", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m pipeline.convert", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="targets:\n" + "\n".join(f"  {t.name:14s} {t.summary}" for t in TARGETS.values()))
     p.add_argument("dataset", help="dataset folder written by pipeline/render.py")
-    p.add_argument("--to", required=True, choices=FORMATS, help="cocoa: original COCOA regions; kins: KINS-2020 fields")
-    p.add_argument("--out", required=True, metavar="FILE_OR_DIR",
-                   help="output folder (one file per split) or a .json file (with one --split)")
+    p.add_argument("--to", required=True, metavar="TARGET", help=f"one of {', '.join(TARGETS)} (below)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder to write (must not exist or be empty)")
     p.add_argument("--split", action="append", metavar="NAME",
-                   help="split to convert (repeatable; default: every split with images)")
+                   help="split to convert (repeatable; default: train and val, those with images)")
+    p.add_argument("--images", default="link", choices=IMAGE_MODES,
+                   help="link: hard links, copies where links are impossible (default); copy; "
+                        "symlink: absolute symbolic links (OUT may move, DIR may not)")
+    p.add_argument("--list-root", metavar="ABS_DIR",
+                   help="c2f-cocoa: the folder its list files name images under (default: OUT's absolute path); "
+                        "give the path OUT will have on the training machine")
+    p.add_argument("--force", action="store_true", help="replace a non-empty OUT")
     return p
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if not os.path.isdir(args.dataset):
-        print(f"error: dataset folder not found: {args.dataset}", file=sys.stderr)
-        return 2
     try:
-        paths = convert_dataset(args.dataset, args.to, args.out, args.split)
-    except (ValueError, KeyError, OSError) as exc:
-        print(f"error: cannot convert {args.dataset} to {args.to}: {exc}", file=sys.stderr)
+        done = convert_dataset(args.dataset, args.to, args.out, args.split, images=args.images,
+                               list_root=args.list_root, force=args.force)
+    except BadInput as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: writing {args.out} failed, nothing was left there: {exc}", file=sys.stderr)
         return 1
-    for p in paths:
-        print(f"wrote {p}")
+    for w in done.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    made = ", ".join(f"{n} {how}" for how, n in (("hard-linked", done.images["link"]), ("copied", done.images["copy"]),
+                                                  ("symlinked", done.images["symlink"])) if n)
+    print(f"wrote {done.out} for --to {args.to}: {len(done.files)} files, images {made or 'none'}")
+    for name in done.files:
+        print(f"  {name}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Convert an exported dataset to the original COCOA regions format and to KINS-2020 field names.
+"""Annotation files in the formats other amodal code reads, built from an exported dataset.
 
 Polygons come from exact boundary tracing: every ring runs along pixel edges (vertices on
 pixel corners), which pycocotools' polygon rasteriser (``frPyObjects``) fills back to the
@@ -8,17 +8,20 @@ same segment); under the even-odd fill pycocotools uses, the bridge cancels and 
 stays empty. Rasterisers that also paint polygon edges (OpenCV's ``fillPoly``) would fill
 the one-pixel bridge line.
 
-Formats (REFERENCE.md section 4):
+Formats (REFERENCE.md section 4; folder layouts and side files: ``convert_targets.py``):
 
-- ``cocoa``: ``COCO_amodal_<split>.json``, one annotation per image holding ``regions``,
+- COCOA regions (``to_cocoa_regions``): one annotation per image holding ``regions``,
   each with ``segmentation`` (one flat polygon of the whole amodal mask: every part and
   hole bridged into it), ``visible_mask`` (RLE, only when occluded), ``invisible_mask``
   (RLE of the occluded part, always present, empty when not occluded), ``occlude_rate``,
   ``order``, ``isStuff`` 0, ``name`` (the object family), ``area``; plus ``size`` (region
   count) and ``depth_constraint``.
-- ``kins``: ``update_<split>_2020.json``, one annotation per instance with ``a_segm`` /
-  ``i_segm`` (lists of polygons, one per 4-connected part, holes bridged), ``a_bbox``,
-  ``i_bbox``, ``a_area``, ``i_area``, ``category_id``, ``iscrowd``.
+- COCOA-cls (``to_cocoa_cls``): one annotation per object, ``segmentation`` and
+  ``visible_mask`` RLE, amodal ``bbox``, ``invisible_mask``, ``occlude_rate``.
+- KINS-2020 (``to_kins``): one annotation per object with ``a_segm`` / ``i_segm`` (lists of
+  polygons, one per 4-connected part, holes bridged), integer ``a_bbox`` / ``i_bbox``,
+  ``a_area``, ``i_area``, ``category_id``, ``iscrowd``.
+- KINS-COCO as AISFormer writes it (``to_kins_coco``): ``segmentation`` / ``inmodal_seg``.
 """
 
 from __future__ import annotations
@@ -27,14 +30,12 @@ import os
 
 import numpy as np
 
-from .checks import DatasetView, decode_checked, load_dataset
+from .checks import DatasetView, decode_checked
 from .rle import encode_rle, mask_bbox
-from .writer import write_json
 
-__all__ = ["FORMATS", "trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa", "to_kins",
-           "convert_dataset"]
+__all__ = ["trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa_regions", "to_cocoa_cls", "to_kins",
+           "to_kins_coco"]
 
-FORMATS = ("cocoa", "kins")
 _RIGHT = {(1, 0): (0, 1), (0, 1): (-1, 0), (-1, 0): (0, -1), (0, -1): (1, 0)}  # clockwise on screen (y down)
 
 
@@ -144,10 +145,6 @@ def mask_to_polygon(mask: np.ndarray) -> list[float]:
     return _bridged(first, first_holes + [r for o, hs in rest for r in (o, *hs)])
 
 
-def _image_entry(im: dict) -> dict:
-    return {k: im[k] for k in ("id", "file_name", "width", "height") if k in im}
-
-
 def _decoded(im: dict, ann: dict, key: str) -> np.ndarray:
     m, why = decode_checked(ann.get(key), im["height"], im["width"])
     if m is None:
@@ -156,14 +153,42 @@ def _decoded(im: dict, ann: dict, key: str) -> np.ndarray:
     return m
 
 
-def to_cocoa(view: DatasetView, split: str) -> dict:
-    """The split in the original COCOA regions format (module docstring)."""
-    images, anns = [], []
+def _instances(view: DatasetView, split: str):
+    """Yield (image entry, [(annotation, amodal, visible), ...]) with both masks decoded and checked."""
     for im, rows in view.image_annotations(split):
-        images.append(_image_entry(im))
+        yield im, [(a, _decoded(im, a, "segmentation"), _decoded(im, a, "visible_mask")) for a in rows]
+
+
+def _image_entry(im: dict, file_name: str) -> dict:
+    return {"id": im["id"], "file_name": file_name, "width": im["width"], "height": im["height"]}
+
+
+def _int_bbox(mask: np.ndarray) -> list[int]:
+    return [int(v) for v in mask_bbox(mask)]
+
+
+def _info(view: DatasetView, split: str, fmt: str) -> dict:
+    info = dict((view.split_files.get(split) or {}).get("info") or {})
+    info.update(split=split, format=fmt, converted_from=os.path.abspath(view.root))
+    return info
+
+
+def _categories(view: DatasetView, split: str) -> list[dict]:
+    return (view.split_files.get(split) or {}).get("categories") or [
+        {"id": 1, "name": "object", "supercategory": "object"}]
+
+
+def to_cocoa_regions(view: DatasetView, split: str, file_name=os.path.basename) -> dict:
+    """The split in the original COCOA regions format (module docstring).
+
+    Args:
+        file_name: maps our ``file_name`` (``images/<split>/<id>.png``) to the one written.
+    """
+    images, anns = [], []
+    for im, rows in _instances(view, split):
+        images.append(_image_entry(im, file_name(im["file_name"])))
         regions = []
-        for a in sorted(rows, key=lambda a: a["order"]):
-            amodal, visible = _decoded(im, a, "segmentation"), _decoded(im, a, "visible_mask")
+        for a, amodal, visible in sorted(rows, key=lambda r: r[0]["order"]):
             occluded = amodal & ~visible
             region = {"segmentation": mask_to_polygon(amodal), "area": int(amodal.sum()),
                       "occlude_rate": float(a["occlude_rate"]), "order": int(a["order"]),
@@ -177,61 +202,53 @@ def to_cocoa(view: DatasetView, split: str) -> dict:
     return {"info": _info(view, split, "COCOA regions"), "licenses": [], "images": images, "annotations": anns}
 
 
-def to_kins(view: DatasetView, split: str) -> dict:
-    """The split with KINS-2020 field names (module docstring)."""
+def to_cocoa_cls(view: DatasetView, split: str, file_name=os.path.basename) -> dict:
+    """The split as a flat COCOA-cls file (``COCO_amodal_*2014_with_classes.json``), one annotation per object.
+
+    ``segmentation`` (amodal) and ``visible_mask`` are RLE dicts, which is what both ViTA-Seg's
+    and C2F-Seg's COCOA loaders hand straight to ``pycocotools.mask.decode`` (a polygon
+    ``segmentation`` would decode to an empty mask in ViTA-Seg's ``COCOADataset``);
+    ``bbox`` is the amodal box (floats, as in COCO), ``invisible_mask`` the occluded part.
+    """
     images, anns = [], []
-    data = view.split_files.get(split) or {}
-    for im, rows in view.image_annotations(split):
-        images.append(_image_entry(im))
-        for a in rows:
-            amodal, visible = _decoded(im, a, "segmentation"), _decoded(im, a, "visible_mask")
+    for im, rows in _instances(view, split):
+        images.append(_image_entry(im, file_name(im["file_name"])))
+        for a, amodal, visible in rows:
+            area = int(amodal.sum())
             anns.append({"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1),
-                         "iscrowd": 0, "a_segm": mask_to_polygons(amodal), "a_bbox": mask_bbox(amodal),
-                         "a_area": int(amodal.sum()), "i_segm": mask_to_polygons(visible),
-                         "i_bbox": mask_bbox(visible), "i_area": int(visible.sum())})
-    cats = data.get("categories") or [{"id": 1, "name": "object", "supercategory": "object"}]
-    return {"info": _info(view, split, "KINS-2020 fields"), "licenses": [], "categories": cats,
+                         "iscrowd": 0, "segmentation": encode_rle(amodal), "area": area,
+                         "bbox": mask_bbox(amodal), "visible_mask": encode_rle(visible),
+                         "visible_bbox": mask_bbox(visible), "invisible_mask": encode_rle(amodal & ~visible),
+                         "occlude_rate": float((amodal & ~visible).sum() / area) if area else 0.0,
+                         "order": int(a.get("order", 0))})
+    return {"info": _info(view, split, "COCOA-cls"), "licenses": [], "categories": _categories(view, split),
             "images": images, "annotations": anns}
 
 
-def _info(view: DatasetView, split: str, fmt: str) -> dict:
-    info = dict((view.split_files.get(split) or {}).get("info") or {})
-    info.update(split=split, format=fmt, converted_from=os.path.abspath(view.root))
-    return info
+def to_kins(view: DatasetView, split: str, file_name=os.path.basename) -> dict:
+    """The split with KINS-2020 field names (module docstring); boxes and areas are integers, as in KINS."""
+    images, anns = [], []
+    for im, rows in _instances(view, split):
+        images.append(_image_entry(im, file_name(im["file_name"])))
+        for a, amodal, visible in rows:
+            anns.append({"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1),
+                         "iscrowd": 0, "a_segm": mask_to_polygons(amodal), "a_bbox": _int_bbox(amodal),
+                         "a_area": int(amodal.sum()), "i_segm": mask_to_polygons(visible),
+                         "i_bbox": _int_bbox(visible), "i_area": int(visible.sum())})
+    return {"info": _info(view, split, "KINS-2020"), "licenses": [], "categories": _categories(view, split),
+            "images": images, "annotations": anns}
 
 
-OUTPUT_NAMES = {"cocoa": "COCO_amodal_{split}.json", "kins": "update_{split}_2020.json"}
-
-
-def convert_dataset(root: str, fmt: str, out: str, splits=None) -> list[str]:
-    """Write a dataset's splits in ``fmt``; returns the paths written.
-
-    Args:
-        root: dataset folder.
-        fmt: one of ``FORMATS``.
-        out: a folder (gets ``OUTPUT_NAMES[fmt]`` per split) or, for a single split, a ``.json`` file.
-        splits: split names (default: every split with images).
-
-    Raises:
-        FileNotFoundError: when ``root`` is not a folder.
-        ValueError: for an unknown format, a ``.json`` target with several splits, an unknown
-            split, or a mask that does not decode.
-    """
-    if fmt not in FORMATS:
-        raise ValueError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
-    view = load_dataset(root)
-    if splits is None:
-        splits = [s for s in view.splits if view.images(s)]
-    unknown = [s for s in splits if s not in view.splits]
-    if unknown:
-        raise ValueError(f"{root}: no split {', '.join(unknown)} (has {', '.join(view.splits)})")
-    if out.endswith(".json") and len(splits) != 1:
-        raise ValueError(f"--out {out} is one file but {len(splits)} splits are to be written "
-                         f"({', '.join(splits)}); give a folder or pick one split")
-    build = to_cocoa if fmt == "cocoa" else to_kins
-    written = []
-    for split in splits:
-        path = out if out.endswith(".json") else os.path.join(out, OUTPUT_NAMES[fmt].format(split=split))
-        write_json(path, build(view, split))
-        written.append(path)
-    return written
+def to_kins_coco(view: DatasetView, split: str, file_name=os.path.basename) -> dict:
+    """The split as an AISFormer-style KINS-COCO file (``instances_*.json``): ``segmentation`` /
+    ``inmodal_seg`` RLE, ``bbox`` / ``inmodal_bbox`` integer boxes."""
+    images, anns = [], []
+    for im, rows in _instances(view, split):
+        images.append(_image_entry(im, file_name(im["file_name"])))
+        for a, amodal, visible in rows:
+            anns.append({"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1),
+                         "iscrowd": 0, "segmentation": encode_rle(amodal), "bbox": _int_bbox(amodal),
+                         "area": int(amodal.sum()), "inmodal_seg": encode_rle(visible),
+                         "inmodal_bbox": _int_bbox(visible), "inmodal_area": int(visible.sum())})
+    return {"info": _info(view, split, "KINS-COCO (AISFormer)"), "licenses": [],
+            "categories": _categories(view, split), "images": images, "annotations": anns}
