@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list-root", metavar="ABS_DIR",
                    help="c2f-cocoa: the folder its list files name images under (default: OUT's absolute path); "
                         "give the path OUT will have on the training machine")
+    p.add_argument("--gt-visible-eval", action="store_true",
+                   help="c2f-kins: also write kins_intersection.pkl/_list.txt for C2F-Seg's KINS test, with the "
+                        "ground-truth visible masks in place of AISFormer's predictions")
     p.add_argument("--force", action="store_true", help="replace a non-empty OUT")
     return p
 
@@ -46,7 +49,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         done = convert_dataset(args.dataset, args.to, args.out, args.split, images=args.images,
-                               list_root=args.list_root, force=args.force)
+                               list_root=args.list_root, force=args.force,
+                               gt_visible_eval=args.gt_visible_eval)
     except BadInput as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -386,3 +386,32 @@ def test_convert_cli(quick_dataset, tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert sorted(os.listdir(tmp_path)) == ["KINS", "broken", "file.txt"], "bad input writes nothing"
     assert not (quick_dataset / "kins").exists()
+
+
+def test_kins_evaluation_files_from_ground_truth(quick_dataset, tmp_path):
+    """--gt-visible-eval: what C2F-Seg's KINS test loader opens (data/dataloader_KINS.py
+    KINS_Aisformer_VRSP_Intersection): kins_intersection.pkl, {image id: [instances]}, each with
+    RLE 'pred_visible_mask' / 'gt_visible_mask', polygon 'gt_full_mask' and an integer
+    'pred_visible_mask_bbox'; kins_intersection_list.txt, '<image id>_<index>' lines."""
+    out = tmp_path / "KINS"
+    convert_dataset(str(quick_dataset), "c2f-kins", str(out), gt_visible_eval=True)
+    images, masks = export_masks(quick_dataset, "val")
+    with open(out / "update_test_2020.json") as fh:
+        per_image = {}
+        for a in json.load(fh)["annotations"]:
+            per_image.setdefault(a["image_id"], []).append(a)
+    with open(out / "kins_intersection.pkl", "rb") as fh:
+        info = pickle.load(fh)
+    lines = read_list(out / "kins_intersection_list.txt")
+    assert len(lines) == len(masks)
+    for line in lines:
+        assert re.fullmatch(r"\d+_\d+", line), line
+        img_id, k = map(int, line.split("_"))
+        inst, ann = info[img_id][k], per_image[img_id][k]
+        amodal, visible, mine = masks[ann["id"]]
+        h, w = inst["pred_visible_mask"]["size"]
+        assert (h, w) == (images[img_id]["height"], images[img_id]["width"])
+        assert np.array_equal(mask_utils.decode([inst["pred_visible_mask"]])[..., 0].astype(bool), visible)
+        assert np.array_equal(mask_utils.decode([inst["gt_visible_mask"]])[..., 0].astype(bool), visible)
+        assert np.array_equal(loader_polys_to_mask(inst["gt_full_mask"], h, w), amodal)
+        assert inst["pred_visible_mask_bbox"] == ann["i_bbox"] and all(type(v) is int for v in ann["i_bbox"])

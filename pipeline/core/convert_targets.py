@@ -26,10 +26,13 @@ import os
 import pickle
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from .checks import load_dataset
+from pycocotools import mask as mask_utils
+
 from .convert import to_cocoa_cls, to_cocoa_regions, to_kins, to_kins_coco
+from .rle import encode_rle
 from .writer import atomic_write, write_json
 
 __all__ = ["TARGETS", "RENAMED", "IMAGE_MODES", "BadInput", "Target", "Converted", "convert_dataset"]
@@ -188,6 +191,11 @@ def _pick_splits(view, target: Target, splits, warnings: list) -> list[str]:
     return chosen
 
 
+def _polygon_mask(polygons, size):
+    h, w = size
+    return mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects(polygons, h, w))).astype(bool)
+
+
 def _place(src: str, dst: str, mode: str, counts: dict) -> None:
     os.makedirs(os.path.dirname(dst), exist_ok=True)
     if mode == "symlink":
@@ -208,8 +216,11 @@ def _place(src: str, dst: str, mode: str, counts: dict) -> None:
 def _side_files(target: Target, split: str, data: dict, list_root: str | None, view, warnings: list) -> dict:
     """{file name: bytes or dict (JSON)} of a split's side files."""
     files = {}
+    sizes = {im["id"]: (im["height"], im["width"]) for im in data["images"]}
     for kind, per_split in target.side.items():
         file_names = per_split.get(split, ())
+        if not file_names:
+            continue
         if kind == "fusion":
             content = pickle.dumps({}, protocol=4)
         elif kind == "cocoa_list":
@@ -226,6 +237,18 @@ def _side_files(target: Target, split: str, data: dict, list_root: str | None, v
             content = "".join(line + "\n" for line in lines).encode()
         elif kind == "kins_coco":
             content = to_kins_coco(view, split)
+        elif kind == "kins_eval":
+            per_image, lines = {}, []
+            for a in data["annotations"]:
+                rows = per_image.setdefault(a["image_id"], [])
+                lines.append(f"{a['image_id']}_{len(rows)}")
+                visible = encode_rle(_polygon_mask(a["i_segm"], sizes[a["image_id"]]))
+                rows.append({"pred_visible_mask": visible, "gt_visible_mask": visible,
+                             "gt_full_mask": a["a_segm"], "pred_visible_mask_bbox": a["i_bbox"]})
+            pkl_name, list_name = file_names
+            files[pkl_name] = pickle.dumps(per_image, protocol=4)
+            files[list_name] = "".join(line + "\n" for line in lines).encode()
+            continue
         else:
             raise AssertionError(kind)
         if kind.endswith("_list") and len(data["annotations"]) < 2:
@@ -237,7 +260,7 @@ def _side_files(target: Target, split: str, data: dict, list_root: str | None, v
 
 
 def convert_dataset(root: str, target: str, out: str, splits=None, images: str = "link",
-                    list_root: str | None = None, force: bool = False) -> Converted:
+                    list_root: str | None = None, force: bool = False, gt_visible_eval: bool = False) -> Converted:
     """Write ``root`` as the folder ``target``'s loaders read (module docstring).
 
     Args:
@@ -249,6 +272,10 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
         list_root: the absolute folder that C2F-Seg's COCOA list files name images under
             (default: ``out``'s absolute path); for a folder that will be moved.
         force: replace a non-empty ``out``.
+        gt_visible_eval: c2f-kins only: also write the evaluation files C2F-Seg's KINS test
+            loader (``KINS_Aisformer_VRSP_Intersection``) opens, ``kins_intersection.pkl`` and
+            ``kins_intersection_list.txt`` (``<image id>_<index>`` lines), from the val split, with
+            the ground-truth visible mask where C2F-Seg expects AISFormer's prediction.
 
     Raises:
         BadInput: for an unknown target, a missing or unreadable dataset, an output folder
@@ -262,6 +289,10 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
     if images not in IMAGE_MODES:
         raise BadInput(f"unknown images mode {images!r}; choose one of {', '.join(IMAGE_MODES)}")
     t = TARGETS[target]
+    if gt_visible_eval:
+        if "kins_list" not in t.side:
+            raise BadInput(f"--gt-visible-eval only applies to c2f-kins, not {target}")
+        t = replace(t, side={**t.side, "kins_eval": {"val": ("kins_intersection.pkl", "kins_intersection_list.txt")}})
     try:
         view = load_dataset(root)
     except FileNotFoundError as exc:
