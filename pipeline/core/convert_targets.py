@@ -304,6 +304,8 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
     lroot = _list_root(t, out, list_root)
     warnings = []
     chosen = _pick_splits(view, t, splits, warnings)
+    if gt_visible_eval and "val" not in chosen:
+        raise BadInput("--gt-visible-eval writes C2F-Seg's KINS test files from the val split, which is not converted")
 
     # Everything is built and checked in memory first: bad input fails before anything is written.
     plan, links = {}, []
@@ -322,7 +324,9 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
             data = t.build(view, split)
             plan[t.annotations[split]] = data
             plan.update(_side_files(t, split, data, lroot, view, warnings))
-        except (ValueError, KeyError, TypeError) as exc:
+        except KeyError as exc:
+            raise BadInput(f"{root} {split}: an entry lacks the field {exc}; run python -m pipeline.check") from None
+        except (ValueError, TypeError) as exc:
             raise BadInput(f"{root} {split}: {exc}") from None
 
     parent, base = os.path.split(out)
