@@ -50,7 +50,8 @@ def main(argv=None) -> int:
     try:
         done = convert_dataset(args.dataset, args.to, args.out, args.split, images=args.images,
                                list_root=args.list_root, force=args.force,
-                               gt_visible_eval=args.gt_visible_eval)
+                               gt_visible_eval=args.gt_visible_eval,
+                               log=lambda line: print(line, flush=True))
     except BadInput as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

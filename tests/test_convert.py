@@ -369,6 +369,7 @@ def test_convert_cli(quick_dataset, tmp_path):
     (tmp_path / "file.txt").write_text("x")
     cases = [
         ((quick_dataset, "--to", "cocoa", "--out", tmp_path / "a"), "--to cocoa is now --to cocoa-regions"),
+        ((quick_dataset, "--to", "kins", "--split", "val", "--out", tmp_path / "val.json"), "name a folder"),
         ((quick_dataset, "--to", "detectron", "--out", tmp_path / "a"), "unknown target 'detectron'; choose one of"),
         ((tmp_path / "missing", "--to", "kins", "--out", tmp_path / "a"), "dataset folder not found"),
         ((quick_dataset, "--to", "kins", "--out", out), "exists and is not empty; pass --force"),

@@ -260,7 +260,8 @@ def _side_files(target: Target, split: str, data: dict, list_root: str | None, v
 
 
 def convert_dataset(root: str, target: str, out: str, splits=None, images: str = "link",
-                    list_root: str | None = None, force: bool = False, gt_visible_eval: bool = False) -> Converted:
+                    list_root: str | None = None, force: bool = False, gt_visible_eval: bool = False,
+                    log=None) -> Converted:
     """Write ``root`` as the folder ``target``'s loaders read (module docstring).
 
     Args:
@@ -276,6 +277,7 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
             loader (``KINS_Aisformer_VRSP_Intersection``) opens, ``kins_intersection.pkl`` and
             ``kins_intersection_list.txt`` (``<image id>_<index>`` lines), from the val split, with
             the ground-truth visible mask where C2F-Seg expects AISFormer's prediction.
+        log: called with a progress line per split (polygon tracing takes a few ms a mask).
 
     Raises:
         BadInput: for an unknown target, a missing or unreadable dataset, an output folder
@@ -299,6 +301,9 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
         raise BadInput(str(exc)) from None
     if view.load_problems:
         raise BadInput(f"{root}: {view.load_problems[0]}; run python -m pipeline.check on the dataset")
+    if out.endswith(".json"):
+        raise BadInput(f"--out {out}: the targets write a folder (annotation files, images, side files); "
+                       f"name a folder, e.g. --out {out[:-5]}")
     out = os.path.abspath(out)
     _check_out(root, out, force)
     lroot = _list_root(t, out, list_root)
@@ -320,6 +325,9 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
                 raise BadInput(f"{split} image {im.get('id')}: {src} is missing; run python -m pipeline.check")
             sources[name] = src
             links.append((src, os.path.join(t.images[split], name)))
+        if log:
+            log(f"{split}: {len(sources)} images, {len(view.annotations(split))} annotations -> "
+                f"{t.annotations[split]}, {t.images[split]}/")
         try:
             data = t.build(view, split)
             plan[t.annotations[split]] = data
