@@ -1,15 +1,16 @@
 """Command line of the dataset renderer (``pipeline/render.py`` runs this).
 
-Exit codes: 0 success, 1 a failure while rendering, 2 bad input (preset, flags, output folder).
+Exit codes: 0 success, 1 a failure while rendering, 2 bad input (preset, flags, meshes,
+output folder, a folder another run holds), each with one ``error:`` line naming it.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 
-from .core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict, load_preset
+from .core.config import (ConfigError, SceneConfig, apply_overrides, check_override, config_from_dict,
+                          config_to_dict, load_preset)
 from .core.plan import parse_shard, plan_images, shard_jobs, split_counts
 
 __all__ = ["main", "build_parser", "resolve_config"]
@@ -33,26 +34,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_config(args) -> SceneConfig:
-    """The preset with the command line's overrides applied, validated as one."""
+    """The preset with the command line's overrides applied, validated as one.
+
+    Each ``--set`` is checked on its own first, so an error names the flag; ``--num`` is
+    checked against the field table as ``--num``.
+    """
     cfg = load_preset(args.preset)
-    data = config_to_dict(cfg)
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot:
-            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        try:
-            data.setdefault(section, {})[name] = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
-            data.setdefault(section, {})[name] = value  # a bare word is a string
+    data = apply_overrides(config_to_dict(cfg), args.set)
     if args.seed is not None:
-        data["output"]["seed"] = args.seed
+        data["output"]["seed"] = check_override("output", "seed", args.seed, "--seed gives")
     if args.amodal_method:
         data["render"]["amodal_method"] = args.amodal_method
-    cfg = config_from_dict(data, source=f"{args.preset} (with command-line overrides)")
+    source = f"{args.preset} (with command-line overrides)" if args.set else args.preset
+    cfg = config_from_dict(data, source=source)
     if args.num is not None:
         n_train, n_val = split_counts(cfg, args.num)
-        cfg = cfg.replace(output={"num_train": n_train, "num_val": n_val})
+        for key, n in (("num_train", n_train), ("num_val", n_val)):
+            data["output"][key] = check_override("output", key, n, f"--num {args.num} gives")
+        cfg = config_from_dict(data, source=f"--num {args.num}")
     return cfg
 
 
@@ -70,10 +69,14 @@ def main(argv=None) -> int:
     try:
         cfg = resolve_config(args)
         k, n = parse_shard(args.shard)
+        jobs = shard_jobs(plan_images(cfg), k, n)
+        if not jobs:
+            total = cfg.output.num_train + cfg.output.num_val
+            raise ConfigError(f"--shard {k}/{n}: holds no images ({total} images in {n} shards leave shards "
+                              f"{total + 1}..{n} empty); use at most {total} shards")
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    jobs = shard_jobs(plan_images(cfg), k, n)
     from .generate import generate_dataset
 
     try:
@@ -92,6 +95,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted: finished images are kept; rerun the same command to resume", file=sys.stderr)
         return 130
+    except OSError as exc:  # disk full, a folder made read-only mid-run: a failure, said in one line
+        print(f"error: rendering failed: cannot write {exc.filename or args.out}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 1
     except Exception as exc:  # a render failure: say what broke and exit non-zero
         import traceback
 

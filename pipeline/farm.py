@@ -27,7 +27,8 @@ from .cli import resolve_config
 from .core.config import ConfigError
 from .core.plan import plan_images, shard_jobs
 from .core.writer import SPLITS
-from .merge import record_ids, run_merge
+from .core.dataset import record_ids
+from .merge import run_merge
 
 __all__ = ["build_parser", "shard_command", "main"]
 
@@ -98,9 +99,10 @@ def main(argv=None) -> int:
               "(or run render.py --shard K/N yourself and merge with python -m pipeline.merge)", file=sys.stderr)
         return 2
     try:
-        from .generate import prepare_output
+        from .core.dataset import hold_folder, prepare_output
 
-        prepare_output(cfg, args.out)  # refuses an output folder of another dataset before any work
+        with hold_folder(args.out):  # refuses a folder another run holds, or of another dataset, before any work
+            prepare_output(cfg, args.out)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

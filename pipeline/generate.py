@@ -7,23 +7,23 @@ preset -> config -> scene spec (core) -> Blender scene and passes (blender layer
 from __future__ import annotations
 
 import io
-import json
 import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .core import writer
+from .core import dataset, writer
 from .core.annotations import ObjectFacts, build_annotations, build_image_record
 from .core.assets import build_library
-from .core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict, dump_toml
+from .core.config import ConfigError, SceneConfig
+from .core.dataset import prepare_output  # noqa: F401  (the folder policy; importers of generate keep it)
 from .core.geometry import intrinsics, project, world_to_camera
 from .core.masks import derive_masks
 from .core.plan import ImageJob, plan_images
 from .core.sampling import sample_scene
 
-__all__ = ["ImageResult", "prepare_output", "load_libraries", "build_and_drop", "render_scene", "write_image",
+__all__ = ["ImageResult", "prepare_output", "renderer_fingerprint", "check_libraries", "load_libraries", "build_and_drop", "render_scene", "write_image",
            "generate_dataset"]
 
 
@@ -49,72 +49,26 @@ def load_libraries(cfg: SceneConfig) -> dict:
     return libs
 
 
-def prepare_output(cfg: SceneConfig, out_dir: str) -> dict:
-    """Create or reopen a dataset folder; refuse one made from another preset or seed.
+def renderer_fingerprint() -> dict:
+    """The renderer's identity, part of a dataset's fingerprint: what else shapes its pixels.
 
-    The image counts may differ as long as no image already there changes its id: image
-    ids run through train then val, so a new train count renumbers the val images.
-    Returns the dataset ``info`` dict.
+    Blender's version and build, and Cycles' build features that change images (OIDN
+    denoising, Embree, OSL, path guiding).
     """
-    path = os.path.join(out_dir, "config.toml")
-    mine = config_to_dict(cfg)
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ConfigError(f"{out_dir}: is a file, not a dataset folder")
-    if os.path.isdir(out_dir) and not os.path.exists(path):
-        # Temporaries of a killed first run and a farm's shards/ folder are a dataset in the making.
-        others = [f for f in os.listdir(out_dir) if not f.startswith(writer.TMP_PREFIX) and f != "shards"]
-        if others:
-            raise ConfigError(f"{out_dir}: is not empty and holds no Amodal Studio dataset "
-                              f"(no config.toml; found {', '.join(sorted(others)[:3])}); use a new --out folder")
-    if os.path.exists(path):
-        import tomllib
+    import bpy
 
-        with open(path, "rb") as fh:
-            theirs = tomllib.load(fh)
-        created = theirs.pop("created", "")
-        old_cfg = config_from_dict(theirs, source=path)
-        theirs = config_to_dict(old_cfg)
-        for d in (theirs, mine):
-            d["output"] = {k: v for k, v in d["output"].items() if k not in ("num_train", "num_val")}
-        if theirs != mine:
-            diff = [f"{s}.{k} = {_toml(theirs.get(s, {}).get(k))} there, {_toml(mine[s][k])} here"
-                    for s in mine for k in mine[s] if theirs.get(s, {}).get(k) != mine[s][k]]
-            more = f"; and {len(diff) - 4} more" if len(diff) > 4 else ""
-            raise ConfigError(f"{out_dir}: holds a dataset made with another preset or seed "
-                              f"({'; '.join(diff[:4])}{more}); use a new --out folder")
-        _check_numbering(out_dir, old_cfg, cfg)
-    else:
-        created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-        os.makedirs(out_dir, exist_ok=True)
-    text = dump_toml(cfg, header=f"Resolved preset written by Amodal Studio; seed {cfg.output.seed}.")
-    writer.atomic_write(path, (f'created = "{created}"\n' + text).encode())
-    return {"description": "Amodal Studio synthetic bin-picking dataset (COCOA-style amodal masks)",
-            "version": "1.0", "date_created": created, "seed": cfg.output.seed,
-            "contributor": "Amodal Studio", "url": ""}
+    info = {"blender": bpy.app.version_string,
+            "build_hash": bpy.app.build_hash.decode(errors="replace") if isinstance(bpy.app.build_hash, bytes)
+            else str(bpy.app.build_hash)}
+    try:
+        import _cycles
 
-
-def _toml(value) -> str:
-    return json.dumps(value)  # numbers, strings, booleans and lists read the same as in TOML
-
-
-def _check_numbering(out_dir: str, old_cfg: SceneConfig, cfg: SceneConfig) -> None:
-    """Refuse image counts that would give images already rendered in ``out_dir`` other ids."""
-    o, n = old_cfg.output, cfg.output
-    if (o.num_train, o.num_val) == (n.num_train, n.num_val):
-        return
-    old = {(j.split, j.image_id): j.seed for j in plan_images(old_cfg)}
-    new = {(j.split, j.image_id): j.seed for j in plan_images(cfg)}
-    for split in writer.SPLITS:
-        folder = os.path.join(out_dir, "records", split)
-        names = sorted(f for f in os.listdir(folder) if f.endswith(".json")) if os.path.isdir(folder) else []
-        for name in names:
-            key = (split, int(name.split(".")[0]))
-            if key not in new or old.get(key) != new[key]:
-                raise ConfigError(
-                    f"{out_dir}: holds images numbered for {o.num_train} train + {o.num_val} val; "
-                    f"{n.num_train} train + {n.num_val} val would renumber its {split} image {key[1]:06d} "
-                    f"(val ids follow the train ids); rerun with --num {o.num_train + o.num_val} "
-                    f"or use a new --out folder")
+        for name in ("with_openimagedenoise", "with_embree", "with_osl", "with_path_guiding"):
+            if hasattr(_cycles, name):
+                info[name.removeprefix("with_")] = bool(getattr(_cycles, name))
+    except ImportError:
+        info["cycles"] = False
+    return info
 
 
 def _object_facts(spec, poses: dict, K, R_cw, t_cw, width, height) -> list:
@@ -209,36 +163,52 @@ def _fmt(seconds: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
+def check_libraries(cfg: SceneConfig, libraries: dict, jobs: list) -> None:
+    """Every split that has images to render has object models; ConfigError (exit 2) before any render."""
+    for split in writer.SPLITS:
+        if any(j.split == split for j in jobs) and not libraries.get(split):
+            where = f" from {cfg.objects.mesh_dir}" if cfg.objects.mesh_dir else ""
+            raise ConfigError(f"objects: no object models for the {split} split{where} "
+                              f"({sum(j.split == split for j in jobs)} {split} images to render): add meshes "
+                              f"(objects.val_fraction sends a share of them to val), add objects.families, "
+                              f"or set output.num_{split} = 0")
+
+
 def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, log=print,
                      amodal_method: str | None = None) -> dict:
     """Render every missing image of ``jobs`` (default: the whole plan) and rebuild the split files.
 
     Finished images (their record exists) are skipped, so rerunning a killed command
-    resumes it. Returns {split: (images, instances)} of the split files.
+    resumes it. The folder is held for this process the whole time (a second run is
+    refused, naming this one), and everything that can be refused (the folder, the
+    inputs, the object models) is checked before anything is written.
+    Returns {split: (images, instances)} of the split files.
     """
     import bpy
 
-    info = prepare_output(cfg, out_dir)
-    writer.remove_stray_temporaries(out_dir)
     jobs = plan_images(cfg) if jobs is None else jobs
-    todo = [j for j in jobs if not os.path.exists(writer.record_path(out_dir, j.split, j.image_id))]
-    if len(todo) < len(jobs):
-        log(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} images already done")
-    libraries = load_libraries(cfg)
-    scene = bpy.context.scene
-    t0 = time.perf_counter()
-    for n, job in enumerate(todo, 1):
-        t = time.perf_counter()
-        result = render_scene(cfg, libraries, job, scene, amodal_method)
-        write_image(out_dir, result, cfg.output.depth_scale_mm)
-        dt, elapsed = time.perf_counter() - t, time.perf_counter() - t0
-        sec = result.seconds
-        eta = elapsed / n * (len(todo) - n)
-        log(f"[{n}/{len(todo)}] {job.split} image {job.image_id:06d}: {len(result.record['annotations'])} objects"
-            f" ({len(result.removed)} left the bin), {result.settle_frames} physics frames;"
-            f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
-            f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
-    counts = writer.write_split_files(out_dir, info)
+    libraries = load_libraries(cfg)  # bad meshes are bad input: refused before the folder is touched
+    check_libraries(cfg, libraries, jobs)
+    with dataset.hold_folder(out_dir):
+        info = dataset.prepare_output(cfg, out_dir, renderer_fingerprint(), log=log)
+        writer.remove_stray_temporaries(out_dir)
+        todo = [j for j in jobs if not os.path.exists(writer.record_path(out_dir, j.split, j.image_id))]
+        if len(todo) < len(jobs):
+            log(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} images already done")
+        scene = bpy.context.scene
+        t0 = time.perf_counter()
+        for n, job in enumerate(todo, 1):
+            t = time.perf_counter()
+            result = render_scene(cfg, libraries, job, scene, amodal_method)
+            write_image(out_dir, result, cfg.output.depth_scale_mm)
+            dt, elapsed = time.perf_counter() - t, time.perf_counter() - t0
+            sec = result.seconds
+            eta = elapsed / n * (len(todo) - n)
+            log(f"[{n}/{len(todo)}] {job.split} image {job.image_id:06d}: {len(result.record['annotations'])} objects"
+                f" ({len(result.removed)} left the bin), {result.settle_frames} physics frames;"
+                f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
+                f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
+        counts = writer.write_split_files(out_dir, info)
     for split, (ni, na) in counts.items():
         log(f"{split}: {ni} images, {na} instances -> {os.path.join(out_dir, 'annotations', split + '.json')}")
     return counts

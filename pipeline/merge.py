@@ -7,7 +7,9 @@ last, and the split files are rebuilt from the records as a single run would. Me
 again after more shards finish is safe; it only adds what is new.
 
 Exit codes: 0 merged, 1 planned images are missing (unless ``--allow-partial``),
-2 bad input (not a dataset, configs differ, conflicting ids).
+2 bad input (not a dataset, configs or input fingerprints differ, conflicting ids, a damaged
+shard record, an output folder another run holds). Every shard record is read and checked
+before anything is written.
 """
 
 from __future__ import annotations
@@ -17,10 +19,10 @@ import filecmp
 import json
 import os
 import sys
-import tomllib
 
-from .core import writer
-from .core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict
+from .core import dataset, writer
+from .core.config import ConfigError, SceneConfig, config_to_dict
+from .core.dataset import read_dataset_config, record_ids  # noqa: F401  (importers of merge keep them)
 from .core.plan import plan_images
 
 __all__ = ["MergeError", "IncompleteDataset", "read_dataset_config", "merge_shards", "record_ids", "run_merge", "main"]
@@ -32,20 +34,6 @@ class MergeError(ConfigError):
 
 class IncompleteDataset(Exception):
     """Planned images that no shard holds yet."""
-
-
-def read_dataset_config(folder: str) -> tuple[SceneConfig, str]:
-    """(config, created time) of a dataset folder made by the renderer."""
-    path = os.path.join(folder, "config.toml")
-    if not os.path.isfile(path):
-        raise MergeError(f"{folder}: no config.toml, so not a dataset folder made by pipeline/render.py")
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise MergeError(f"{path}: not valid TOML: {exc}") from None
-    created = data.pop("created", "")
-    return config_from_dict(data, source=path), created
 
 
 def _differences(a: SceneConfig, b: SceneConfig) -> list[str]:
@@ -85,6 +73,7 @@ def _collect(shards: list[str]) -> dict:
                     continue
                 image_id = int(name.split(".")[0])
                 path = os.path.join(folder, name)
+                _check_record(shard, path, split, image_id)
                 other_split = next((s for s in writer.SPLITS if (s, image_id) in found), None)
                 if other_split is not None:
                     other = found[(other_split, image_id)][1]
@@ -96,14 +85,51 @@ def _collect(shards: list[str]) -> dict:
     return found
 
 
+def _check_record(shard: str, path: str, split: str, image_id: int) -> dict:
+    """A shard's record, read and checked before anything is written; MergeError naming it."""
+    try:
+        record = dataset.read_json(path)
+    except ValueError as exc:
+        raise MergeError(f"{exc}; rerun that shard (delete the record first) to repair it") from None
+    image = record.get("image") if isinstance(record, dict) else None
+    anns = record.get("annotations") if isinstance(record, dict) else None
+    ok = (isinstance(image, dict) and image.get("id") == image_id and image.get("split", split) == split
+          and isinstance(image.get("file_name"), str) and isinstance(image.get("depth_file"), str)
+          and isinstance(anns, list) and all(isinstance(a, dict) and isinstance(a.get("mesh_file"), str)
+                                             for a in anns))
+    if not ok:
+        raise MergeError(f"{path}: not a record of {split} image {image_id:06d} (image with id, file_name, "
+                         f"depth_file; annotations with mesh_file); rerun that shard (delete the record first) "
+                         f"to repair it")
+    for rel in [image["file_name"], image["depth_file"], *(a["mesh_file"] for a in anns)]:
+        if os.path.isabs(rel) or ".." in rel.replace("\\", "/").split("/"):
+            raise MergeError(f"{path}: lists {rel!r}, outside the shard folder")
+    return record
+
+
+def _shard_fingerprint(shards: list[str]) -> dict | None:
+    """The shards' common input fingerprint; MergeError naming a shard made from other inputs."""
+    first = None
+    for s in shards:
+        fp = dataset._read_fingerprint(s)
+        if fp is None:
+            continue
+        if first is None:
+            first = (s, fp)
+            continue
+        changes = dataset._fingerprint_changes(first[1], fp)
+        if changes:
+            raise MergeError(f"{s} was made from other inputs than {first[0]} ({'; '.join(changes)}); "
+                             f"shards of one dataset need the same meshes and Blender")
+    return first[1] if first else None
+
+
 def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, log=print) -> dict:
     """Merge dataset folders ``shards`` into ``out_dir``; returns {split: (images, instances)}.
 
     Raises:
         MergeError: a shard is not a dataset, the configs differ, or ids conflict.
     """
-    from .generate import prepare_output
-
     if not shards:
         raise MergeError("no shard folders given")
     out_real = os.path.realpath(out_dir)
@@ -117,9 +143,16 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
         if diff:
             raise MergeError(f"{s} was made with other settings than {shards[0]} ({'; '.join(diff[:4])}); "
                              f"shards of one dataset need the same preset, seed and --num")
-    records = _collect(shards)
+    records = _collect(shards)  # every record read and checked before anything is written
+    fingerprint = _shard_fingerprint(shards)
+    with dataset.hold_folder(out_dir):
+        return _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_partial, log)
+
+
+def _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_partial, log) -> dict:
     fresh = not os.path.exists(os.path.join(out_dir, "config.toml"))
-    info = prepare_output(cfg, out_dir)  # refuses an output folder of another dataset, before writing to it
+    # Refuses an output folder of another dataset (or other inputs) before writing to it.
+    info = dataset.prepare_output(cfg, out_dir, log=log, fingerprint=fingerprint)
     if fresh:  # a new dataset was created when its earliest shard was
         created = min(c for _, c in configs if c) if any(c for _, c in configs) else ""
         with open(os.path.join(shards[0], "config.toml"), "rb") as fh:
@@ -138,8 +171,7 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
         dst_record = writer.record_path(out_dir, split, image_id)
         if os.path.exists(dst_record):
             continue
-        with open(path) as fh:
-            record = json.load(fh)
+        record = dataset.read_json(path)
         image = record["image"]
         files = [image["file_name"], image["depth_file"], *sorted({a["mesh_file"] for a in record["annotations"]})]
         for rel in files:
@@ -168,14 +200,6 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
             raise IncompleteDataset(msg)
         log(f"warning: {msg}")
     return counts
-
-
-def record_ids(root: str, split: str) -> list[int]:
-    """Ids of the finished images of a split of dataset folder ``root`` (those with a record)."""
-    folder = os.path.join(root, "records", split)
-    if not os.path.isdir(folder):
-        return []
-    return [int(f.split(".")[0]) for f in os.listdir(folder) if f.endswith(".json") and f[0].isdigit()]
 
 
 def run_merge(out_dir: str, shards: list[str], allow_partial: bool = False) -> int:

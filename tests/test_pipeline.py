@@ -115,10 +115,10 @@ def test_another_seed_gives_another_dataset(quick_dataset, tmp_path):
 
 
 @pytest.mark.parametrize("text, expected", [
-    ("[objects]\nshape = 'round'\n", "unknown key 'shape' in [objects]"),
-    ("[render]\nsamples = 'lots'\n", "[render] samples: expected a number"),
-    ("[objects]\ncount = [20, 15]\n", "[objects] count: min 20 > max 15"),
-    ("[objects]\nmesh_dir = 'missing_meshes'\n", "[objects] mesh_dir: folder"),
+    ("[objects]\nshape = 'round'\n", "objects.shape: unknown key"),
+    ("[render]\nsamples = 'lots'\n", "render.samples: expected a number"),
+    ("[objects]\ncount = [20, 15]\n", "objects.count: min 20 > max 15"),
+    ("[objects]\nmesh_dir = 'missing_meshes'\n", "objects.mesh_dir: folder"),
 ])
 def test_bad_presets_exit_2_naming_the_problem_and_write_nothing(tmp_path, text, expected):
     preset = tmp_path / "bad.toml"
@@ -131,8 +131,8 @@ def test_bad_presets_exit_2_naming_the_problem_and_write_nothing(tmp_path, text,
 
 
 @pytest.mark.parametrize("args, expected", [
-    (["--set", "render.samples=0"], "[render] samples: 0 is below the minimum 1"),
-    (["--set", "render.nonsense=3"], "unknown key 'nonsense' in [render]"),
+    (["--set", "render.samples=0"], "render.samples: 0 is below the minimum 1"),
+    (["--set", "render.nonsense=3"], "render.nonsense: unknown key"),
     (["--num", "0"], "--num: expected at least 1 image"),
     (["--shard", "3/2"], "--shard: need 1 <= K <= N"),
 ])

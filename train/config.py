@@ -1,14 +1,15 @@
 """Training configuration: one frozen dataclass tree, read strictly from TOML.
 
 An unknown section or key, a wrong type or a bad choice is an error naming the file (or
-``--set``) and the key. ``--set section.key=value`` parses ``value`` as a TOML value and
+``--set``) and the key as ``section.key``; the machinery is ``pipeline/core/strict_toml.py``,
+shared with the renderer's presets. ``--set section.key=value`` parses ``value`` as a TOML value and
 falls back to a plain string, so ``--set train.out_dir=runs/a`` needs no quotes.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,9 +19,9 @@ from .losses import LOSS_KINDS
 from .models.decoders import BLOCK_KINDS
 from .models.registry import MODELS
 
-
-class ConfigError(ValueError):
-    """A bad configuration file, key or value."""
+# One strict-TOML machinery (reading, --set, errors, writing) for the renderer and the trainer.
+from pipeline.core.strict_toml import (ConfigError, apply_sets, check_number, dump_tables, parse_set,  # noqa: E402
+                                       read_toml, tables_to_dataclasses)
 
 
 @dataclass(frozen=True)
@@ -125,21 +126,31 @@ def _convert(value, hint, where: str):
         return tuple(_convert(v, a, where) for v, a in zip(value, args))
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
         return value
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and not (value.is_integer() or not math.isfinite(value)):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if isinstance(value, float):  # 2.0 is 2, as in the renderer's presets; nan/inf are refused
+            return check_number(value, True, where)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
         return value
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
+        return check_number(value, False, where)
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {type(value).__name__} {value!r}")
         return value
     raise ConfigError(f"{where}: unsupported type {hint}")
+
+
+def _convert_field(value, hint, fld, where, section, key):
+    value = _convert(value, hint, where)
+    choices = CHOICES.get((section, key))
+    if choices and value not in choices:
+        raise ConfigError(f"{where}: {value!r} is not one of {', '.join(choices)}")
+    return value
 
 
 def config_from_dict(data: dict, source: str = "<dict>") -> Config:
@@ -148,28 +159,7 @@ def config_from_dict(data: dict, source: str = "<dict>") -> Config:
     Raises:
         ConfigError: naming ``source`` and the offending key.
     """
-    sections = {}
-    top_hints = typing.get_type_hints(Config)
-    for name in data:
-        if name not in top_hints:
-            raise ConfigError(f"{source}: unknown section [{name}]; known: {', '.join(top_hints)}")
-    for name, cls in top_hints.items():
-        raw = data.get(name, {})
-        if not isinstance(raw, dict):
-            raise ConfigError(f"{source}: [{name}] must be a table")
-        hints = typing.get_type_hints(cls)
-        values = {}
-        for key, value in raw.items():
-            where = f"{source}: {name}.{key}"
-            if key not in hints:
-                raise ConfigError(f"{where}: unknown key; known: {', '.join(hints)}")
-            value = _convert(value, hints[key], where)
-            choices = CHOICES.get((name, key))
-            if choices and value not in choices:
-                raise ConfigError(f"{where}: {value!r} is not one of {', '.join(choices)}")
-            values[key] = value
-        sections[name] = cls(**values)
-    cfg = Config(**sections)
+    cfg = tables_to_dataclasses(data, Config, source, _convert_field)
     _check_ranges(cfg, source)
     return cfg
 
@@ -191,17 +181,8 @@ def _check_ranges(cfg: Config, source: str) -> None:
 
 def parse_override(text: str) -> tuple[list[str], object]:
     """``"section.key=value"`` -> (["section", "key"], parsed value)."""
-    if "=" not in text:
-        raise ConfigError(f"--set {text!r}: expected section.key=value")
-    key, raw = text.split("=", 1)
-    path = key.strip().split(".")
-    if len(path) != 2:
-        raise ConfigError(f"--set {text!r}: key must be section.key, e.g. optim.lr")
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return path, value
+    section, key, value = parse_set(text)
+    return [section, key], value
 
 
 def config_to_dict(cfg: Config) -> dict:
@@ -218,47 +199,21 @@ def load_config(path: str | Path | None, overrides: list[str] = (), base: dict |
         FileNotFoundError: naming a missing config file.
         ConfigError: naming the file or override and the bad key.
     """
-    data: dict = {k: dict(v) for k, v in (base or {}).items()}
-    source = "<defaults>"
+    data: dict = {k: dict(v) for k, v in (base or {}).items()} if isinstance(base, dict) else base
+    source = "<defaults>" if base is None else "<stored config>"
     if path:
         path = Path(path)
-        if not path.is_file():
+        if not path.exists():
             raise FileNotFoundError(f"config file not found: {path}")
-        try:
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: invalid TOML: {e}") from None
+        data = read_toml(path, "config")
         source = str(path)
-    cfg = config_from_dict(data, source)
+    cfg = config_from_dict(data or {}, source)
     if overrides:
-        data = config_to_dict(cfg)
-        for text in overrides:
-            (section, key), value = parse_override(text)
-            if section not in data:
-                raise ConfigError(f"--set {text!r}: unknown section [{section}]")
-            data[section][key] = value
+        data = apply_sets(config_to_dict(cfg), overrides, Config, _convert_field)
         cfg = config_from_dict(data, "--set")
     return cfg
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise ConfigError(f"cannot write {type(v).__name__} to TOML")
-
-
 def dump_toml(data: dict) -> str:
     """TOML text of nested ``{section: {key: value}}`` dicts (e.g. ``config_to_dict(cfg)``)."""
-    out = []
-    for section, values in data.items():
-        out.append(f"[{section}]")
-        out += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
-        out.append("")
-    return "\n".join(out)
+    return dump_tables(data)

@@ -1,4 +1,4 @@
-"""Consistency checks over an exported dataset folder (layout in ``writer.py``).
+"""Consistency checks over an exported dataset folder (layout and reading in ``dataset.py``).
 
 Every ``check_*`` function takes a ``DatasetView`` and returns a list of violation strings,
 each naming the split, image and annotation it is about and what is wrong; an empty list
@@ -10,17 +10,14 @@ occlusion-rate distribution in the paper's bins. The same functions back
 from __future__ import annotations
 
 import contextlib
-import glob
 import io
-import json
 import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from pycocotools import mask as mask_utils
 
-from .rle import mask_bbox
-from .writer import SPLITS
+from .dataset import DatasetView, load_dataset
+from .rle import decode_checked, mask_bbox
 
 __all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS", "OCCLUSION_BINS",
            "occlusion_bin", "check_dataset"]
@@ -29,47 +26,6 @@ MASK_FIELDS = ("segmentation", "visible_mask", "occluded_mask", "inmodal_seg")
 # The paper's Table 1 bins; each is [lo, hi) except the last, which includes 1.0.
 OCCLUSION_BINS = (("low", 0.0, 0.2), ("medium", 0.2, 0.5), ("high", 0.5, 1.0))
 RATE_TOL = 1e-6
-
-
-@dataclass
-class DatasetView:
-    """A dataset folder loaded once for all checks.
-
-    Attributes:
-        root: the dataset folder.
-        splits: split names, the standard ones first, then any others found on disk.
-        split_files: {split: parsed ``annotations/<split>.json``, or None if missing/unreadable}.
-        records: {split: [per-image record dicts]} from ``records/<split>/*.json``.
-        load_problems: files that exist but could not be parsed, with the reason.
-    """
-
-    root: str
-    splits: tuple
-    split_files: dict
-    records: dict
-    load_problems: list = field(default_factory=list)
-
-    def images(self, split: str) -> list[dict]:
-        """The split's image entries: from its split file, or from its records if that is unusable."""
-        data = self.split_files.get(split)
-        if isinstance(data, dict) and isinstance(data.get("images"), list):
-            return data["images"]
-        return [r["image"] for r in self.records.get(split, []) if isinstance(r.get("image"), dict)]
-
-    def annotations(self, split: str) -> list[dict]:
-        """The split's annotations, from the same source as ``images``."""
-        data = self.split_files.get(split)
-        if isinstance(data, dict) and isinstance(data.get("images"), list):
-            return data.get("annotations") or []
-        return [a for r in self.records.get(split, []) for a in r.get("annotations", [])]
-
-    def image_annotations(self, split: str):
-        """Yield (image entry, [its annotations]) for every image of a split."""
-        by_image = {}
-        for a in self.annotations(split):
-            by_image.setdefault(a.get("image_id"), []).append(a)
-        for im in self.images(split):
-            yield im, by_image.get(im.get("id"), [])
 
 
 @dataclass
@@ -101,104 +57,9 @@ class Report:
         return [f"[{name}] {v}" for name, vs in self.violations.items() for v in vs]
 
 
-def _read_json(path: str, problems: list):
-    try:
-        with open(path) as fh:
-            return json.load(fh)
-    except (OSError, ValueError) as exc:
-        problems.append(f"{path}: cannot be read as JSON ({exc})")
-        return None
-
-
-def load_dataset(root: str) -> DatasetView:
-    """Read a dataset folder's split files and records; unreadable files become load problems.
-
-    Raises:
-        FileNotFoundError: when ``root`` is not a folder.
-    """
-    if not os.path.isdir(root):
-        raise FileNotFoundError(f"dataset folder not found: {root}")
-    found = {os.path.splitext(os.path.basename(p))[0] for p in glob.glob(os.path.join(root, "annotations", "*.json"))}
-    found |= {os.path.basename(p) for p in glob.glob(os.path.join(root, "records", "*")) if os.path.isdir(p)}
-    splits = tuple(SPLITS) + tuple(sorted(found - set(SPLITS)))
-    problems, split_files, records = [], {}, {}
-    for split in splits:
-        path = os.path.join(root, "annotations", f"{split}.json")
-        split_files[split] = _read_json(path, problems) if os.path.isfile(path) else None
-        recs = []
-        for p in sorted(glob.glob(os.path.join(root, "records", split, "*.json"))):
-            r = _read_json(p, problems)
-            if isinstance(r, dict):
-                recs.append(r)
-        records[split] = sorted(recs, key=lambda r: (r.get("image") or {}).get("id", -1))
-    return DatasetView(root=root, splits=splits, split_files=split_files, records=records, load_problems=problems)
-
-
 def _where(split: str, im: dict, ann: dict | None = None) -> str:
     s = f"{split} image {im.get('id')}"
     return s if ann is None else f"{s} annotation {ann.get('id')}"
-
-
-def _string_counts(s: str) -> list[int]:
-    """Run lengths of a compressed-RLE counts string (pycocotools' rleFrString), validated.
-
-    pycocotools decodes without bounds checks, so counts that overrun the mask would write
-    past its buffer; parsing them here first lets the checker reject them safely.
-
-    Raises:
-        ValueError: on a character outside the alphabet, a truncated number or a negative run.
-    """
-    counts, p = [], 0
-    while p < len(s):
-        x, k, more = 0, 0, True
-        while more:
-            if p >= len(s):
-                raise ValueError("counts string ends inside a number")
-            c = ord(s[p]) - 48
-            if not 0 <= c < 64:
-                raise ValueError(f"character {s[p]!r} is not RLE alphabet")
-            x |= (c & 0x1F) << (5 * k)
-            more = bool(c & 0x20)
-            p, k = p + 1, k + 1
-            if not more and c & 0x10:
-                x |= -1 << (5 * k)
-        if len(counts) > 2:
-            x += counts[-2]
-        if x < 0:
-            raise ValueError(f"negative run length {x} at run {len(counts)}")
-        counts.append(x)
-    return counts
-
-
-def decode_checked(rle, height: int, width: int) -> tuple[np.ndarray | None, str]:
-    """Decode one RLE after checking it describes a ``height`` x ``width`` mask.
-
-    Returns:
-        ((H, W) bool mask, "") or (None, what is wrong).
-    """
-    if not isinstance(rle, dict) or "counts" not in rle or "size" not in rle:
-        return None, f"is not an RLE dict with size and counts (got {type(rle).__name__})"
-    size = rle["size"]
-    if not (isinstance(size, list) and len(size) == 2) or [size[0], size[1]] != [height, width]:
-        return None, f"has size {size}, image is {height}x{width} (h x w)"
-    counts = rle["counts"]
-    try:
-        if isinstance(counts, list):
-            runs = [int(c) for c in counts]
-            if any(c < 0 for c in runs):
-                raise ValueError("negative run length")
-            rle = mask_utils.frPyObjects({"size": size, "counts": runs}, height, width)
-        elif isinstance(counts, (str, bytes)):
-            text = counts.decode("ascii") if isinstance(counts, bytes) else counts
-            runs = _string_counts(text)
-            rle = {"size": size, "counts": text.encode("ascii")}
-        else:
-            raise ValueError(f"counts of type {type(counts).__name__}")
-    except (ValueError, UnicodeError, TypeError) as exc:
-        return None, f"does not decode ({exc})"
-    if sum(runs) != height * width:
-        return None, f"run lengths sum to {sum(runs)} pixels, image has {height * width}"
-    return mask_utils.decode(rle).astype(bool), ""
 
 
 def _masks(im: dict, ann: dict) -> dict | None:

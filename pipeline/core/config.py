@@ -4,23 +4,25 @@ One frozen dataclass tree describes everything a run needs. Presets are partial:
 a key left out keeps the default below, so ``presets/default.toml`` documents every
 field while ``quick.toml`` lists only what it changes. Loading is strict: an unknown
 key, a wrong type or an out-of-range value raises :class:`ConfigError` naming the
-file and the key.
+file and the key (``section.key``); the TOML reading, ``--set`` parsing and writing are
+the shared machinery in ``strict_toml.py``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
-import tomllib
 import typing
 from dataclasses import dataclass, field
+
+from . import strict_toml
+from .strict_toml import ConfigError, apply_sets, check_number, dump_tables, read_toml, tables_to_dataclasses
 
 __all__ = [
     "ConfigError", "Range", "IntRange", "BinConfig", "ObjectsConfig", "PhysicsConfig",
     "CameraConfig", "LightingConfig", "RenderConfig", "OutputConfig", "SceneConfig",
     "load_preset", "config_from_dict", "config_to_dict", "dump_toml", "FAMILIES",
-    "HDRI_NAMES", "MATERIAL_KINDS",
+    "HDRI_NAMES", "MATERIAL_KINDS", "apply_overrides", "check_override", "field_docs",
 ]
 
 # Procedural object families (see pipeline/core/assets.py) and the studio-light HDRIs
@@ -28,10 +30,6 @@ __all__ = [
 FAMILIES = ("can", "bottle", "box", "jar", "mug", "cup", "tube", "pouch")
 HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
 MATERIAL_KINDS = ("plastic", "metal", "cardboard", "wood", "rubber")
-
-
-class ConfigError(ValueError):
-    """A preset or override is invalid; the message names the file and the key."""
 
 
 @dataclass(frozen=True)
@@ -199,18 +197,7 @@ def _convert(value, hint, meta, where: str):
         raise ConfigError(f"{where}: {msg}")
 
     def number(v, integral):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            bad(f"expected a number, got {type(v).__name__} {v!r}")
-        if integral and not (isinstance(v, int) or float(v).is_integer()):
-            bad(f"expected an integer, got {v!r}")
-        if not integral and not math.isfinite(v):
-            bad(f"expected a finite number, got {v!r}")
-        v = int(v) if integral else float(v)
-        if meta.get("lo") is not None and v < meta["lo"]:
-            bad(f"{v} is below the minimum {meta['lo']}")
-        if meta.get("hi") is not None and v > meta["hi"]:
-            bad(f"{v} is above the maximum {meta['hi']}")
-        return v
+        return check_number(v, integral, where, meta.get("lo"), meta.get("hi"))
 
     if hint in (Range, IntRange):
         integral = hint is IntRange
@@ -247,6 +234,23 @@ def _convert(value, hint, meta, where: str):
     raise TypeError(f"unsupported field type {hint!r}")
 
 
+def _convert_field(value, hint, fld, where, section, key):
+    return _convert(value, hint, fld.metadata, where)
+
+
+def check_override(section: str, key: str, value, source: str = "--set"):
+    """Validate one value for ``section.key`` alone (an add-on widget, a flag); returns it typed.
+
+    Errors read ``{source} section.key: ...`` for a flag (``--num``), else ``{source}: section.key: ...``.
+    """
+    return strict_toml._field_value(SceneConfig, section, key, value, source, _convert_field)
+
+
+def apply_overrides(data: dict, items) -> dict:
+    """Apply ``--set SECTION.KEY=VALUE`` items to preset tables, each validated alone (errors name the flag)."""
+    return apply_sets(data, items, SceneConfig, _convert_field)
+
+
 def config_from_dict(data: dict, source: str = "<dict>", base_dir: str | None = None) -> SceneConfig:
     """Build a validated :class:`SceneConfig` from nested plain data (a parsed preset).
 
@@ -255,32 +259,13 @@ def config_from_dict(data: dict, source: str = "<dict>", base_dir: str | None = 
         source: the file name used in error messages.
         base_dir: folder that relative paths (``objects.mesh_dir``) are resolved against.
     """
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a table of sections")
-    sections = {}
-    top = _hints(SceneConfig)
-    for name, values in data.items():
-        if name not in top:
-            raise ConfigError(f"{source}: unknown section [{name}] (expected one of {', '.join(top)})")
-        cls = top[name]
-        if not isinstance(values, dict):
-            raise ConfigError(f"{source}: [{name}] must be a table")
-        hints = _hints(cls)
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        kwargs = {}
-        for key, value in values.items():
-            if key not in fields:
-                raise ConfigError(f"{source}: unknown key '{key}' in [{name}] "
-                                  f"(expected one of {', '.join(fields)})")
-            kwargs[key] = _convert(value, hints[key], fields[key].metadata, f"{source}: [{name}] {key}")
-        sections[name] = cls(**kwargs)
-    obj = sections.get("objects")
-    if obj is not None and obj.mesh_dir:
+    cfg = tables_to_dataclasses(data, SceneConfig, source, _convert_field)
+    obj = cfg.objects
+    if obj.mesh_dir:
         path = os.path.join(base_dir or ".", obj.mesh_dir)  # join keeps an absolute mesh_dir as is
         if not os.path.isdir(path):
-            raise ConfigError(f"{source}: [objects] mesh_dir: folder {path!r} does not exist")
-        sections["objects"] = dataclasses.replace(obj, mesh_dir=os.path.abspath(path))
-    cfg = SceneConfig(**sections)
+            raise ConfigError(f"{source}: objects.mesh_dir: folder {path!r} does not exist")
+        cfg = dataclasses.replace(cfg, objects=dataclasses.replace(obj, mesh_dir=os.path.abspath(path)))
     _check_cross_fields(cfg, source)
     return cfg
 
@@ -288,22 +273,14 @@ def config_from_dict(data: dict, source: str = "<dict>", base_dir: str | None = 
 def _check_cross_fields(cfg: SceneConfig, source: str) -> None:
     obj = cfg.objects
     if not obj.families and not obj.mesh_dir:
-        raise ConfigError(f"{source}: [objects] families is empty and no mesh_dir is set: nothing to drop")
+        raise ConfigError(f"{source}: objects.families is empty and no objects.mesh_dir is set: nothing to drop")
     if cfg.output.num_train + cfg.output.num_val == 0:
-        raise ConfigError(f"{source}: [output] num_train and num_val are both 0: nothing to render")
+        raise ConfigError(f"{source}: output.num_train and output.num_val are both 0: nothing to render")
 
 
 def load_preset(path: str) -> SceneConfig:
     """Read a TOML preset strictly; relative paths in it are relative to the file."""
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: preset file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a preset file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "preset")
     return config_from_dict(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)))
 
 
@@ -324,27 +301,10 @@ def config_to_dict(cfg: SceneConfig) -> dict:
     return out
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
 def dump_toml(cfg: SceneConfig, header: str = "") -> str:
     """The config as a commented TOML preset that :func:`load_preset` reads back exactly."""
-    lines = [f"# {line}" for line in header.splitlines()]
-    data = config_to_dict(cfg)
-    for sec in dataclasses.fields(cfg):
-        lines.append(f"\n[{sec.name}]")
-        for f in dataclasses.fields(getattr(cfg, sec.name)):
-            lines.append(f"{f.name} = {_toml_value(data[sec.name][f.name])}  # {f.metadata['doc']}")
-    return "\n".join(lines).lstrip("\n") + "\n"
+    docs = {(sec, key): doc for (sec, key), (doc, *_) in field_docs().items()}
+    return dump_tables(config_to_dict(cfg), docs, header)
 
 
 def field_docs() -> dict:

@@ -27,7 +27,8 @@ import os
 
 import numpy as np
 
-from .checks import DatasetView, decode_checked, load_dataset
+from .dataset import DatasetView, load_dataset
+from .rle import decode_checked
 from .rle import encode_rle, mask_bbox
 from .writer import write_json
 

@@ -11,7 +11,9 @@ import os
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .checks import OCCLUSION_BINS, DatasetView, decode_checked
+from .checks import OCCLUSION_BINS
+from .dataset import DatasetView
+from .rle import decode_checked
 
 __all__ = ["instance_colour", "overlay_image", "contact_sheet", "occlusion_histogram", "write_pictures"]
 

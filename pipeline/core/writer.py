@@ -1,13 +1,4 @@
-"""Dataset folder layout and crash-safe writes.
-
-Layout of a dataset folder ``DIR``::
-
-    config.toml                  resolved preset (with seed) that made the data
-    meshes/<asset>.ply           every model used, object coordinates, metres
-    images/<split>/<id>.png      photoreal RGB
-    depth/<split>/<id>.png       uint16 depth, value * depth_scale_mm = mm, 0 = no surface
-    records/<split>/<id>.json    one image's COCO image entry and annotations
-    annotations/<split>.json     COCO file per split, rebuilt from the records
+"""Crash-safe writes into a dataset folder (layout and reading in ``dataset.py``).
 
 Every file is written under a temporary name and renamed into place, and an image's
 record is written last, so a record's presence means the whole image is done. The
@@ -17,34 +8,33 @@ flight, and a rerun rebuilds identical split files.
 
 from __future__ import annotations
 
-import glob
 import json
 import os
-import tempfile
+import secrets
+
+# Layout and reading live in dataset.py; these names stay importable from here.
+from .dataset import SPLITS, TMP_PREFIX, image_paths, read_records, record_path
 
 __all__ = ["SPLITS", "atomic_write", "write_json", "image_paths", "record_path", "read_records",
            "write_split_files", "remove_stray_temporaries", "TMP_PREFIX"]
 
-SPLITS = ("train", "val")
-TMP_PREFIX = ".tmp-"
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_FILE_MODE = 0o666 & ~_umask()  # what open() would give: mkstemp's files are owner-only
-
 
 def atomic_write(path: str, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old file or the whole new one."""
+    """Write ``data`` to ``path`` so that readers see the old file or the whole new one.
+
+    The temporary is created with mode 0o666 through the process umask, as ``open()``
+    would (no umask change: that is process-wide and races other threads, inside Blender too).
+    """
     folder = os.path.dirname(path) or "."
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=folder)
+    while True:
+        tmp = os.path.join(folder, f"{TMP_PREFIX}{secrets.token_hex(6)}-{os.path.basename(path)[:60]}")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+            break
+        except FileExistsError:
+            continue
     try:
-        os.fchmod(fd, _FILE_MODE)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -57,27 +47,8 @@ def atomic_write(path: str, data: bytes) -> None:
 
 
 def write_json(path: str, obj) -> None:
-    atomic_write(path, (json.dumps(obj, separators=(",", ":")) + "\n").encode())
-
-
-def image_paths(split: str, image_id: int) -> dict:
-    """Dataset-relative paths of one image's files."""
-    stem = f"{image_id:06d}"
-    return {"rgb": f"images/{split}/{stem}.png", "depth": f"depth/{split}/{stem}.png",
-            "record": f"records/{split}/{stem}.json"}
-
-
-def record_path(root: str, split: str, image_id: int) -> str:
-    return os.path.join(root, image_paths(split, image_id)["record"])
-
-
-def read_records(root: str, split: str) -> list[dict]:
-    """All finished images' records of a split, sorted by image id."""
-    out = []
-    for path in sorted(glob.glob(os.path.join(root, "records", split, "*.json"))):
-        with open(path) as fh:
-            out.append(json.load(fh))
-    return sorted(out, key=lambda r: r["image"]["id"])
+    """``obj`` as compact JSON; NaN and infinities are refused (ValueError): they are not JSON."""
+    atomic_write(path, (json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode())
 
 
 def write_split_files(root: str, info: dict, splits=SPLITS) -> dict:
@@ -96,9 +67,16 @@ def write_split_files(root: str, info: dict, splits=SPLITS) -> dict:
 
 
 def remove_stray_temporaries(root: str) -> int:
-    """Delete temporary files a killed run left behind; returns how many."""
+    """Delete temporary files a killed run left behind; returns how many.
+
+    Call it only while holding the folder (``dataset.hold_folder``): another run's
+    temporaries are files in flight. A farm's ``shards/`` folders are their own runs' and
+    are left alone.
+    """
     n = 0
-    for dirpath, _, files in os.walk(root):
+    for dirpath, dirs, files in os.walk(root):
+        if os.path.normpath(dirpath) == os.path.normpath(root) and "shards" in dirs:
+            dirs.remove("shards")
         for name in files:
             if name.startswith(TMP_PREFIX):
                 os.unlink(os.path.join(dirpath, name))

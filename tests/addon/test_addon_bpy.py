@@ -104,13 +104,13 @@ def test_typed_values_read_back_as_typed_and_lists_keep_their_order(addon, bpy_m
 def test_bad_settings_are_errors_that_name_the_key(addon, bpy_module):
     s = bpy_module.context.scene.amodal_settings
     s.bin.inner_length_m = (0.5, 0.4)
-    with pytest.raises(config.ConfigError, match=r"\[bin\] inner_length_m: min 0.5 > max 0.4"):
+    with pytest.raises(config.ConfigError, match=r"bin.inner_length_m: min 0.5 > max 0.4"):
         s.to_config()
     with pytest.raises(RuntimeError, match=r"inner_length_m"):  # the operator reports it as an error
         bpy_module.ops.amodal.build_scene()
     s.bin.inner_length_m = (0.4, 0.5)
     s.output.seed = "twelve"
-    with pytest.raises(config.ConfigError, match=r"\[output\] seed: expected an integer"):
+    with pytest.raises(config.ConfigError, match=r"output.seed: expected an integer"):
         s.to_config()
 
 
