@@ -7,6 +7,7 @@ output folder, a folder another run holds), each with one ``error:`` line naming
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .core.config import (ConfigError, SceneConfig, apply_overrides, check_override, config_from_dict,
@@ -70,6 +71,8 @@ def main(argv=None) -> int:
         cfg = resolve_config(args)
         k, n = parse_shard(args.shard)
         jobs = shard_jobs(plan_images(cfg), k, n)
+        if os.path.exists(args.out) and not os.path.isdir(args.out):
+            raise ConfigError(f"--out {args.out}: is a file, not a dataset folder")
         if not jobs:
             total = cfg.output.num_train + cfg.output.num_val
             raise ConfigError(f"--shard {k}/{n}: holds no images ({total} images in {n} shards leave shards "

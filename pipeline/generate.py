@@ -6,6 +6,7 @@ preset -> config -> scene spec (core) -> Blender scene and passes (blender layer
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import time
@@ -142,18 +143,42 @@ def _png_bytes(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+_MESH_BYTES: dict = {}  # id(mesh) -> PLY bytes: each model is exported once per process
+
+
+def _mesh_ply(mesh) -> bytes:
+    key = id(mesh)
+    if key not in _MESH_BYTES:
+        _MESH_BYTES[key] = (mesh, mesh.export(file_type="ply"))  # the mesh is kept so its id stays its own
+    return _MESH_BYTES[key][1]
+
+
 def write_image(out_dir: str, result: ImageResult, depth_scale_mm: float) -> None:
-    """Write the meshes, RGB and depth, then the record last (its presence marks the image done)."""
-    for o in result.spec.objects:
-        mesh_path = os.path.join(out_dir, "meshes", f"{o.asset.name}.ply")
-        if o.pass_index in result.poses and not os.path.exists(mesh_path):
-            writer.atomic_write(mesh_path, o.asset.mesh.export(file_type="ply"))
+    """Write the meshes, RGB and depth, then the record last (its presence marks the image done).
+
+    The image entry's ``sha256`` lists every file the image uses with the SHA-256 of its
+    bytes, so the checker can tell a damaged PNG or mesh from the one that was written.
+    """
     image = result.record["image"]
-    writer.atomic_write(os.path.join(out_dir, image["file_name"]), _png_bytes(result.passes.rgb))
+    digests = {}
+    for o in result.spec.objects:
+        if o.pass_index not in result.poses:
+            continue
+        rel = f"meshes/{o.asset.name}.ply"
+        data = _mesh_ply(o.asset.mesh)
+        if not os.path.exists(os.path.join(out_dir, rel)):
+            writer.atomic_write(os.path.join(out_dir, rel), data)
+        digests[rel] = hashlib.sha256(data).hexdigest()
+    rgb = _png_bytes(result.passes.rgb)
+    writer.atomic_write(os.path.join(out_dir, image["file_name"]), rgb)
     depth_mm = np.where(np.isfinite(result.passes.depth) & (result.passes.depth < 1e9),
                         result.passes.depth * 1000.0 / depth_scale_mm, 0)
-    depth = np.clip(np.rint(depth_mm), 0, 65535).astype(np.uint16)
-    writer.atomic_write(os.path.join(out_dir, image["depth_file"]), _png_bytes(depth))
+    depth = _png_bytes(np.clip(np.rint(depth_mm), 0, 65535).astype(np.uint16))
+    writer.atomic_write(os.path.join(out_dir, image["depth_file"]), depth)
+    digests[image["file_name"]] = hashlib.sha256(rgb).hexdigest()
+    digests[image["depth_file"]] = hashlib.sha256(depth).hexdigest()
+    used = {a["mesh_file"] for a in result.record["annotations"]} | {image["file_name"], image["depth_file"]}
+    image["sha256"] = {rel: digests[rel] for rel in sorted(digests) if rel in used}
     writer.write_json(os.path.join(out_dir, writer.image_paths(image["split"], image["id"])["record"]),
                       result.record)
 

@@ -74,17 +74,50 @@ def save_checkpoint(path: str | Path, model, optimizer, scheduler, state: TrainS
 
 
 def load_checkpoint(path: str | Path) -> dict:
-    """Read a trainer checkpoint (``weights_only=True``).
+    """Read a trainer checkpoint (``weights_only=True``: no code in it runs).
 
     Raises:
         FileNotFoundError: naming the path.
-        ValueError: when the file is not a trainer checkpoint.
+        ValueError: naming the path when the file is not a readable trainer checkpoint
+            (random bytes, truncated, a pickle that would run code, another program's file).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for bad files
+        first = (str(exc).strip().splitlines() or [""])[0][:200]
+        raise ValueError(f"{path}: not a readable trainer checkpoint ({type(exc).__name__}: {first})") from None
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (holds a {type(ckpt).__name__})")
     missing = [k for k in ("model", "config") if k not in ckpt]
     if missing:
         raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (missing {missing})")
+    if not isinstance(ckpt["model"], dict) or not isinstance(ckpt["config"], dict):
+        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (model or config is not a table)")
     return ckpt
+
+
+def load_model_weights(model, state: dict, path: str | Path) -> None:
+    """``model.load_state_dict(state)`` with a one-line error naming the checkpoint.
+
+    Raises:
+        ValueError: the weights are another model's (missing / unexpected keys, other shapes),
+            summarised instead of torch's list of every key.
+    """
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [k for k in own if k in state and hasattr(state[k], "shape") and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        parts = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("with other shapes", shapes)):
+            if keys:
+                parts.append(f"{len(keys)} keys {label} (e.g. {keys[0]})")
+        raise ValueError(f"{path}: its weights are not this model's ({type(model).__name__}): {'; '.join(parts)}")
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError) as exc:
+        first = (str(exc).strip().splitlines() or [""])[0][:200]
+        raise ValueError(f"{path}: its weights do not load ({first})") from None

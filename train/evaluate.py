@@ -4,15 +4,22 @@
     python -m train.evaluate --checkpoint ckpt.pt --ann update_test_2020.json --images DIR --protocol c2f
 
 Prints the paper's table layout (mIoU_A / mIoU_V / mIoU_O and mIoU_O by occlusion bin, in
-percent) and writes the same numbers as JSON (``--out``).
+percent) and writes the same numbers as JSON (``--out``). An annotation file with entries
+it cannot read (an image that does not decode, a mask that is not a valid RLE of its image's
+size) is refused naming them (exit 2), or with ``--skip-unreadable`` scored without them and
+the count reported; every instance left out is said.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+
+from pipeline.core.dataset import read_json
+from pipeline.core.rle import decode_checked
 
 from .cli import annotation_source, run_cli
 from .data import CropSpec, load_annotations
@@ -44,6 +51,76 @@ def format_table(dataset: str, rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _polygons_ok(segm) -> bool:
+    return isinstance(segm, list) and all(
+        isinstance(p, list) and len(p) >= 6 and len(p) % 2 == 0
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in p)
+        for p in segm)
+
+
+def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto") -> tuple[list[str], set]:
+    """What in an annotation file cannot be read: (one line per problem, {annotation ids to leave out}).
+
+    Checked before scoring so nothing is dropped without a word: the file is strict JSON with
+    COCO lists, every image an instance refers to decodes, and every mask of every instance
+    is a valid RLE of its image's size (or well-formed polygons).
+
+    Raises:
+        ValueError: naming the file when it is not JSON or not an annotation file at all.
+    """
+    data = read_json(str(ann_file))
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list) \
+            or not isinstance(data.get("annotations"), list):
+        raise ValueError(f"{ann_file}: not a COCO annotation file (an object with images and annotations lists)")
+    problems, bad = [], set()
+    images, unreadable_images = {}, set()
+    for im in data["images"]:
+        if not (isinstance(im, dict) and isinstance(im.get("id"), int) and isinstance(im.get("file_name"), str)
+                and isinstance(im.get("width"), int) and isinstance(im.get("height"), int)):
+            raise ValueError(f"{ann_file}: image entry {im!r:.80} lacks an integer id, width, height or a file_name")
+        images[im["id"]] = im
+    keys = ("a_segm", "i_segm") if fmt == "kins2020" or (
+        fmt == "auto" and data["annotations"] and isinstance(data["annotations"][0], dict)
+        and "a_segm" in data["annotations"][0]) else ("segmentation", "visible_mask")
+    checked = {}
+    for ann in data["annotations"]:
+        if not isinstance(ann, dict):
+            raise ValueError(f"{ann_file}: an annotation is a {type(ann).__name__}, not an object")
+        aid, im = ann.get("id"), images.get(ann.get("image_id"))
+        if im is None:
+            continue  # load_annotations names it
+        if im["id"] not in checked:
+            path = image_root / im["file_name"]
+            try:
+                from PIL import Image
+
+                with Image.open(path) as pic:
+                    pic.load()
+                checked[im["id"]] = ""
+            except FileNotFoundError:
+                checked[im["id"]] = f"image {path} is missing"
+            except Exception as exc:  # PIL raises many kinds for damaged files
+                checked[im["id"]] = f"image {path} does not decode ({type(exc).__name__}: {exc})"
+            if checked[im["id"]]:
+                unreadable_images.add(im["id"])
+                problems.append(f"{ann_file}: {checked[im['id']]}")
+        if im["id"] in unreadable_images:
+            bad.add(aid)
+            continue
+        for key in keys:
+            if key not in ann:
+                continue
+            segm = ann[key]
+            if isinstance(segm, dict):
+                _, why = decode_checked(segm, im["height"], im["width"])
+            else:
+                why = "" if _polygons_ok(segm) else "is neither an RLE nor polygons"
+            if why:
+                problems.append(f"{ann_file}: annotation {aid} (image {im['id']}): {key} {why}")
+                bad.add(aid)
+    return problems, bad
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", action="append", default=[], help="trainer checkpoint; repeat to compare models")
@@ -61,6 +138,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--max-images", type=int, default=0, help="evaluate the first N images only")
     p.add_argument("--out", help="write the results as JSON here")
+    p.add_argument("--skip-unreadable", action="store_true",
+                   help="score the readable instances and report the rest, instead of refusing the file")
     return p.parse_args(argv)
 
 
@@ -70,7 +149,30 @@ def main(argv=None) -> dict:
     for path in a.checkpoint:
         if not Path(path).is_file():
             raise FileNotFoundError(f"checkpoint not found: {path}")
-    data = load_annotations(ann, images, a.format)
+    problems, bad = unreadable_instances(ann, images, a.format)
+    if problems and not a.skip_unreadable:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise ValueError(f"{len(problems)} unreadable entries: {'; '.join(problems[:3])}{more}; fix them, or pass "
+                         f"--skip-unreadable to score the rest")
+    for line in problems:
+        print(f"warning: left out: {line}", file=sys.stderr)
+    if bad:
+        import json as _json
+        import tempfile
+
+        raw = read_json(str(ann))
+        raw["annotations"] = [x for x in raw["annotations"] if x.get("id") not in bad]
+        with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as tmp:
+            _json.dump(raw, tmp)
+        try:
+            data = load_annotations(tmp.name, images, a.format)
+        finally:
+            Path(tmp.name).unlink()
+    else:
+        data = load_annotations(ann, images, a.format)
+    total = sum(1 for x in read_json(str(ann))["annotations"])
+    print(f"{ann}: scoring {len(data.instances)} of {total} instances ({len(bad)} unreadable, "
+          f"{total - len(bad) - len(data.instances)} with no visible pixels)", file=sys.stderr)
     enlarge = a.crop_enlarge if a.crop_enlarge is not None else (2.0 if a.protocol == "c2f" else None)
     rows = {"amodal = visible": score_split(data, None, a.protocol, a.crop_on, a.max_images)}
     for path in a.checkpoint:
@@ -83,10 +185,14 @@ def main(argv=None) -> dict:
         )
     name = f"{ann} ({data.format}, protocol {a.protocol})"
     print(format_table(name, rows))
-    result = {"dataset": str(ann), "format": data.format, "protocol": a.protocol, "results": rows}
+    result = {"dataset": str(ann), "format": data.format, "protocol": a.protocol, "results": rows,
+              "instances": {"in_file": total, "scored": len(data.instances), "unreadable": len(bad)},
+              "unreadable": problems}
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps(result, indent=2))
+        from pipeline.core.writer import atomic_write
+
+        atomic_write(str(a.out), json.dumps(result, indent=2).encode())
         print(f"wrote {a.out}")
     return result
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, load_model_weights
 from .config import config_from_dict
 from .data.crop import CropSpec, crop_box, crop_resize, make_input, paste_back
 from .data.rle import mask_bbox
@@ -71,7 +71,7 @@ class Predictor:
         ckpt = load_checkpoint(path)
         cfg = config_from_dict(ckpt["config"], f"{path} (stored config)")
         model = build_model(cfg.model.name, cfg.data.crop_size, cfg.model.block)
-        model.load_state_dict(ckpt["model"])
+        load_model_weights(model, ckpt["model"], path)
         crop = crop or CropSpec(cfg.data.crop_size, cfg.data.crop_pad, cfg.data.crop_enlarge)
         return cls(model, crop, device, batch_size, amp)
 

@@ -10,7 +10,9 @@ occlusion-rate distribution in the paper's bins. The same functions back
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -91,6 +93,14 @@ def check_files(view: DatasetView) -> list[str]:
     root = view.root
     if not os.path.isfile(os.path.join(root, "config.toml")):
         out.append(f"{root}: config.toml is missing")
+    else:
+        from .config import ConfigError
+        from .dataset import read_dataset_config
+
+        try:
+            read_dataset_config(root, paths_must_exist=False)
+        except ConfigError as exc:
+            out.append(f"config.toml: does not read back as the dataset's preset ({exc})")
     for split in view.splits:
         # An unreadable split file is already in load_problems.
         if not os.path.isfile(os.path.join(root, "annotations", f"{split}.json")):
@@ -117,8 +127,8 @@ def check_split_files(view: DatasetView) -> list[str]:
     out = []
     for split in view.splits:
         data = view.split_files.get(split)
-        if data is None:
-            continue
+        if not isinstance(data, dict):
+            continue  # missing, unreadable or not an object: files and shapes name it
         path = os.path.join(view.root, "annotations", f"{split}.json")
         try:
             with contextlib.redirect_stdout(io.StringIO()):
@@ -129,9 +139,9 @@ def check_split_files(view: DatasetView) -> list[str]:
             continue
         recs = view.records.get(split, [])
         rec_images = {r["image"]["id"]: r["image"] for r in recs if isinstance(r.get("image"), dict)}
-        rec_anns = {a.get("id"): a for r in recs for a in r.get("annotations", [])}
-        file_images = {im.get("id"): im for im in data.get("images", [])}
-        file_anns = {a.get("id"): a for a in data.get("annotations", [])}
+        rec_anns = {a.get("id"): a for r in recs for a in (r.get("annotations") or []) if isinstance(a, dict)}
+        file_images = {im.get("id"): im for im in view.images(split)}
+        file_anns = {a.get("id"): a for a in view.annotations(split)}
         for kind, mine, theirs in (("image", file_images, rec_images), ("annotation", file_anns, rec_anns)):
             for i in sorted(set(theirs) - set(mine), key=str):
                 out.append(f"{split}: {kind} {i} is in records/{split} but not in annotations/{split}.json")
@@ -311,7 +321,227 @@ def check_order_vs_occlusion(view: DatasetView) -> list[str]:
     return out
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _matrix(v, rows: int, cols: int) -> bool:
+    if cols == 1:
+        return isinstance(v, list) and len(v) == rows and all(_is_num(x) for x in v)
+    return isinstance(v, list) and len(v) == rows and all(_matrix(r, cols, 1) for r in v)
+
+
+def _split_file(split: str) -> str:
+    return f"annotations/{split}.json"
+
+
+def check_shapes(view: DatasetView) -> list[str]:
+    """Each split file and record has the COCO shape: objects and lists where the format puts them.
+
+    A split file must be an object with ``images``, ``annotations`` and ``categories`` lists
+    of objects; a record an object with an ``image`` object and an ``annotations`` list of
+    objects. Anything else (``null``, a dict for a list) is named with its file.
+    """
+    out = []
+    for split in view.splits:
+        path = os.path.join(view.root, _split_file(split))
+        data = view.split_files.get(split)
+        if data is not None or os.path.isfile(path):
+            if not isinstance(data, dict):
+                if data is None and any(path in p for p in view.load_problems):
+                    continue
+                out.append(f"{_split_file(split)}: is a JSON {type(data).__name__ if data is not None else 'null'}, "
+                           f"not a COCO object with images, annotations and categories")
+                continue
+            from .annotations import CATEGORY
+
+            if isinstance(data.get("categories"), list) and data["categories"] != [CATEGORY]:
+                out.append(f"{_split_file(split)}: categories is {data['categories']!r}, expected [{CATEGORY!r}]")
+            for key in ("images", "annotations", "categories"):
+                items = data.get(key)
+                if not isinstance(items, list):
+                    out.append(f"{_split_file(split)}: {key} is {type(items).__name__ if items is not None else 'missing'}, "
+                               f"not a list")
+                elif not all(isinstance(x, dict) for x in items):
+                    bad = next(i for i, x in enumerate(items) if not isinstance(x, dict))
+                    out.append(f"{_split_file(split)}: {key}[{bad}] is a {type(items[bad]).__name__}, not an object")
+        for rec in view.records.get(split, []):
+            im = rec.get("image")
+            name = f"records/{split}/{im.get('id')!s:0>6}.json" if isinstance(im, dict) else f"a record of {split}"
+            if not isinstance(im, dict):
+                out.append(f"{name}: image is {type(im).__name__}, not an object")
+            anns = rec.get("annotations")
+            if not isinstance(anns, list) or not all(isinstance(a, dict) for a in anns):
+                out.append(f"{name}: annotations is not a list of objects")
+    return out
+
+
+def _check_image_numbers(split: str, im: dict) -> list[str]:
+    out, where = [], f"{_split_file(split)} image {im.get('id')!r}"
+    for key in ("id", "width", "height"):
+        if not _is_int(im.get(key)) or im[key] < 1:
+            out.append(f"{where}: {key} is {im.get(key)!r}, not a positive integer")
+    if "K" in im and not (_matrix(im["K"], 3, 3) and im["K"][0][0] > 0 and im["K"][1][1] > 0):
+        out.append(f"{where}: K is not a 3x3 matrix of finite numbers with positive focal lengths")
+    if "cam_R_world_from_cam" in im and not _matrix(im["cam_R_world_from_cam"], 3, 3):
+        out.append(f"{where}: cam_R_world_from_cam is not a 3x3 matrix of finite numbers")
+    if "cam_position" in im and not _matrix(im["cam_position"], 3, 1):
+        out.append(f"{where}: cam_position is not 3 finite numbers")
+    if "depth_scale_mm" in im and not (_is_num(im["depth_scale_mm"]) and im["depth_scale_mm"] > 0):
+        out.append(f"{where}: depth_scale_mm is {im['depth_scale_mm']!r}, not a positive finite number")
+    for key in ("seed", "settle_frames", "removed_outside_bin"):
+        if key in im and not (_is_int(im[key]) and im[key] >= 0):
+            out.append(f"{where}: {key} is {im[key]!r}, not a non-negative integer")
+    return out
+
+
+def _check_annotation_numbers(split: str, im: dict, ann: dict, category_ids: set) -> list[str]:
+    out, where = [], f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}"
+    w, h = im.get("width"), im.get("height")
+    pixels = w * h if _is_int(w) and _is_int(h) else None
+    for key in ("id", "image_id"):
+        if not _is_int(ann.get(key)):
+            out.append(f"{where}: {key} is {ann.get(key)!r}, not an integer")
+    if category_ids and ann.get("category_id") not in category_ids:
+        out.append(f"{where}: category_id {ann.get('category_id')!r} is not in the split's categories")
+    if "iscrowd" in ann and ann["iscrowd"] not in (0, 1):
+        out.append(f"{where}: iscrowd is {ann['iscrowd']!r}, not 0 or 1")
+    for key in ("area", "visible_area", "occluded_area", "occluded_by_bin_px"):
+        if key in ann:
+            v = ann[key]
+            if not _is_int(v) or v < 0 or (pixels is not None and key != "occluded_by_bin_px" and v > pixels):
+                out.append(f"{where}: {key} is {v!r}, not an integer in 0..{pixels if pixels is not None else 'W*H'}")
+    for key in ("bbox", "visible_bbox", "inmodal_bbox"):
+        if key in ann:
+            b = ann[key]
+            ok = isinstance(b, list) and len(b) == 4 and all(_is_num(x) for x in b)
+            if ok and pixels is not None:
+                ok = b[0] >= 0 and b[1] >= 0 and b[2] >= 0 and b[3] >= 0 and b[0] + b[2] <= w and b[1] + b[3] <= h
+            if not ok:
+                out.append(f"{where}: {key} is {b!r}, not [x, y, w, h] of finite numbers inside the {w}x{h} image")
+    for key in ("occlude_rate", "occluded_rate"):
+        if key in ann and not (_is_num(ann[key]) and 0.0 <= ann[key] <= 1.0):
+            out.append(f"{where}: {key} is {ann[key]!r}, not a finite fraction in [0, 1]")
+    if "order" in ann and not (_is_int(ann["order"]) and ann["order"] >= 1):
+        out.append(f"{where}: order is {ann['order']!r}, not a positive integer")
+    for key in ("occluded_by", "occludes"):
+        if key in ann and not (isinstance(ann[key], list) and all(_is_int(x) for x in ann[key])):
+            out.append(f"{where}: {key} is {ann[key]!r}, not a list of annotation ids")
+    if "truncated" in ann and not isinstance(ann["truncated"], bool):
+        out.append(f"{where}: truncated is {ann['truncated']!r}, not true or false")
+    if "pose" in ann:
+        pose = ann["pose"]
+        if not (isinstance(pose, dict) and _matrix(pose.get("R_cam"), 3, 3) and _matrix(pose.get("t_cam"), 3, 1)):
+            out.append(f"{where}: pose is not {{R_cam: 3x3, t_cam: 3}} of finite numbers")
+    for key in ("asset", "family", "mesh_file", "material"):
+        if key in ann and not isinstance(ann[key], str):
+            out.append(f"{where}: {key} is {ann[key]!r}, not a string")
+    return out
+
+
+def _non_finite(value, path=""):
+    """Yield the paths of numbers that are not finite (1e400 parses as infinity) anywhere in ``value``."""
+    if isinstance(value, float) and not math.isfinite(value):
+        yield path or "value"
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            yield from _non_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _non_finite(v, f"{path}[{i}]")
+
+
+def check_numbers(view: DatasetView) -> list[str]:
+    """Every number of every image entry and annotation is finite and in its range.
+
+    Ids and sizes are positive integers, areas integers within the image, boxes inside it,
+    occlusion rates fractions in [0, 1], camera matrices and poses finite, ``order`` >= 1.
+    """
+    out = []
+    for split in view.splits:
+        data = view.split_files.get(split)
+        category_ids = ({c.get("id") for c in data["categories"] if isinstance(c, dict)}
+                        if isinstance(data, dict) and isinstance(data.get("categories"), list) else set())
+        for im, anns in view.image_annotations(split):
+            out += _check_image_numbers(split, im)
+            out += [f"{_split_file(split)} image {im.get('id')!r}: {p} is not a finite number"
+                    for p in _non_finite(im)]
+            for ann in anns:
+                out += _check_annotation_numbers(split, im, ann, category_ids)
+                out += [f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}: {p} is not "
+                        f"a finite number" for p in _non_finite(ann)]
+    return out
+
+
+def check_images_decode(view: DatasetView) -> list[str]:
+    """Every RGB image and depth file decodes whole, at its entry's size (RGB 8-bit; depth 16-bit)."""
+    from PIL import Image
+
+    out = []
+    for split in view.splits:
+        for im in view.images(split):
+            for key, modes, what in (("file_name", ("RGB",), "an 8-bit RGB image"),
+                                     ("depth_file", ("I;16", "I;16B", "I;16L", "I"), "a 16-bit depth image")):
+                rel = im.get(key)
+                if not isinstance(rel, str) or not rel:
+                    continue  # check_files names it
+                path = os.path.join(view.root, rel)
+                if not os.path.isfile(path):
+                    continue  # check_files names it
+                try:
+                    with Image.open(path) as pic:
+                        pic.load()
+                        size, mode = pic.size, pic.mode
+                except Exception as exc:  # PIL raises many kinds for damaged files
+                    out.append(f"{rel}: does not decode as an image ({type(exc).__name__}: {exc})")
+                    continue
+                if mode not in modes:
+                    out.append(f"{rel}: is a {mode} image, expected {what}")
+                if size != (im.get("width"), im.get("height")):
+                    out.append(f"{rel}: is {size[0]}x{size[1]} px, its image entry says "
+                               f"{im.get('width')}x{im.get('height')}")
+    return out
+
+
+def check_file_hashes(view: DatasetView) -> list[str]:
+    """Every file an image entry lists under ``sha256`` has those bytes (a damaged PNG or mesh fails)."""
+    out, seen = [], {}
+    for split in view.splits:
+        for im in view.images(split):
+            digests = im.get("sha256")
+            if digests is None:
+                continue  # made before files were hashed: the decode checks still apply
+            if not isinstance(digests, dict) or not all(isinstance(v, str) for v in digests.values()):
+                out.append(f"{_split_file(split)} image {im.get('id')!r}: sha256 is not {{file: hex digest}}")
+                continue
+            for rel in (im.get("file_name"), im.get("depth_file")):
+                if isinstance(rel, str) and rel not in digests:
+                    out.append(f"{_split_file(split)} image {im.get('id')!r}: sha256 has no entry for {rel}")
+            for rel, want in sorted(digests.items()):
+                path = os.path.join(view.root, rel)
+                if not os.path.isfile(path):
+                    continue  # check_files names missing files
+                if path not in seen:
+                    h = hashlib.sha256()
+                    with open(path, "rb") as fh:
+                        for chunk in iter(lambda: fh.read(1 << 20), b""):
+                            h.update(chunk)
+                    seen[path] = h.hexdigest()
+                if seen[path] != want:
+                    out.append(f"{rel}: its bytes differ from those written (sha256 {seen[path][:12]}..., "
+                               f"{_split_file(split)} image {im.get('id')!r} lists {want[:12]}...)")
+    return out
+
+
 CHECKS = {
+    "shapes": check_shapes,
+    "file_hashes": check_file_hashes,
+    "numbers": check_numbers,
+    "images_decode": check_images_decode,
     "files": check_files,
     "split_files": check_split_files,
     "masks_decode": check_masks_decode,
@@ -337,6 +567,15 @@ def occlusion_bin(rate: float) -> str:
     return OCCLUSION_BINS[-1][0]
 
 
+def _run(check, view: DatasetView) -> list[str]:
+    """A check's violations; a check that trips over malformed data is a violation too, never a crash."""
+    try:
+        return check(view)
+    except Exception as exc:  # data the shapes and numbers checks name; this check cannot judge it
+        return [f"cannot run on this data ({type(exc).__name__}: {exc}); the shapes and numbers checks "
+                f"name what is malformed"]
+
+
 def check_dataset(root: str) -> Report:
     """Run every check in ``CHECKS`` on a dataset folder and gather counts and occlusion bins.
 
@@ -348,11 +587,11 @@ def check_dataset(root: str) -> Report:
     for split in view.splits:
         anns = view.annotations(split)
         counts[split] = (len(view.images(split)), len(anns))
-        rates[split] = [float(a["occlude_rate"]) for a in anns if isinstance(a.get("occlude_rate"), (int, float))]
+        rates[split] = [float(a["occlude_rate"]) for a in anns if _is_num(a.get("occlude_rate"))]
         occlusion[split] = {name: 0 for name, _, _ in OCCLUSION_BINS}
         for r in rates[split]:
             occlusion[split][occlusion_bin(r)] += 1
-    violations = {name: fn(view) for name, fn in CHECKS.items()}
-    warnings = {name: fn(view) for name, fn in WARNINGS.items()}
+    violations = {name: _run(fn, view) for name, fn in CHECKS.items()}
+    warnings = {name: _run(fn, view) for name, fn in WARNINGS.items()}
     return Report(root=root, counts=counts, occlusion=occlusion, rates=rates, violations=violations,
                   warnings=warnings)

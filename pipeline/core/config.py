@@ -251,19 +251,22 @@ def apply_overrides(data: dict, items) -> dict:
     return apply_sets(data, items, SceneConfig, _convert_field)
 
 
-def config_from_dict(data: dict, source: str = "<dict>", base_dir: str | None = None) -> SceneConfig:
+def config_from_dict(data: dict, source: str = "<dict>", base_dir: str | None = None,
+                     paths_must_exist: bool = True) -> SceneConfig:
     """Build a validated :class:`SceneConfig` from nested plain data (a parsed preset).
 
     Args:
         data: ``{section: {key: value}}``; missing keys keep their defaults.
         source: the file name used in error messages.
         base_dir: folder that relative paths (``objects.mesh_dir``) are resolved against.
+        paths_must_exist: refuse a ``mesh_dir`` that is not a folder (False: a dataset's
+            record of a run on another machine).
     """
     cfg = tables_to_dataclasses(data, SceneConfig, source, _convert_field)
     obj = cfg.objects
     if obj.mesh_dir:
         path = os.path.join(base_dir or ".", obj.mesh_dir)  # join keeps an absolute mesh_dir as is
-        if not os.path.isdir(path):
+        if paths_must_exist and not os.path.isdir(path):
             raise ConfigError(f"{source}: objects.mesh_dir: folder {path!r} does not exist")
         cfg = dataclasses.replace(cfg, objects=dataclasses.replace(obj, mesh_dir=os.path.abspath(path)))
     _check_cross_fields(cfg, source)

@@ -87,7 +87,7 @@ def read_json(path: str):
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except (ValueError, RecursionError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        raise ValueError(f"{path}: cannot be read as JSON ({exc})") from None
 
 
 def read_records(root: str, split: str) -> list[dict]:
@@ -197,8 +197,11 @@ def _sort_id(record: dict):
     return (0, i) if isinstance(i, int) and not isinstance(i, bool) else (1, 0)
 
 
-def read_dataset_config(folder: str) -> tuple[SceneConfig, str]:
+def read_dataset_config(folder: str, paths_must_exist: bool = True) -> tuple[SceneConfig, str]:
     """(config, created time) of a dataset folder made by the renderer.
+
+    Args:
+        paths_must_exist: False to read the record of a run whose mesh_dir is elsewhere.
 
     Raises:
         ConfigError: naming ``config.toml`` when it is missing, damaged or invalid.
@@ -212,7 +215,7 @@ def read_dataset_config(folder: str) -> tuple[SceneConfig, str]:
     created = data.pop("created", "")
     if not isinstance(created, str):
         raise ConfigError(f"{path}: created: expected a string, got {created!r}")
-    return config_from_dict(data, source=path), created
+    return config_from_dict(data, source=path, paths_must_exist=paths_must_exist), created
 
 
 # ---------------------------------------------------------------- one process per folder

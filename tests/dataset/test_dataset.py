@@ -51,7 +51,23 @@ def test_occluded_by_references_exist(dataset_view):
     _assert_clean(checks.check_occluded_by(dataset_view))
 
 
+def test_split_files_and_records_have_the_coco_shape(dataset_view):
+    _assert_clean(checks.check_shapes(dataset_view))
+
+
+def test_files_have_the_bytes_that_were_written(dataset_view):
+    _assert_clean(checks.check_file_hashes(dataset_view))
+
+
+def test_every_number_is_finite_and_in_range(dataset_view):
+    _assert_clean(checks.check_numbers(dataset_view))
+
+
+def test_every_image_and_depth_file_decodes(dataset_view):
+    _assert_clean(checks.check_images_decode(dataset_view))
+
+
 def test_every_check_has_a_test():
-    tested = {"files", "split_files", "masks_decode", "visible_inside_amodal", "occluded_is_difference",
+    tested = {"shapes", "file_hashes", "numbers", "images_decode", "files", "split_files", "masks_decode", "visible_inside_amodal", "occluded_is_difference",
               "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models", "order", "occluded_by"}
     assert set(checks.CHECKS) == tested, f"checks without a test here: {sorted(set(checks.CHECKS) - tested)}"
