@@ -154,7 +154,18 @@ def main(argv=None) -> int:
     p.add_argument("--blender-ext", help="path of Blender's blender_ext.py (default: the one in the bpy wheel)")
     p.add_argument("--blender", help="also validate with this Blender program (a command, may include arguments)")
     args = p.parse_args(argv)
-    build(args.out_dir, args.wheel_cache, args.blender_ext, args.blender)
+    # Exit codes as every command's: 0 built, 1 a failure (pip, validation), 2 bad input; one error line.
+    try:
+        build(args.out_dir, args.wheel_cache, args.blender_ext, args.blender)
+    except subprocess.CalledProcessError as exc:
+        print(f"error: {shlex.join(map(str, exc.cmd))} failed with exit code {exc.returncode}", file=sys.stderr)
+        return 1
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: cannot write {exc.filename or args.out_dir}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     return 0
 
 

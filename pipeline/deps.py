@@ -50,13 +50,29 @@ def main(argv=None) -> int:
     p.add_argument("--blender", default="blender", help="Blender program (a command, may include arguments)")
     p.add_argument("--python-version", help="skip asking Blender: vendor for this X.Y")
     args = p.parse_args(argv)
-    if args.python_version:
-        major, minor = (int(x) for x in args.python_version.split("."))
-        numpy_version = "2"
-    else:
-        major, minor, numpy_version = blender_python_version(shlex.split(args.blender))
+    # Exit codes as every command's: 0 done, 1 a failure (pip), 2 bad input (a flag, the Blender program).
+    try:
+        if args.python_version:
+            try:
+                major, minor = (int(x) for x in args.python_version.split("."))
+            except ValueError:
+                raise ValueError(f"--python-version: expected X.Y such as 3.11, got {args.python_version!r}") from None
+            numpy_version = "2"
+        else:
+            major, minor, numpy_version = blender_python_version(shlex.split(args.blender))
+    except (ValueError, RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+        print(f"error: {exc if not isinstance(exc, OSError) else f'--blender {args.blender}: {exc.strerror}'}",
+              file=sys.stderr)
+        return 2
     print(f"Blender's Python is {major}.{minor} with numpy {numpy_version}")
-    print(f"vendored into {vendor(major, minor, numpy_version)}")
+    try:
+        print(f"vendored into {vendor(major, minor, numpy_version)}")
+    except subprocess.CalledProcessError as exc:
+        print(f"error: pip failed with exit code {exc.returncode} (its output is above)", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -102,12 +102,25 @@ def test_the_trainer_uses_the_same_machinery_and_error_style(tmp_path):
     (["--set", "nosuch.key=1"], "--set nosuch.key: unknown section [nosuch]"),
     (["--shard", "5/10"], "--shard 5/10: holds no images (3 images in 10 shards"),
 ])
-def test_bad_flags_exit_2_in_one_line_and_write_nothing(tmp_path, args, expected):
+def test_bad_flags_exit_2_in_one_line_and_write_nothing(tmp_path, capsys, args, expected):
+    from pipeline.cli import main
+
     out = tmp_path / "out"
-    proc = render_cli(out, *args)
-    assert proc.returncode == 2
-    assert expected in one_error_line(proc)
+    rc = main(["--preset", QUICK, "--out", str(out), *args])  # in-process: nothing is imported from Blender
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert expected in one_error_line(subprocess.CompletedProcess([], rc, "", err))
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--python-version", "3"], "--python-version: expected X.Y"),
+    (["--blender", "/no/such/blender"], "--blender /no/such/blender: No such file"),
+])
+def test_deps_bad_input_exits_2_in_one_line(args, expected):
+    proc = subprocess.run([sys.executable, "-m", "pipeline.deps", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert proc.returncode == 2 and expected in one_error_line(proc)
 
 
 def test_a_non_utf8_preset_exits_2(tmp_path):
