@@ -13,11 +13,12 @@ Formats (REFERENCE.md section 4):
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from pipeline.core.dataset import read_json
 
 from .rle import decode_mask, rle_area, rle_bbox, to_rle
 
@@ -126,8 +127,9 @@ def load_annotations(
         raise FileNotFoundError(f"annotation file not found: {ann_file}")
     if not image_root.is_dir():
         raise FileNotFoundError(f"image folder not found: {image_root}")
-    with open(ann_file) as f:
-        data = json.load(f)
+    data = read_json(str(ann_file))  # strict (no NaN), errors name the file
+    if not isinstance(data, dict):
+        raise ValueError(f"{ann_file}: not a COCO annotation file (a JSON {type(data).__name__}, not an object)")
     if fmt == "auto":
         fmt = detect_format(data, str(ann_file))
     elif fmt not in FORMATS:
@@ -145,9 +147,12 @@ def load_annotations(
             raise ValueError(f"{where} refers to unknown image_id {ann['image_id']}")
         if amodal_key not in ann:
             raise ValueError(f"{where} has no {amodal_key!r} (format {fmt})")
-        amodal = to_rle(ann[amodal_key], im.height, im.width)
-        # COCOA-cls leaves visible_mask out for objects that are not occluded.
-        visible = to_rle(ann[visible_key], im.height, im.width) if visible_key in ann else amodal
+        try:
+            amodal = to_rle(ann[amodal_key], im.height, im.width)
+            # COCOA-cls leaves visible_mask out for objects that are not occluded.
+            visible = to_rle(ann[visible_key], im.height, im.width) if visible_key in ann else amodal
+        except (ValueError, TypeError, KeyError) as exc:  # pycocotools: "Invalid RLE mask representation"
+            raise ValueError(f"{where}: {amodal_key} or {visible_key} is not a valid mask ({exc})") from None
         if list(amodal["size"]) != [im.height, im.width] or list(visible["size"]) != [im.height, im.width]:
             raise ValueError(f"{where}: mask size differs from image size {im.height}x{im.width}")
         if rle_area(visible) < max(min_visible_area, 1):
