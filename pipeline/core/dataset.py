@@ -22,7 +22,6 @@ loaded dataset in ``checks.py``.
 from __future__ import annotations
 
 import errno
-import fcntl
 import glob
 import hashlib
 import json
@@ -33,6 +32,18 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from .config import ConfigError, SceneConfig, config_from_dict, config_to_dict, dump_toml
+
+try:  # POSIX: flock, released by the kernel when the process ends
+    import fcntl
+
+    def _try_lock(fd: int) -> None:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+except ImportError:  # Windows: a byte-range lock, also released with the process
+    import msvcrt
+
+    def _try_lock(fd: int) -> None:
+        os.lseek(fd, 0, os.SEEK_SET)
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
 from .strict_toml import toml_value
 
 __all__ = ["SPLITS", "TMP_PREFIX", "LOCK_NAME", "FINGERPRINT_NAME", "image_paths", "record_path", "record_ids",
@@ -244,7 +255,7 @@ def _acquire(folder: str) -> int:
         except OSError as exc:
             raise ConfigError(f"{folder}: cannot write into the output folder ({exc.strerror or exc})") from None
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _try_lock(fd)
         except OSError as exc:
             os.close(fd)
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
