@@ -188,10 +188,10 @@ def _read(pg, f: Field):
         try:
             return int(v.strip())
         except ValueError:
-            raise config.ConfigError(f"{SOURCE}: [{f.section}] {f.key}: expected an integer, got {v!r}") from None
+            raise config.ConfigError(f"{SOURCE}: {f.section}.{f.key}: expected an integer, got {v!r}") from None
     if f.kind == "path" and v.startswith("//"):
         if not bpy.data.filepath:
-            raise config.ConfigError(f"{SOURCE}: [{f.section}] {f.key}: {v!r} is relative to the .blend file, "
+            raise config.ConfigError(f"{SOURCE}: {f.section}.{f.key}: {v!r} is relative to the .blend file, "
                                      "which is not saved yet; save it or choose an absolute folder")
         v = os.path.normpath(bpy.path.abspath(v))
     return v

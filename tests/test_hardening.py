@@ -424,12 +424,15 @@ def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
 @pytest.mark.parametrize("damage, expected", [
     ("rgb", "does not decode"),
     ("truncated_json", "cannot be read as JSON"),
+    ("nan_rate", "NaN is not a JSON number"),
 ])
 def test_evaluate_names_a_damaged_image_or_annotation_file(toy, damage, expected):
     path = toy / "annotations" / "val.json"
     if damage == "rgb":
         im = json.loads(path.read_text())["images"][0]
         (toy / im["file_name"]).write_bytes(os.urandom(500))
+    elif damage == "nan_rate":
+        _edit_text(path, '"occlude_rate":', '"occlude_rate":NaN,"was":')
     else:
         path.write_bytes(path.read_bytes()[:-40])
     proc = _evaluate("--data", toy, "--split", "val")
