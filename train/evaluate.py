@@ -58,12 +58,14 @@ def _polygons_ok(segm) -> bool:
         for p in segm)
 
 
-def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto") -> tuple[list[str], set]:
+def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto",
+                         max_images: int = 0) -> tuple[list[str], set]:
     """What in an annotation file cannot be read: (one line per problem, {annotation ids to leave out}).
 
     Checked before scoring so nothing is dropped without a word: the file is strict JSON with
     COCO lists, every image an instance refers to decodes, and every mask of every instance
-    is a valid RLE of its image's size (or well-formed polygons).
+    is a valid RLE of its image's size (or well-formed polygons). With ``max_images`` > 0 only
+    the images that are scored (the first N ids with annotations) are checked.
 
     Raises:
         ValueError: naming the file when it is not JSON or not an annotation file at all.
@@ -82,13 +84,16 @@ def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto") ->
     keys = ("a_segm", "i_segm") if fmt == "kins2020" or (
         fmt == "auto" and data["annotations"] and isinstance(data["annotations"][0], dict)
         and "a_segm" in data["annotations"][0]) else ("segmentation", "visible_mask")
-    checked = {}
     for ann in data["annotations"]:
         if not isinstance(ann, dict):
             raise ValueError(f"{ann_file}: an annotation is a {type(ann).__name__}, not an object")
+    scored = sorted({a.get("image_id") for a in data["annotations"] if isinstance(a.get("image_id"), int)})
+    scored = set(scored[:max_images] if max_images > 0 else scored)
+    checked = {}
+    for ann in data["annotations"]:
         aid, im = ann.get("id"), images.get(ann.get("image_id"))
-        if im is None:
-            continue  # load_annotations names it
+        if im is None or im["id"] not in scored:
+            continue  # an unknown image_id: load_annotations names it
         if im["id"] not in checked:
             path = image_root / im["file_name"]
             try:
@@ -149,7 +154,7 @@ def main(argv=None) -> dict:
     for path in a.checkpoint:
         if not Path(path).is_file():
             raise FileNotFoundError(f"checkpoint not found: {path}")
-    problems, bad = unreadable_instances(ann, images, a.format)
+    problems, bad = unreadable_instances(ann, images, a.format, a.max_images)
     if problems and not a.skip_unreadable:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
         raise ValueError(f"{len(problems)} unreadable entries: {'; '.join(problems[:3])}{more}; fix them, or pass "
