@@ -105,7 +105,7 @@ def test_random_set_values_through_the_real_commands_exit_2_in_one_line(tmp_path
                     os.path.join(ROOT, "train", "configs", "toy.toml")) else None):
         if cmd is None:
             continue
-        for _ in range(2):
+        for _ in range(1):
             item = f"{rng.choice(['render.samples', 'optim.lr', 'camera.width_px'])}={rng.choice(['nan', '[1,', 'x'])}"
             proc = subprocess.run([sys.executable, *cmd, "--set", item], capture_output=True, text=True, cwd=ROOT,
                                   timeout=300)

@@ -398,6 +398,20 @@ def _evaluate(*args):
                           text=True, cwd=ROOT, timeout=300)
 
 
+def _evaluate_here(capsys, *args):
+    """``python -m train.evaluate`` in this process (its run_cli wrapper included): torch loads once."""
+    from train.cli import run_cli
+    from train.evaluate import main
+
+    try:
+        run_cli(lambda: main([str(a) for a in args]))
+        rc = 0
+    except SystemExit as exc:
+        rc = exc.code
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, rc, out.out, out.err)
+
+
 @pytest.fixture
 def toy(tmp_path):
     from train.data.toy import export_toy_dataset
@@ -405,7 +419,7 @@ def toy(tmp_path):
     return export_toy_dataset(tmp_path / "toy", {"train": 2, "val": 3}, seed=1, size=64)
 
 
-def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
+def test_evaluate_refuses_unreadable_instances_or_reports_them(toy, capsys):
     path = toy / "annotations" / "val.json"
     data = json.loads(path.read_text())
     n = len(data["annotations"])
@@ -416,7 +430,7 @@ def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert str(path) in line and f"annotation {victim['id']}" in line and "visible_mask does not decode" in line
-    proc = _evaluate("--data", toy, "--split", "val", "--skip-unreadable")
+    proc = _evaluate_here(capsys, "--data", toy, "--split", "val", "--skip-unreadable")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert f"scoring {n - 1} of {n} instances (1 unreadable" in proc.stderr and "left out:" in proc.stderr
 
@@ -426,7 +440,7 @@ def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
     ("truncated_json", "cannot be read as JSON"),
     ("nan_rate", "NaN is not a JSON number"),
 ])
-def test_evaluate_names_a_damaged_image_or_annotation_file(toy, damage, expected):
+def test_evaluate_names_a_damaged_image_or_annotation_file(toy, capsys, damage, expected):
     path = toy / "annotations" / "val.json"
     if damage == "rgb":
         im = json.loads(path.read_text())["images"][0]
@@ -435,7 +449,7 @@ def test_evaluate_names_a_damaged_image_or_annotation_file(toy, damage, expected
         _edit_text(path, '"occlude_rate":', '"occlude_rate":NaN,"was":')
     else:
         path.write_bytes(path.read_bytes()[:-40])
-    proc = _evaluate("--data", toy, "--split", "val")
+    proc = _evaluate_here(capsys, "--data", toy, "--split", "val")
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert expected in line and ("val.json" in line)
@@ -460,7 +474,7 @@ def checkpoints(tmp_path_factory):
         def __reduce__(self):
             return (os.system, ("touch " + str(folder / "pwned"),))
 
-    (folder / "crafted.pt").write_bytes(pickle.dumps({"model": Evil(), "config": {}}))
+    (folder / "crafted.pt").write_bytes(pickle.dumps({"model": Evil(), "config": {}}, protocol=2))
     return folder
 
 
@@ -470,8 +484,8 @@ def checkpoints(tmp_path_factory):
     ("crafted.pt", "not a readable trainer checkpoint"),
     ("other_model.pt", "its weights are not this model's"),
 ])
-def test_damaged_checkpoints_exit_2_in_one_line(toy, checkpoints, name, expected):
-    proc = _evaluate("--checkpoint", checkpoints / name, "--data", toy, "--split", "val", "--device", "cpu")
+def test_damaged_checkpoints_exit_2_in_one_line(toy, checkpoints, capsys, name, expected):
+    proc = _evaluate_here(capsys, "--checkpoint", checkpoints / name, "--data", toy, "--split", "val", "--device", "cpu")
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert expected in line and name in line and len(line) < 600
