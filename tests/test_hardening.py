@@ -278,6 +278,15 @@ def test_a_second_run_is_refused_naming_the_holder_and_the_lock_dies_with_it(tmp
             time.sleep(0.1)
 
 
+def test_an_output_folder_that_cannot_be_created_is_bad_input():
+    target = "/sys/amodal-studio-test/out"  # a file system that refuses new folders, as a read-only one does
+    if os.access("/sys", os.W_OK) and not os.path.ismount("/sys"):
+        pytest.skip("/sys accepts new folders here")
+    with pytest.raises(ConfigError, match=r"/sys/amodal-studio-test/out: cannot create the output folder"):
+        with dataset.hold_folder(target):
+            pass
+
+
 def test_the_lock_is_reentrant_and_a_refused_new_folder_is_removed(tmp_path):
     out = tmp_path / "new"
     with dataset.hold_folder(str(out)):
