@@ -101,9 +101,17 @@ def _check_record(shard: str, path: str, split: str, image_id: int) -> dict:
         raise MergeError(f"{path}: not a record of {split} image {image_id:06d} (image with id, file_name, "
                          f"depth_file; annotations with mesh_file); rerun that shard (delete the record first) "
                          f"to repair it")
+    digests = image.get("sha256") if isinstance(image.get("sha256"), dict) else {}
     for rel in [image["file_name"], image["depth_file"], *(a["mesh_file"] for a in anns)]:
         if os.path.isabs(rel) or ".." in rel.replace("\\", "/").split("/"):
             raise MergeError(f"{path}: lists {rel!r}, outside the shard folder")
+        src = os.path.join(shard, rel)
+        if not os.path.isfile(src):
+            raise MergeError(f"{shard}: {rel} is missing although record {os.path.relpath(path, shard)} "
+                             f"lists it; rerun that shard to repair it")
+        if rel in digests and dataset.sha256_file(src) != digests[rel]:
+            raise MergeError(f"{src}: its bytes differ from those the shard wrote (sha256 in "
+                             f"{os.path.relpath(path, shard)}); delete that record and rerun the shard")
     return record
 
 

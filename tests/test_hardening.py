@@ -383,13 +383,17 @@ def test_the_checker_cli_exits_1_without_a_traceback_on_malformed_files(copy):
 # ---------------------------------------------------------------- merge
 
 @pytest.mark.blender
-@pytest.mark.parametrize("damage", ["truncated", "not_a_record"])
+@pytest.mark.parametrize("damage", ["truncated", "not_a_record", "damaged_png"])
 def test_merge_refuses_a_corrupt_shard_record_before_writing(tiny_dataset, tmp_path, damage):
     shard = tmp_path / "shard"
     shutil.copytree(tiny_dataset, shard)
     record = _first_record(shard)
     if damage == "truncated":
         record.write_bytes(record.read_bytes()[:50])
+    elif damage == "damaged_png":
+        png = shard / json.loads(record.read_text())["image"]["file_name"]
+        png.write_bytes(png.read_bytes()[:-30])
+        record = png  # the error names the damaged file
     else:
         record.write_text('{"image": 3, "annotations": {}}')
     out = tmp_path / "merged"

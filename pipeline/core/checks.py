@@ -10,7 +10,6 @@ occlusion-rate distribution in the paper's bins. The same functions back
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import math
 import os
@@ -18,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dataset import DatasetView, load_dataset
+from .dataset import DatasetView, load_dataset, sha256_file
 from .rle import decode_checked, mask_bbox
 
 __all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS", "OCCLUSION_BINS",
@@ -526,11 +525,7 @@ def check_file_hashes(view: DatasetView) -> list[str]:
                 if not os.path.isfile(path):
                     continue  # check_files names missing files
                 if path not in seen:
-                    h = hashlib.sha256()
-                    with open(path, "rb") as fh:
-                        for chunk in iter(lambda: fh.read(1 << 20), b""):
-                            h.update(chunk)
-                    seen[path] = h.hexdigest()
+                    seen[path] = sha256_file(path)
                 if seen[path] != want:
                     out.append(f"{rel}: its bytes differ from those written (sha256 {seen[path][:12]}..., "
                                f"{_split_file(split)} image {im.get('id')!r} lists {want[:12]}...)")

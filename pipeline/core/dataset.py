@@ -48,7 +48,7 @@ from .strict_toml import toml_value
 
 __all__ = ["SPLITS", "TMP_PREFIX", "LOCK_NAME", "FINGERPRINT_NAME", "image_paths", "record_path", "record_ids",
            "read_json", "read_records", "DatasetView", "load_dataset", "read_dataset_config", "FolderBusy",
-           "hold_folder", "input_fingerprint", "mesh_fingerprint", "prepare_output", "check_numbering"]
+           "hold_folder", "sha256_file", "input_fingerprint", "mesh_fingerprint", "prepare_output", "check_numbering"]
 
 SPLITS = ("train", "val")
 TMP_PREFIX = ".tmp-"
@@ -332,7 +332,8 @@ def _remove_if_empty(folder: str) -> None:
 
 # ---------------------------------------------------------------- content fingerprint
 
-def _sha256(path: str) -> str:
+def sha256_file(path: str) -> str:
+    """Hex SHA-256 of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -357,7 +358,7 @@ def mesh_fingerprint(mesh_dir: str) -> dict:
                 continue
             path = os.path.join(dirpath, name)
             if os.path.isfile(path):
-                out[os.path.relpath(path, mesh_dir).replace(os.sep, "/")] = _sha256(path)
+                out[os.path.relpath(path, mesh_dir).replace(os.sep, "/")] = sha256_file(path)
     return out
 
 
