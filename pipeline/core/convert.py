@@ -30,8 +30,8 @@ import os
 
 import numpy as np
 
-from .checks import DatasetView, decode_checked
-from .rle import encode_rle, mask_bbox
+from .dataset import DatasetView
+from .rle import decode_checked, encode_rle, mask_bbox
 
 __all__ = ["trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa_regions", "to_cocoa_cls", "to_kins",
            "to_kins_coco"]

@@ -28,7 +28,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field, replace
 
-from .checks import load_dataset
+from .dataset import load_dataset
 from pycocotools import mask as mask_utils
 
 from .convert import to_cocoa_cls, to_cocoa_regions, to_kins, to_kins_coco
