@@ -416,3 +416,16 @@ def test_kins_evaluation_files_from_ground_truth(quick_dataset, tmp_path):
         assert np.array_equal(mask_utils.decode([inst["gt_visible_mask"]])[..., 0].astype(bool), visible)
         assert np.array_equal(loader_polys_to_mask(inst["gt_full_mask"], h, w), amodal)
         assert inst["pred_visible_mask_bbox"] == ann["i_bbox"] and all(type(v) is int for v in ann["i_bbox"])
+
+
+def test_a_dataset_being_written_is_refused(quick_dataset, tmp_path):
+    from pipeline.core.convert_targets import BadInput
+    from pipeline.core.dataset import hold_folder
+
+    busy = tmp_path / "busy"
+    shutil.copytree(quick_dataset, busy)
+    with hold_folder(str(busy)):  # what a render, farm or merge run holds while it writes
+        with pytest.raises(BadInput, match="is being written by another run"):
+            convert_dataset(str(busy), "kins", str(tmp_path / "out"))
+    assert not (tmp_path / "out").exists()
+    convert_dataset(str(busy), "kins", str(tmp_path / "out"))

@@ -22,13 +22,14 @@ instead (``out`` may move, the dataset may not) and ``"copy"`` copies.
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import shutil
 import tempfile
 from dataclasses import dataclass, field, replace
 
-from .dataset import load_dataset
+from .dataset import LOCK_NAME, load_dataset
 from pycocotools import mask as mask_utils
 
 from .convert import to_cocoa_cls, to_cocoa_regions, to_kins, to_kins_coco
@@ -135,6 +136,31 @@ class Converted:
 def _inside(path: str, folder: str) -> bool:
     path, folder = os.path.realpath(path), os.path.realpath(folder)
     return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+def _refuse_if_being_written(root: str) -> None:
+    """A render, farm or merge holds an flock on ``root/LOCK_NAME`` while it writes: convert a finished dataset."""
+    try:
+        import fcntl
+    except ImportError:  # no flock (Windows): the writer's byte-range lock cannot be probed read-only
+        return
+    path = os.path.join(root, LOCK_NAME)
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        try:
+            with open(path) as fh:
+                who = json.loads(fh.read() or "{}")
+            who = f" (pid {who.get('pid')} on {who.get('host')})"
+        except (OSError, ValueError, AttributeError):
+            who = ""
+        raise BadInput(f"{root} is being written by another run{who}; convert it once that run has finished") from None
+    finally:
+        os.close(fd)
 
 
 def _check_out(root: str, out: str, force: bool) -> None:
@@ -295,6 +321,7 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
         if "kins_list" not in t.side:
             raise BadInput(f"--gt-visible-eval only applies to c2f-kins, not {target}")
         t = replace(t, side={**t.side, "kins_eval": {"val": ("kins_intersection.pkl", "kins_intersection_list.txt")}})
+    _refuse_if_being_written(root)
     try:
         view = load_dataset(root)
     except FileNotFoundError as exc:
