@@ -147,9 +147,9 @@ class LightingConfig:
 class RenderConfig:
     samples: int = _f(64, "Cycles samples per pixel for the photoreal image (the most, with adaptive sampling)",
                       1, 100000)
-    adaptive_threshold: float = _f(0.05, "Cycles adaptive-sampling noise threshold; 0 disables it",
+    adaptive_threshold: float = _f(0.02, "Cycles adaptive-sampling noise threshold; 0 disables it",
                                    0.0, 1.0)
-    adaptive_min_samples: int = _f(16, "samples every pixel gets before adaptive sampling may stop it; "
+    adaptive_min_samples: int = _f(0, "samples every pixel gets before adaptive sampling may stop it; "
                                       "0 = Cycles' automatic choice", 0, 100000)
     denoise: bool = _f(True, "run OpenImageDenoise on the photoreal image")
     denoise_passes: str = _f("albedo_normal", "guide passes the denoiser reads: albedo_normal, albedo or none",
@@ -162,11 +162,11 @@ class RenderConfig:
                                      "OpenImageDenoise (denoise = true)", 1, 100000)
     fallback_adaptive_threshold: float = _f(0.01, "adaptive-sampling threshold instead, where the build "
                                                   "has no OpenImageDenoise; 0 disables it", 0.0, 1.0)
-    max_bounces: int = _f(4, "maximum light bounces for the photoreal image", 0, 1024)
+    max_bounces: int = _f(8, "maximum light bounces for the photoreal image", 0, 1024)
     light_tree: bool = _f(True, "Cycles' light tree: sample the lights by their influence on each point")
     clamp_indirect: float = _f(10.0, "clamp of indirect light per sample (fewer fireflies, a little "
                                      "darker); 0 = none", 0.0, 1e6)
-    caustics: bool = _f(False, "reflective and refractive caustics (light paths from glossy surfaces onto "
+    caustics: bool = _f(True, "reflective and refractive caustics (light paths from glossy surfaces onto "
                               "diffuse ones)")
     device: str = _f("auto", "auto (GPU where Blender finds one), cpu or gpu",
                      choices=("auto", "cpu", "gpu"))
