@@ -16,7 +16,7 @@ from .masks import ObjectMasks, occluders
 from .rle import encode_rle, mask_bbox
 
 __all__ = ["ObjectFacts", "CATEGORY", "annotation_id", "build_annotations", "build_image_record",
-           "build_coco", "depth_order"]
+           "build_coco", "depth_order", "categories_of"]
 
 CATEGORY = {"id": 1, "name": "object", "supercategory": "object"}
 MAX_OBJECTS_PER_IMAGE = 1000  # annotation ids are image_id * 1000 + pass index
@@ -34,6 +34,10 @@ class ObjectFacts:
         R_cam: (3, 3) rotation, object to camera (OpenCV axes).
         t_cam: (3,) translation, object to camera, metres.
         truncated: the amodal silhouette reaches past the image border.
+        category_id: COCO category id (``[objects] categories``; 1 = "object").
+        category: its name.
+        bop_obj_id: BOP object id of a model from a BOP folder, else None (not written).
+        scale: the instance's scale against its model file (``scale_jitter``), 1 = as the file.
     """
 
     pass_index: int
@@ -44,6 +48,10 @@ class ObjectFacts:
     R_cam: np.ndarray
     t_cam: np.ndarray
     truncated: bool
+    category_id: int = CATEGORY["id"]
+    category: str = CATEGORY["name"]
+    bop_obj_id: int | None = None
+    scale: float = 1.0
 
 
 def annotation_id(image_id: int, pass_index: int) -> int:
@@ -95,7 +103,8 @@ def build_annotations(image_id: int, instance_ids: np.ndarray, masks: list[Objec
         records.append({
             "id": annotation_id(image_id, f.pass_index),
             "image_id": image_id,
-            "category_id": CATEGORY["id"],
+            "category_id": int(f.category_id),
+            "category": f.category,
             "iscrowd": 0,
             "segmentation": amodal_rle,
             "area": int(m.amodal.sum()),
@@ -118,9 +127,13 @@ def build_annotations(image_id: int, instance_ids: np.ndarray, masks: list[Objec
             "family": f.family,
             "mesh_file": f.mesh_file,
             "material": f.material,
+            "scale": float(f.scale),
             "pose": {"R_cam": np.asarray(f.R_cam, float).round(9).tolist(),
                      "t_cam": np.asarray(f.t_cam, float).round(9).tolist()},
         })
+    for r, (_, f) in zip(records, keep):
+        if f.bop_obj_id is not None:
+            r["bop_obj_id"] = int(f.bop_obj_id)
     for r in records:
         r["occludes"] = sorted(o["id"] for o in records if r["id"] in o["occluded_by"])
     return records
@@ -149,8 +162,23 @@ def build_image_record(image_id: int, split: str, file_name: str, width: int, he
     }
 
 
-def build_coco(images: list[dict], annotations: list[dict], info: dict) -> dict:
-    """A whole split file that stock pycocotools loads (``info`` keeps ``loadRes`` working)."""
-    return {"info": info, "licenses": [], "categories": [CATEGORY],
+def categories_of(annotations: list[dict]) -> list[dict]:
+    """COCO ``categories`` from the annotations' ``category_id`` and ``category`` name, by id."""
+    found = {}
+    for a in annotations:
+        cid = a.get("category_id", CATEGORY["id"])
+        name = a.get("category", CATEGORY["name"] if cid == CATEGORY["id"] else str(cid))
+        found.setdefault(cid, name)
+    if not found:
+        return [CATEGORY]
+    return [{"id": cid, "name": name, "supercategory": "object"} for cid, name in sorted(found.items())]
+
+
+def build_coco(images: list[dict], annotations: list[dict], info: dict, categories: list | None = None) -> dict:
+    """A whole split file that stock pycocotools loads (``info`` keeps ``loadRes`` working).
+
+    ``categories`` defaults to those the annotations name (``categories_of``).
+    """
+    return {"info": info, "licenses": [], "categories": categories or categories_of(annotations),
             "images": sorted(images, key=lambda r: r["id"]),
             "annotations": sorted(annotations, key=lambda r: r["id"])}

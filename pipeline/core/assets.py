@@ -11,6 +11,7 @@ Generators record the z ranges of their printable parts (label, cap, lid) in
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ from .user_meshes import load_user_meshes, split_user_meshes
 
 __all__ = ["Asset", "build_library", "GENERATORS", "CONCAVE_FAMILIES", "SPLITS",
            "make_can", "make_bottle", "make_box", "make_jar", "make_mug", "make_cup",
-           "make_tube", "make_pouch", "is_concave"]
+           "make_tube", "make_pouch", "is_concave", "category_names", "scaled_variant"]
 
 SPLITS = ("train", "val")
 CONCAVE_FAMILIES = frozenset({"mug", "cup"})
@@ -46,6 +47,13 @@ class Asset:
         concave: True when a convex hull collision shape would be badly wrong (mugs, cups,
             hollow user meshes); the scene then applies ``concave_collision``.
         source: the user mesh file, or ``""`` for a procedural model.
+        look: the file's own :class:`~.looks.SurfaceLook` (aligned with ``mesh.vertices``), or None.
+        volume_m3: enclosed volume, m^3 (the convex hull's for an open surface).
+        category: COCO category name (``[objects] categories``).
+        category_id: its COCO id, the same in both splits.
+        bop_obj_id: the BOP object id of a model from a BOP folder, else None.
+        signature: ``user_meshes.geometry_signature`` of the mesh (user meshes), else None.
+        scale: factor this instance variant was scaled by (``scale_jitter``); 1 for the model.
     """
 
     name: str
@@ -54,6 +62,13 @@ class Asset:
     mesh: trimesh.Trimesh
     concave: bool
     source: str = ""
+    look: object = None
+    volume_m3: float = 0.0
+    category: str = "object"
+    category_id: int = 1
+    bop_obj_id: int | None = None
+    signature: object = None
+    scale: float = 1.0
 
     def __eq__(self, other):
         return isinstance(other, Asset) and other.name == self.name
@@ -290,10 +305,52 @@ def is_concave(mesh: trimesh.Trimesh) -> bool:
     return bool(mesh.volume < CONCAVE_FILL_RATIO * mesh.convex_hull.volume)
 
 
-def _user_name(path: str, stems: dict) -> str:
-    stem, ext = os.path.splitext(os.path.basename(path))
+def _user_name(rel: str, stems: dict) -> str:
+    stem, ext = os.path.splitext(rel)
     name = stem if stems[stem] == 1 else f"{stem}_{ext.lstrip('.').lower()}"
     return "user_" + re.sub(r"[^A-Za-z0-9_-]", "_", name)
+
+
+def _user_folder(rel: str, mesh_dir: str) -> str:
+    """A user mesh's sub-folder of ``mesh_dir`` (``a/b`` for ``a/b/x.obj``), or the folder's own name."""
+    parent = os.path.dirname(rel)
+    return parent if parent else os.path.basename(os.path.normpath(mesh_dir))
+
+
+def _procedural_category(cfg: ObjectsConfig, family: str, name: str) -> str:
+    return {"object": "object", "family": family, "folder": family, "model": name}[cfg.categories]
+
+
+def _load_user(cfg: ObjectsConfig, seed: int) -> list:
+    return load_user_meshes(cfg.mesh_dir, cfg.mesh_units, cfg.mesh_size_m, seed, cfg.max_faces,
+                            looks=cfg.looks != "random")
+
+
+def _user_entries(cfg: ObjectsConfig, loaded: list) -> list:
+    """[(UserMesh, asset name, category)] for every loaded user mesh."""
+    stems = {}
+    for item in loaded:
+        stem = os.path.splitext(item.rel)[0]
+        stems[stem] = stems.get(stem, 0) + 1
+    out = []
+    for item in loaded:
+        name = _user_name(item.rel, stems)
+        category = {"object": "object", "family": "user", "folder": _user_folder(item.rel, cfg.mesh_dir),
+                    "model": name}[cfg.categories]
+        out.append((item, name, category))
+    return out
+
+
+def category_names(cfg: ObjectsConfig, seed: int) -> list[str]:
+    """Every category name either split can use, sorted; ``category_id`` is the index + 1."""
+    names = set()
+    for family in cfg.families:
+        for split in SPLITS:
+            for i in range(cfg.models_per_family):
+                names.add(_procedural_category(cfg, family, f"{family}_{split}_{i:02d}"))
+    if cfg.mesh_dir:
+        names |= {c for _, _, c in _user_entries(cfg, _load_user(cfg, seed))}
+    return ["object"] if cfg.categories == "object" else sorted(names)
 
 
 def build_library(cfg: ObjectsConfig, seed: int, split: str) -> list[Asset]:
@@ -302,28 +359,49 @@ def build_library(cfg: ObjectsConfig, seed: int, split: str) -> list[Asset]:
     Procedural model ``i`` of family ``f`` is made from
     ``default_rng(SeedSequence([seed, FAMILIES.index(f), SPLITS.index(split), i]))``, so
     train and val never share a seed and dropping a family from the preset leaves the
-    others unchanged. User meshes from ``cfg.mesh_dir`` are split by ``split_user_meshes``.
+    others unchanged. User meshes from ``cfg.mesh_dir`` are split by ``split_user_meshes``
+    (by geometry: one shape is never in both splits, whatever its file names).
 
     Returns:
-        Procedural assets in ``cfg.families`` order and model index, then user meshes by name.
+        Procedural assets in ``cfg.families`` order and model index, then user meshes by path.
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     split_index = SPLITS.index(split)
+    ids = {c: i + 1 for i, c in enumerate(category_names(cfg, seed))}
     assets = []
     for family in cfg.families:
         fi = FAMILIES.index(family)
         for i in range(cfg.models_per_family):
             rng = np.random.default_rng(np.random.SeedSequence([seed, fi, split_index, i]))
-            assets.append(Asset(name=f"{family}_{split}_{i:02d}", family=family, split=split,
-                                mesh=GENERATORS[family](rng), concave=family in CONCAVE_FAMILIES))
+            name = f"{family}_{split}_{i:02d}"
+            mesh = GENERATORS[family](rng)
+            category = _procedural_category(cfg, family, name)
+            assets.append(Asset(name=name, family=family, split=split, mesh=mesh,
+                                concave=family in CONCAVE_FAMILIES, volume_m3=float(abs(mesh.volume)),
+                                category=category, category_id=ids[category]))
     if cfg.mesh_dir:
-        loaded = load_user_meshes(cfg.mesh_dir, cfg.mesh_size_m, seed)
-        stems = {}
-        for path, _ in loaded:
-            stem = os.path.splitext(os.path.basename(path))[0]
-            stems[stem] = stems.get(stem, 0) + 1
-        for path, mesh in split_user_meshes(loaded, cfg.val_fraction, seed)[split]:
-            assets.append(Asset(name=_user_name(path, stems), family="user", split=split, mesh=mesh,
-                                concave=is_concave(mesh), source=path))
+        entries = _user_entries(cfg, _load_user(cfg, seed))
+        by_path = {item.path: (name, category) for item, name, category in entries}
+        for item in split_user_meshes([e[0] for e in entries], cfg.val_fraction, seed)[split]:
+            name, category = by_path[item.path]
+            assets.append(Asset(name=name, family="user", split=split, mesh=item.mesh, concave=item.concave,
+                                source=item.path, look=item.look, volume_m3=item.volume_m3,
+                                category=category, category_id=ids[category], bop_obj_id=item.bop_obj_id,
+                                signature=item.signature))
     return assets
+
+
+def scaled_variant(asset: Asset, scale: float) -> Asset:
+    """The asset scaled about its centre of mass, as its own model (own name, own mesh file).
+
+    ``scale`` is rounded to 1/1000 so instances share variants; the exported mesh of a
+    variant is exactly what was rendered, so poses stay exact.
+    """
+    q = int(round(scale * 1000))
+    if q == 1000:
+        return asset
+    mesh = trimesh.Trimesh(np.asarray(asset.mesh.vertices) * (q / 1000.0), np.asarray(asset.mesh.faces),
+                           process=False)
+    return dataclasses.replace(asset, name=f"{asset.name}_s{q:04d}", mesh=mesh,
+                               volume_m3=asset.volume_m3 * (q / 1000.0) ** 3, scale=q / 1000.0)

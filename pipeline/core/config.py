@@ -81,10 +81,25 @@ class ObjectsConfig:
                          each=FAMILIES)
     models_per_family: int = _f(6, "distinct models per family and split; train and val are disjoint",
                                 1, 1000)
-    mesh_dir: str = _f("", "folder of user meshes (obj, stl, ply, glb, off), relative to the preset; "
-                           "empty for none")
-    mesh_size_m: Range = _f(Range(0.06, 0.16), "user meshes are scaled so their longest side is in this "
-                                               "range, m", 0.005, 2.0)
+    mesh_dir: str = _f("", "folder of user meshes (obj, stl, ply, glb, gltf, off; sub-folders and BOP model "
+                           "folders too), relative to the preset; empty for none")
+    mesh_units: str = _f("m", "unit of the user mesh files, kept as their real size: m, cm or mm; fit scales "
+                              "each into mesh_size_m instead (BOP model folders are always mm)",
+                         choices=("m", "cm", "mm", "fit"))
+    mesh_size_m: Range = _f(Range(0.06, 0.16), "with mesh_units = fit: the longest side of each user mesh "
+                                               "is drawn from this range, m", 0.005, 2.0)
+    scale_jitter: float = _f(0.0, "each user-mesh instance is scaled by a factor drawn from "
+                                  "[1 - scale_jitter, 1 + scale_jitter]; 0 keeps the exact size", 0.0, 0.5)
+    looks: str = _f("own", "user mesh looks: own (the file's texture, PBR material or vertex colours; "
+                           "random where it has none), random, or mix", choices=("own", "random", "mix"))
+    own_look_share: float = _f(0.5, "with looks = mix: share of user-mesh instances that keep their own look",
+                               0.0, 1.0)
+    max_faces: int = _f(200000, "user meshes with more faces are decimated to this many (a warning names "
+                                "the file)", 100, 10**8)
+    categories: str = _f("object", "COCO categories: object (one, class-agnostic), family (a procedural "
+                                   "family; user meshes are one 'user' family), folder (a user mesh's "
+                                   "sub-folder of mesh_dir) or model (one per model)",
+                         choices=("object", "family", "folder", "model"))
     val_fraction: float = _f(0.3, "share of user meshes reserved for the validation split", 0.0, 0.9)
     collision: str = _f("convex_hull", "collision shape for convex items: convex_hull or mesh",
                         choices=("convex_hull", "mesh"))
@@ -115,7 +130,15 @@ class PhysicsConfig:
     angular_damping: float = _f(0.3, "fraction of angular velocity lost per second", 0.0, 1.0)
     friction: Range = _f(Range(0.4, 0.8), "surface friction coefficient", 0.0, 10.0)
     restitution: Range = _f(Range(0.0, 0.2), "bounciness (0 = none)", 0.0, 1.0)
-    density_kg_m3: Range = _f(Range(300.0, 1200.0), "object density, kg/m^3", 1.0, 30000.0)
+    density_kg_m3: Range = _f(Range(300.0, 1200.0), "density of user meshes with their own non-metal look "
+                                                    "(material unknown), kg/m^3; other objects use their "
+                                                    "material's density", 1.0, 30000.0)
+    spawn_spread: float = _f(1.0, "drop pattern: objects are dropped over this fraction of the bin opening "
+                                  "(each axis); smaller piles them up in the middle", 0.05, 1.0)
+    max_penetration_m: float = _f(0.002, "after settling no object may lie deeper than this inside the "
+                                         "bin or another object, measured on the exported meshes", 0.0, 0.1)
+    repair_rounds: int = _f(2, "times a scene whose objects sink in is repaired: the sunken objects are "
+                               "removed and the rest settle again", 0, 10)
 
 
 @dataclass(frozen=True)

@@ -15,10 +15,15 @@ import numpy as np
 
 from .config import MATERIAL_KINDS
 
-__all__ = ["Band", "MaterialSpec", "MATERIAL_SPEC_KINDS", "sample_material", "sample_bin_material",
-           "srgb_to_linear"]
+__all__ = ["Band", "MaterialSpec", "MATERIAL_SPEC_KINDS", "DENSITY_KG_M3", "sample_material",
+           "sample_bin_material", "srgb_to_linear", "sample_density", "own_look"]
 
-MATERIAL_SPEC_KINDS = MATERIAL_KINDS + ("glass",)
+MATERIAL_SPEC_KINDS = MATERIAL_KINDS + ("glass", "own")
+# Effective density of a closed item of each material, kg/m^3: packaging is mostly air
+# (a cereal box ~120), a food can or a bottle is full (~1100). ``own`` (a user mesh's own,
+# non-metal look: material unknown) takes ``[physics] density_kg_m3`` instead.
+DENSITY_KG_M3 = {"plastic": 650.0, "metal": 1100.0, "cardboard": 120.0, "wood": 600.0, "rubber": 1100.0,
+                 "glass": 1250.0}
 
 
 def srgb_to_linear(rgb) -> tuple[float, float, float]:
@@ -63,6 +68,9 @@ class MaterialSpec:
             (Blender's Noise Texture ``Scale`` on object coordinates in metres); it modulates
             every band's colour, and the base colour when ``kind`` is cardboard or wood.
             0 = none.
+        own: the mesh file's own :class:`~.looks.SurfaceLook` (kind ``own`` or ``metal``);
+            the Blender layer then builds its textures, PBR factors or vertex colours
+            instead of the fields above.
     """
 
     kind: str
@@ -73,6 +81,7 @@ class MaterialSpec:
     ior: float = 1.45
     bands: tuple = ()
     pattern_scale: float = 0.0
+    own: object = None
 
     def __post_init__(self):
         if self.kind not in MATERIAL_SPEC_KINDS:
@@ -207,14 +216,33 @@ _SAMPLERS = {"can": _can, "bottle": _bottle, "box": _box, "jar": _jar, "mug": _c
              "cup": _ceramic, "tube": _tube, "pouch": _pouch, "user": _user}
 
 
-def sample_material(asset, rng: np.random.Generator) -> MaterialSpec:
+def own_look(look) -> MaterialSpec:
+    """The MaterialSpec that renders a file's own look."""
+    return MaterialSpec(look.kind, tuple(look.base_color[:3]), look.metallic, look.roughness, own=look)
+
+
+def sample_material(asset, rng: np.random.Generator, looks: str = "own", own_share: float = 0.5) -> MaterialSpec:
     """A fitting look for one object instance; ``rng`` is per instance, so copies differ.
 
     Args:
         asset: an :class:`~.assets.Asset`; its family picks the palette and its mesh's
             ``metadata["regions"]`` place the bands (fractions of the height otherwise).
+        looks: for an asset with its own look (``asset.look``): ``own`` keeps it,
+            ``random`` draws a procedural one, ``mix`` keeps it with probability ``own_share``.
     """
+    look = getattr(asset, "look", None)
+    if look is not None and looks != "random":
+        keep = looks == "own" or rng.random() < own_share
+        if keep:
+            return own_look(look)
     return _SAMPLERS.get(asset.family, _user)(asset, rng)
+
+
+def sample_density(spec: MaterialSpec, own_density, rng: np.random.Generator) -> float:
+    """An instance's density, kg/m^3: its material's (+-15 %), or ``own_density`` (a Range) for ``own``."""
+    if spec.kind == "own":
+        return own_density.sample(rng)
+    return DENSITY_KG_M3[spec.kind] * float(rng.uniform(0.85, 1.15))
 
 
 def sample_bin_material(kind: str, rng: np.random.Generator) -> MaterialSpec:

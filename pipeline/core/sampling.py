@@ -13,7 +13,8 @@ import numpy as np
 
 from .config import SceneConfig
 from .geometry import look_down_rotation, random_quaternion
-from .materials import sample_bin_material, sample_material
+from .assets import scaled_variant
+from .materials import sample_bin_material, sample_density, sample_material
 
 __all__ = ["BinSpec", "ObjectSpec", "CameraSpec", "AreaLightSpec", "LightingSpec", "SceneSpec",
            "image_seed", "sample_scene", "spawn_positions", "kelvin_to_rgb"]
@@ -134,17 +135,25 @@ def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, see
 
     n = oc.count.sample(rng)
     chosen = [library[int(i)] for i in rng.integers(0, len(library), n)]
+    if oc.scale_jitter > 0:
+        # Own draws after the scene's, so turning jitter on leaves everything else as it was.
+        jitter = np.random.default_rng([seed, 7])
+        chosen = [scaled_variant(a, jitter.uniform(1 - oc.scale_jitter, 1 + oc.scale_jitter))
+                  if a.family == "user" else a for a in chosen]
     radii = [float(np.linalg.norm(a.mesh.vertices, axis=1).max()) for a in chosen]
     z0 = bin_spec.wall_height + pc.drop_height_m.sample(rng)
-    positions = spawn_positions(radii, bin_spec.inner_length / 2, bin_spec.inner_width / 2, z0,
-                                pc.spawn_spacing_m, rng)
+    spread = pc.spawn_spread
+    positions = spawn_positions(radii, spread * bin_spec.inner_length / 2, spread * bin_spec.inner_width / 2,
+                                z0, pc.spawn_spacing_m, rng)
     objects = []
     for k, (asset, pos) in enumerate(zip(chosen, positions)):
-        volume = abs(float(asset.mesh.volume)) if asset.mesh.is_volume else float(asset.mesh.convex_hull.volume)
+        volume = asset.volume_m3 or (abs(float(asset.mesh.volume)) if asset.mesh.is_volume
+                                     else float(asset.mesh.convex_hull.volume))
+        material = sample_material(asset, rng, oc.looks, oc.own_look_share)
         objects.append(ObjectSpec(
-            pass_index=k + 1, asset=asset, material=sample_material(asset, rng),
+            pass_index=k + 1, asset=asset, material=material,
             position=tuple(float(x) for x in pos), quaternion=tuple(float(x) for x in random_quaternion(rng)),
-            mass_kg=max(volume * pc.density_kg_m3.sample(rng), 1e-3),
+            mass_kg=max(volume * sample_density(material, pc.density_kg_m3, rng), 1e-3),
             friction=pc.friction.sample(rng), restitution=pc.restitution.sample(rng),
             collision=oc.concave_collision if asset.concave else oc.collision))
 

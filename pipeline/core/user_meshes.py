@@ -1,41 +1,94 @@
-"""User meshes: a folder of OBJ/STL/PLY/GLB/GLTF/OFF files read with trimesh.
+"""User meshes: a folder of OBJ/STL/PLY/GLB/GLTF/OFF files and BOP model folders.
 
-Each file is scaled so its longest side is drawn from a size range and centred at its
-centre of mass. The draw comes from a seed derived from the file name, so a file gets
-the same size in every process and whatever else is in the folder. Broken files are
-skipped with a :class:`MeshSkippedWarning` naming the file; a folder with nothing usable
-is a :class:`ConfigError` naming the folder.
+Each file keeps its own size in the stated unit (``mesh_units`` m / cm / mm; a BOP model
+folder, one holding ``models_info.json``, is always mm) or, with ``mesh_units = "fit"``, is
+scaled so its longest side is drawn from a size range (a seed derived from the file's
+path, so a file gets the same size in every process). Every mesh is centred at its centre
+of mass and keeps its vertex order, so its own look (texture coordinates, vertex colours,
+see :mod:`.looks`) stays aligned with it.
+
+Files are read raw (``process=False``) and validated before anything repairs them: a NaN
+or infinite coordinate, a face index out of range or a mesh without volume is named as
+such. A mesh over the face budget is decimated (vertex clustering) with a warning. Broken
+files are skipped with a :class:`MeshSkippedWarning` naming the file; a folder with
+nothing usable is a :class:`ConfigError` naming the folder. Sub-folders are read too.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import warnings
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
 from .config import ConfigError, Range
+from .looks import SurfaceLook, extract_look, missing_material_files
 
-__all__ = ["MESH_EXTENSIONS", "MeshSkippedWarning", "load_user_meshes", "split_user_meshes",
-           "prepare_mesh"]
+__all__ = ["MESH_EXTENSIONS", "UNITS_M", "MeshWarning", "MeshSkippedWarning", "MeshLookWarning", "UserMesh",
+           "load_user_meshes", "split_user_meshes", "prepare_mesh", "geometry_signature", "same_geometry",
+           "decimate", "BOP_INFO"]
 
 MESH_EXTENSIONS = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+BOP_INFO = "models_info.json"
+_BOP_NAME = re.compile(r"^obj_(\d+)\.ply$", re.I)
 # glTF is +y up by specification; rotate it to our +z up, as Blender's importer does.
 _GLTF_TO_Z_UP = trimesh.transformations.rotation_matrix(np.pi / 2, [1.0, 0.0, 0.0])
 # Thinner than this fraction of the longest side is a flat sheet: no volume, no collision hull.
 _MIN_THICKNESS = 1e-3
+# A kept-size mesh outside these longest sides is almost surely in another unit.
+_PLAUSIBLE_M = (0.003, 2.0)
 # Stream tags so a file's size draw and its split draw are independent.
 _SIZE_STREAM, _SPLIT_STREAM = 1, 2
+# Relative tolerance of two geometry signatures that count as the same shape (float32
+# files, reordered vertices and duplicated seams move the features by ~1e-6).
+_SIGNATURE_RTOL = 1e-4
 
 
-class MeshSkippedWarning(UserWarning):
+class MeshWarning(UserWarning):
+    """Something about a user mesh file the user should know; the message names the file."""
+
+
+class MeshSkippedWarning(MeshWarning):
     """A user mesh file was left out; the message names the file and the reason."""
 
 
-def _file_key(path: str) -> int:
-    return zlib.crc32(os.path.basename(path).encode("utf-8"))
+class MeshLookWarning(MeshWarning):
+    """A user mesh's own look is incomplete (missing .mtl or texture); it gets a random look."""
+
+
+@dataclass(frozen=True, eq=False)
+class UserMesh:
+    """One usable mesh file.
+
+    Attributes:
+        path: absolute file path.
+        rel: path relative to the mesh folder, ``/``-separated.
+        mesh: metres, origin at the centre of mass, the file's vertex order (process=False).
+        look: the file's own appearance, aligned with ``mesh.vertices``, or None.
+        volume_m3: enclosed volume (the convex hull's where the surface is open).
+        concave: fills less than ``assets.CONCAVE_FILL_RATIO`` of its convex hull.
+        signature: :func:`geometry_signature` of the mesh.
+        bop_obj_id: the BOP object id (``obj_000007.ply`` -> 7) in a BOP folder, else None.
+    """
+
+    path: str
+    rel: str
+    mesh: trimesh.Trimesh
+    look: SurfaceLook | None
+    volume_m3: float
+    concave: bool
+    signature: np.ndarray
+    bop_obj_id: int | None = None
+
+
+def _file_key(rel: str) -> int:
+    return zlib.crc32(rel.encode("utf-8"))
 
 
 def _base_seed(rng_or_seed) -> int:
@@ -44,9 +97,13 @@ def _base_seed(rng_or_seed) -> int:
     return int(rng_or_seed)
 
 
+def _warn(message: str, category=MeshWarning) -> None:
+    warnings.warn(message, category, stacklevel=3)
+
+
 def _read(path: str) -> trimesh.Trimesh:
-    """One triangle mesh from a file, scenes flattened with their node transforms."""
-    loaded = trimesh.load(path)
+    """One triangle mesh from a file as stored (no merging or repair), scenes flattened."""
+    loaded = trimesh.load(path, process=False)
     if isinstance(loaded, trimesh.Scene):
         if not loaded.geometry:
             raise ValueError("the file holds no geometry")
@@ -58,93 +115,297 @@ def _read(path: str) -> trimesh.Trimesh:
     return loaded
 
 
-def prepare_mesh(mesh: trimesh.Trimesh, longest_side_m: float) -> trimesh.Trimesh:
-    """Check, scale and centre one mesh; raises ValueError saying why it is unusable.
+def _validate_raw(vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Refuse what trimesh would otherwise silently drop or repair."""
+    if len(faces) == 0:
+        raise ValueError("no faces")
+    bad = ~np.isfinite(vertices)
+    if bad.any():
+        n_nan, n_inf = int(np.isnan(vertices).any(1).sum()), int(np.isinf(vertices).any(1).sum())
+        what = " and ".join(s for s in (f"{n_nan} NaN" if n_nan else "", f"{n_inf} infinite" if n_inf else "") if s)
+        raise ValueError(f"non-finite vertex coordinates ({what} of {len(vertices)} vertices)")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError(f"face indices outside 0..{len(vertices) - 1}")
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
+    """Vertex clustering down to at most ``max_faces`` faces.
+
+    Vertices snap to a grid whose cell grows until few enough faces survive; each cell keeps
+    its first vertex (so per-vertex looks can follow via the returned index).
 
     Returns:
-        A new mesh whose longest bounding-box side is ``longest_side_m`` metres, origin at
-        the centre of mass (the area centroid when the mesh is not watertight).
+        (vertices, faces, keep): ``keep[i]`` is the input vertex that output vertex i is.
     """
-    if len(mesh.faces) == 0:
-        raise ValueError("no faces")
+    lo, size = vertices.min(0), float(np.ptp(vertices, 0).max())
+    cell = size / (4.0 * np.sqrt(max_faces))
+    while True:
+        key = np.floor((vertices - lo) / cell).astype(np.int64)
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+        f = inverse[faces]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        f = f[np.sort(np.unique(np.sort(f, axis=1), axis=0, return_index=True)[1])]
+        if len(f) <= max_faces:
+            break
+        cell *= 1.25
+    used = np.unique(f)
+    remap = np.full(len(first), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    keep = first[used]
+    return vertices[keep], remap[f], keep
+
+
+def geometry_signature(vertices, faces) -> np.ndarray:
+    """Features of a surface that survive moving, rotating, scaling and re-saving it.
+
+    Exact surface moments over the triangles (not sampling), normalised by the surface's
+    own spread: sorted principal second moments, the area, radial moments and the enclosed
+    volume. Vertex order, duplicated seam vertices, file format and unit do not change them;
+    another shape does. Compare two with :func:`same_geometry`.
+
+    Returns:
+        (8,) float64.
+    """
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    total = area.sum()
+    if total <= 0:
+        return np.zeros(8)
+    centre = (area[:, None] * tri.mean(1)).sum(0) / total
+    t = tri - centre
+    s = t.sum(1)
+    second = (np.einsum("f,fvi,fvj->ij", area, t, t) + np.einsum("f,fi,fj->ij", area, s, s)) / (12.0 * total)
+    eig = np.sort(np.linalg.eigvalsh(second))[::-1]
+    spread = eig.sum()
+    unit = np.sqrt(spread)
+    r = np.linalg.norm(t.mean(1), axis=1) / unit
+    volume = abs(np.einsum("fi,fi->f", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum()) / 6.0
+    return np.array([eig[0] / spread, eig[1] / spread, eig[2] / spread, total / spread,
+                     (area * r).sum() / total, (area * r ** 3).sum() / total,
+                     (area * r ** 4).sum() / total, volume / unit ** 3])
+
+
+def same_geometry(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two :func:`geometry_signature` vectors describe the same shape."""
+    return bool(np.allclose(a, b, rtol=_SIGNATURE_RTOL, atol=_SIGNATURE_RTOL * 1e-2))
+
+
+def prepare_mesh(mesh: trimesh.Trimesh, scale: float | None = None, longest_side_m: float | None = None):
+    """Check, scale and centre one mesh as stored; raises ValueError saying why it is unusable.
+
+    Args:
+        mesh: as read (``process=False``); its vertex order is kept.
+        scale: metres per file unit; or
+        longest_side_m: scale so the longest bounding-box side is this long (``fit``).
+
+    Returns:
+        (mesh, volume_m3, watertight, kept): a new mesh in metres with its origin at the
+        centre of mass (the area centroid when the surface is open), vertices in the input
+        order less unused ones; ``kept`` indexes the input vertices that remain.
+    """
     verts = np.asarray(mesh.vertices, dtype=np.float64)
-    if not np.all(np.isfinite(verts)):
-        raise ValueError("non-finite (NaN or infinite) vertex coordinates")
-    mesh = trimesh.Trimesh(verts, np.asarray(mesh.faces), process=True)
-    mesh.remove_unreferenced_vertices()
-    if len(mesh.faces) == 0 or mesh.area <= 0:
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    _validate_raw(verts, faces)
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    # The same surface with coincident vertices merged: the one to judge closed-ness and volume by.
+    solid = trimesh.Trimesh(verts, faces, process=True)
+    if len(solid.faces) == 0 or solid.area <= 0:
         raise ValueError("all faces are degenerate (zero area)")
-    extents = mesh.extents
+    extents = solid.extents
     if extents.max() <= 0:
         raise ValueError("zero extent")
     if extents.min() < _MIN_THICKNESS * extents.max():
         raise ValueError(f"flat: extents {np.round(extents, 6).tolist()} have no thickness")
-    if mesh.is_watertight:
-        if mesh.volume < 0:
-            mesh.invert()
-        if mesh.volume <= (_MIN_THICKNESS * extents.max()) ** 3:
+    watertight = bool(solid.is_watertight)
+    if watertight:
+        if solid.volume < 0:
+            solid.invert()
+            faces = faces[:, ::-1]
+        if solid.volume <= (_MIN_THICKNESS * extents.max()) ** 3:
             raise ValueError("zero volume")
-    mesh.apply_scale(longest_side_m / extents.max())
-    centre = mesh.center_mass if mesh.is_watertight else mesh.centroid
-    mesh.apply_translation(-np.asarray(centre))
-    return mesh
+    factor = float(longest_side_m / extents.max()) if longest_side_m is not None else float(scale)
+    centre = np.asarray(solid.center_mass if watertight else solid.centroid, dtype=np.float64)
+    kept = np.unique(faces)
+    remap = np.full(len(verts), -1, np.int64)
+    remap[kept] = np.arange(len(kept))
+    out = trimesh.Trimesh((verts[kept] - centre) * factor, remap[faces], process=False)
+    volume = (abs(solid.volume) if watertight else solid.convex_hull.volume) * factor ** 3
+    return out, float(volume), watertight, kept
 
 
-def load_user_meshes(folder: str, size_range: Range, rng_or_seed) -> list[tuple[str, trimesh.Trimesh]]:
-    """Every usable mesh in ``folder`` (not recursive), sorted by file name.
+def _mesh_files(folder: str) -> list[tuple[str, str, int | None]]:
+    """(absolute path, relative path, BOP id or None) of every mesh file, sorted, recursively.
+
+    A folder holding ``models_info.json`` is a BOP model folder: only its ``obj_NNNNNN.ply``
+    are read, and its sub-folders are not.
+    """
+    out = []
+    for dirpath, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        if BOP_INFO in files:
+            dirs[:] = []
+            info = _bop_ids(os.path.join(dirpath, BOP_INFO))
+            for name in sorted(files):
+                m = _BOP_NAME.match(name)
+                if m:
+                    obj_id = int(m.group(1))
+                    if info is not None and str(obj_id) not in info:
+                        _warn(f"{os.path.join(dirpath, name)}: object id {obj_id} is not listed in "
+                              f"{os.path.join(dirpath, BOP_INFO)}; loaded anyway")
+                    out.append((dirpath, name, obj_id))
+            continue
+        for name in sorted(files):
+            if name.lower().endswith(MESH_EXTENSIONS) and not name.startswith("."):
+                out.append((dirpath, name, None))
+    result = []
+    for dirpath, name, obj_id in out:
+        path = os.path.join(dirpath, name)
+        result.append((path, os.path.relpath(path, folder).replace(os.sep, "/"), obj_id))
+    return sorted(result, key=lambda x: x[1])
+
+
+def _bop_ids(path: str):
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+        return data if isinstance(data, dict) else None
+    except (OSError, ValueError) as exc:
+        _warn(f"{path}: cannot be read ({exc}); the BOP models beside it load without it")
+        return None
+
+
+_CACHE: dict = {}
+
+
+def _stamp(path: str):
+    st = os.stat(path)
+    return (path, st.st_size, st.st_mtime_ns)
+
+
+def load_user_meshes(folder: str, units: str = "m", size_range: Range | None = None, rng_or_seed=0,
+                     max_faces: int = 200_000, looks: bool = True) -> list[UserMesh]:
+    """Every usable mesh under ``folder``, sorted by relative path.
 
     Args:
-        folder: a folder of mesh files; other files (``.mtl``, textures) are ignored.
-        size_range: the longest side of each mesh is drawn from this range, metres.
-        rng_or_seed: an int seed, or a Generator from which one seed is drawn; each file's
-            size comes from ``SeedSequence([seed, crc32(file name), 1])``.
-
-    Returns:
-        ``[(path, mesh)]`` with ``path`` absolute.
+        folder: a folder of mesh files; other files (``.mtl``, textures) are read by them.
+        units: ``m``, ``cm`` or ``mm`` to keep each file's own size in that unit, or ``fit``
+            to scale each into ``size_range``. BOP model folders are always mm.
+        size_range: longest-side range for ``fit``, metres.
+        rng_or_seed: an int seed, or a Generator from which one seed is drawn; with ``fit``
+            each file's size comes from ``SeedSequence([seed, crc32(relative path), 1])``.
+        max_faces: meshes with more faces are decimated to this many, with a warning.
+        looks: read and check the files' own looks (False: geometry only, no look warnings).
 
     Raises:
         ConfigError: the folder is missing or holds no usable mesh.
+
+    Each warning is given once per process for the same file contents and arguments (both
+    splits' libraries load the same folder).
     """
     folder = os.path.abspath(folder)
     if not os.path.isdir(folder):
         raise ConfigError(f"{folder}: mesh folder does not exist")
+    if units not in (*UNITS_M, "fit"):
+        raise ValueError(f"units must be one of m, cm, mm, fit; got {units!r}")
+    if units == "fit" and size_range is None:
+        raise ValueError("units 'fit' needs a size_range")
     seed = _base_seed(rng_or_seed)
-    names = sorted(n for n in os.listdir(folder)
-                   if n.lower().endswith(MESH_EXTENSIONS) and not n.startswith("."))
+    files = _mesh_files(folder)
+    key = (folder, units, size_range, seed if units == "fit" else None, max_faces, looks,
+           tuple(_stamp(p) for p, _, _ in files))
+    if key in _CACHE:
+        return list(_CACHE[key])
     out = []
-    for name in names:
-        path = os.path.join(folder, name)
-        rng = np.random.default_rng(np.random.SeedSequence([seed, _file_key(path), _SIZE_STREAM]))
-        size = size_range.sample(rng)
+    for path, rel, bop_id in files:
         try:
-            if os.path.getsize(path) == 0:
-                raise ValueError("empty file")
-            mesh = prepare_mesh(_read(path), size)
+            item = _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks)
         except Exception as exc:  # trimesh raises many types for malformed files
-            warnings.warn(f"{path}: skipped: {exc}", MeshSkippedWarning, stacklevel=2)
+            _warn(f"{path}: skipped: {exc}", MeshSkippedWarning)
             continue
-        out.append((path, mesh))
+        out.append(item)
     if not out:
-        why = "no mesh files" if not names else f"none of its {len(names)} mesh files is usable"
+        why = "no mesh files" if not files else f"none of its {len(files)} mesh files is usable"
         raise ConfigError(f"{folder}: {why} ({', '.join(e.lstrip('.') for e in MESH_EXTENSIONS)})")
+    _CACHE.clear()  # one folder at a time is enough, and keeps memory bounded
+    _CACHE[key] = tuple(out)
     return out
 
 
-def split_user_meshes(loaded: list, val_fraction: float, seed: int) -> dict:
-    """Assign loaded meshes to ``{"train": [...], "val": [...]}``, each sorted by file name.
+def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> UserMesh:
+    if os.path.getsize(path) == 0:
+        raise ValueError("empty file")
+    raw = _read(path)
+    look, note = extract_look(raw, path) if looks else (None, "")
+    if looks and path.lower().endswith(".obj"):
+        missing = missing_material_files(path)
+        if missing:
+            _warn(f"{path}: {missing}; it gets a random look", MeshLookWarning)
+            look = None if look is None or look.vertex_colors is None else look
+    if note:
+        _warn(f"{path}: {note}", MeshLookWarning)
+    verts = np.asarray(raw.vertices, np.float64)
+    faces = np.asarray(raw.faces, np.int64)
+    _validate_raw(verts, faces)
+    if len(faces) > max_faces:
+        n = len(faces)
+        verts, faces, keep = decimate(verts, faces, max_faces)
+        look = look.subset(keep) if look is not None else None
+        _warn(f"{path}: {n} faces is over the budget of {max_faces} ([objects] max_faces); "
+              f"decimated to {len(faces)} faces")
+    raw = trimesh.Trimesh(verts, faces, process=False)
+    if bop_id is not None:
+        unit = "mm"
+    else:
+        unit = units
+    if unit == "fit":
+        rng = np.random.default_rng(np.random.SeedSequence([seed, _file_key(rel), _SIZE_STREAM]))
+        mesh, volume, watertight, kept = prepare_mesh(raw, longest_side_m=size_range.sample(rng))
+    else:
+        mesh, volume, watertight, kept = prepare_mesh(raw, scale=UNITS_M[unit])
+        longest = float(mesh.extents.max())
+        if not _PLAUSIBLE_M[0] <= longest <= _PLAUSIBLE_M[1]:
+            _warn(f"{path}: {longest:.4g} m long read in {unit}; if the file is in another unit set "
+                  f"[objects] mesh_units (m, cm, mm, or fit to scale it into mesh_size_m)")
+    if look is not None:
+        look = look.subset(kept)
+    hull = mesh.convex_hull.volume if watertight else 0.0
+    concave = bool(watertight and volume < 0.7 * hull)
+    return UserMesh(path=path, rel=rel, mesh=mesh, look=look, volume_m3=volume, concave=concave,
+                    signature=geometry_signature(mesh.vertices, mesh.faces), bop_obj_id=bop_id)
 
-    Each file gets a score from its name and ``seed``; the ``round(val_fraction * n)``
-    lowest go to val. With two or more files and ``val_fraction > 0`` each split gets
-    at least one; ``val_fraction == 0`` keeps every file in train. A single file is train.
+
+def split_user_meshes(loaded: list, val_fraction: float, seed: int) -> dict:
+    """Assign loaded meshes to ``{"train": [...], "val": [...]}``, each sorted by path.
+
+    Files with the same geometry (:func:`same_geometry`: the same shape re-saved under
+    another name, format or unit) form one group, and a group goes to one split whole.
+    Each group gets a score from its first file's relative path and ``seed``; the lowest go
+    to val until ``round(val_fraction * n)`` files are there. With two or more groups and
+    ``val_fraction > 0`` each split gets at least one; ``val_fraction == 0`` keeps every file
+    in train.
     """
     n = len(loaded)
+    group = list(range(n))
+    for i in range(n):
+        for j in range(i):
+            if group[j] == j and same_geometry(loaded[i].signature, loaded[j].signature):
+                group[i] = j
+                break
+    heads = sorted(set(group))
+    members = {h: [i for i in range(n) if group[i] == h] for h in heads}
     n_val = int(round(val_fraction * n))
-    if n >= 2 and val_fraction > 0:
-        n_val = min(max(n_val, 1), n - 1)
-    elif n < 2:
+    if len(heads) >= 2 and val_fraction > 0:
+        n_val = max(n_val, 1)
+    else:
         n_val = 0
-    score = [np.random.default_rng(np.random.SeedSequence([int(seed), _file_key(p), _SPLIT_STREAM])).random()
-             for p, _ in loaded]
-    val = set(np.argsort(score, kind="stable")[:n_val].tolist())
-    return {"train": [item for i, item in enumerate(loaded) if i not in val],
-            "val": [item for i, item in enumerate(loaded) if i in val]}
+    score = {h: np.random.default_rng(np.random.SeedSequence([int(seed), _file_key(loaded[h].rel),
+                                                              _SPLIT_STREAM])).random() for h in heads}
+    val = set()
+    order = sorted(heads, key=lambda h: (score[h], h))
+    for h in order[:-1]:  # the last group always stays in train
+        if len(val) >= n_val:
+            break
+        val |= set(members[h])
+    return {"train": [m for i, m in enumerate(loaded) if i not in val],
+            "val": [m for i, m in enumerate(loaded) if i in val]}

@@ -120,7 +120,7 @@ def test_user_meshes_load_scaled_and_bad_files_are_named(tmp_path):
     good = _write_user_folder(tmp_path)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        loaded = load_user_meshes(str(tmp_path), Range(0.06, 0.16), 0)
+        loaded = [(m.path, m.mesh) for m in load_user_meshes(str(tmp_path), "fit", Range(0.06, 0.16), 0)]
     assert [os.path.basename(p) for p, _ in loaded] == good
     skipped = [str(w.message) for w in caught if issubclass(w.category, MeshSkippedWarning)]
     assert len(skipped) == 2
@@ -128,14 +128,15 @@ def test_user_meshes_load_scaled_and_bad_files_are_named(tmp_path):
     for path, mesh in loaded:
         assert 0.06 - 1e-9 <= mesh.extents.max() <= 0.16 + 1e-9, path
         assert np.all(np.isfinite(mesh.vertices))
-        assert np.linalg.norm(mesh.center_mass) < 1e-6
+        solid = trimesh.Trimesh(mesh.vertices, mesh.faces)  # merged, as the file's solid
+        assert np.linalg.norm(solid.center_mass if solid.is_watertight else solid.centroid) < 1e-6
     sizes = [m.extents.max() for _, m in loaded]
     assert len(set(np.round(sizes, 9))) == len(sizes)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MeshSkippedWarning)
-        again = load_user_meshes(str(tmp_path), Range(0.06, 0.16), 0)
-    for (_, m1), (_, m2) in zip(loaded, again):
-        assert m1.vertices.tobytes() == m2.vertices.tobytes()
+        again = load_user_meshes(str(tmp_path), "fit", Range(0.06, 0.16), 0)
+    for (_, m1), m2 in zip(loaded, again):
+        assert m1.vertices.tobytes() == m2.mesh.vertices.tobytes()
 
 
 def test_degenerate_meshes_are_skipped(tmp_path):
@@ -143,23 +144,24 @@ def test_degenerate_meshes_are_skipped(tmp_path):
     (tmp_path / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
     trimesh.creation.box().export(tmp_path / "ok.stl")
     with pytest.warns(MeshSkippedWarning) as caught:
-        loaded = load_user_meshes(str(tmp_path), Range(0.1, 0.1), 0)
-    assert [os.path.basename(p) for p, _ in loaded] == ["ok.stl"]
+        loaded = load_user_meshes(str(tmp_path), "fit", Range(0.1, 0.1), 0)
+    assert [os.path.basename(m.path) for m in loaded] == ["ok.stl"]
     messages = " ".join(str(w.message) for w in caught)
     assert "flat.stl" in messages and "nan.obj" in messages
+    assert "nan.obj: skipped: non-finite vertex coordinates (1 NaN of 4 vertices)" in messages
 
 
 def test_empty_or_all_bad_folder_is_an_error_naming_it(tmp_path):
     with pytest.raises(ConfigError, match=str(tmp_path)):
-        load_user_meshes(str(tmp_path), Range(0.1, 0.1), 0)
+        load_user_meshes(str(tmp_path), "fit", Range(0.1, 0.1), 0)
     (tmp_path / "bad.obj").write_text("garbage")
     with pytest.warns(MeshSkippedWarning), pytest.raises(ConfigError, match=str(tmp_path)):
-        load_user_meshes(str(tmp_path), Range(0.1, 0.1), 0)
+        load_user_meshes(str(tmp_path), "fit", Range(0.1, 0.1), 0)
 
 
 def test_user_meshes_split_disjointly_into_the_library(tmp_path):
     _write_user_folder(tmp_path)
-    cfg = ObjectsConfig(families=(), mesh_dir=str(tmp_path), val_fraction=0.3)
+    cfg = ObjectsConfig(families=(), mesh_dir=str(tmp_path), val_fraction=0.3, mesh_units="fit")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MeshSkippedWarning)
         train, val = build_library(cfg, 0, "train"), build_library(cfg, 0, "val")
@@ -171,8 +173,14 @@ def test_user_meshes_split_disjointly_into_the_library(tmp_path):
     assert not any(a.concave for a in train + val if a.name != "user_e_bowl")
 
 
+def _fake(i, signature):
+    from pipeline.core.user_meshes import UserMesh
+    return UserMesh(path=f"/m/{i}.obj", rel=f"{i}.obj", mesh=None, look=None, volume_m3=1.0, concave=False,
+                    signature=np.asarray(signature, float))
+
+
 def test_split_gives_each_side_a_file_and_respects_zero():
-    items = [(f"/m/{i}.obj", None) for i in range(2)]
+    items = [_fake(i, [i + 1.0] * 8) for i in range(2)]
     halves = split_user_meshes(items, 0.1, 0)
     assert len(halves["train"]) == len(halves["val"]) == 1
     assert split_user_meshes(items, 0.0, 0)["val"] == []
