@@ -66,6 +66,9 @@ def _blender_argv(argv):
 
 
 def main(argv=None) -> int:
+    from .core.user_meshes import show_mesh_warnings_plainly
+
+    show_mesh_warnings_plainly()
     args = build_parser().parse_args(_blender_argv(argv))
     try:
         cfg = resolve_config(args)

@@ -130,7 +130,8 @@ def _object_facts(spec, poses: dict, K, R_cw, t_cw, width, height) -> list:
                          or (uv[:, 0] > width - 0.5).any() or (uv[:, 1] > height - 0.5).any())
         facts.append(ObjectFacts(pass_index=o.pass_index, asset=o.asset.name, family=o.asset.family,
                                  mesh_file=f"meshes/{o.asset.name}.ply", material=o.material.kind,
-                                 R_cam=R, t_cam=t, truncated=truncated))
+                                 R_cam=R, t_cam=t, truncated=truncated, category_id=o.asset.category_id,
+                                 category=o.asset.category, bop_obj_id=o.asset.bop_obj_id, scale=o.asset.scale))
     return facts
 
 
@@ -176,6 +177,7 @@ def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
                                cfg.output.depth_scale_mm, job.seed, anns)
     image["settle_frames"] = settle.frames
     image["removed_outside_bin"] = len(settle.removed)
+    image["removed_sunk"] = len(settle.sunk)
     return ImageResult(spec=spec, passes=passes, poses=poses, record={"image": image, "annotations": anns},
                        removed=settle.removed, settle_frames=settle.frames, seconds=seconds)
 
@@ -235,7 +237,8 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
         sec = result.seconds
         eta = elapsed / n * (len(todo) - n)
         log(f"[{n}/{len(todo)}] {job.split} image {job.image_id:06d}: {len(result.record['annotations'])} objects"
-            f" ({len(result.removed)} left the bin), {result.settle_frames} physics frames;"
+            f" ({len(result.removed)} left the bin, {result.record['image']['removed_sunk']} removed for sinking in),"
+            f" {result.settle_frames} physics frames;"
             f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
             f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
     counts = writer.write_split_files(out_dir, info)

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import bpy
+import numpy as np
 
-__all__ = ["make_material", "make_amodal_material"]
+__all__ = ["make_material", "make_amodal_material", "UV_LAYER", "COLOR_ATTRIBUTE"]
+
+UV_LAYER = "UVMap"
+COLOR_ATTRIBUTE = "Col"
 
 
 def _principled(nodes, color, metallic, roughness, transmission=0.0, ior=1.45):
@@ -26,8 +30,11 @@ def make_material(spec, name: str) -> bpy.types.Material:
     cardboard and wood, as pipeline.core.materials documents.
 
     Args:
-        spec: pipeline.core.materials.MaterialSpec.
+        spec: pipeline.core.materials.MaterialSpec; with ``spec.own`` set, the mesh file's
+            own look (see :func:`_own_material`).
     """
+    if getattr(spec, "own", None) is not None:
+        return _own_material(spec.own, name)
     mat = bpy.data.materials.new(name)
     if bpy.app.version < (5, 0, 0):  # 5.0 materials always use nodes
         mat.use_nodes = True
@@ -69,6 +76,78 @@ def make_material(spec, name: str) -> bpy.types.Material:
             links.new(band_shader.outputs[0], mix.inputs[2])
             shader = mix
     links.new(shader.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def _image(name: str, pixels: np.ndarray, color: bool) -> bpy.types.Image:
+    """A Blender image from (H, W, 4) uint8 rows top-first (Blender stores bottom-first)."""
+    h, w = pixels.shape[:2]
+    img = bpy.data.images.new(name, w, h, alpha=True)
+    img.colorspace_settings.name = "sRGB" if color else "Non-Color"
+    img.pixels.foreach_set((pixels[::-1].astype(np.float32) / 255.0).ravel())
+    img.pack()  # survives saving the artist's file; the pixels exist nowhere else
+    return img
+
+
+def _own_material(look, name: str) -> bpy.types.Material:
+    """A Principled material from a file's own look (pipeline.core.looks.SurfaceLook).
+
+    Base colour = factor x texture (UV map ``UV_LAYER``) or x vertex colours (attribute
+    ``COLOR_ATTRIBUTE``); glTF's metallic-roughness texture feeds metallic (blue) and
+    roughness (green) times their factors; a normal map goes through a tangent-space
+    Normal Map node.
+    """
+    mat = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = _principled(nodes, look.base_color[:3], look.metallic, look.roughness)
+    uv = None
+    if look.uv is not None:
+        uv = nodes.new("ShaderNodeUVMap")
+        uv.uv_map = UV_LAYER
+
+    def texture(pixels, color, tag):
+        node = nodes.new("ShaderNodeTexImage")
+        node.image = _image(f"{name}_{tag}", pixels, color)
+        links.new(uv.outputs["UV"], node.inputs["Vector"])
+        return node
+
+    def times_factor(socket, factor):
+        if all(abs(c - 1.0) < 1e-6 for c in factor[:3]):
+            return socket
+        mix = nodes.new("ShaderNodeVectorMath")
+        mix.operation = "MULTIPLY"
+        mix.inputs[1].default_value = tuple(factor[:3])
+        links.new(socket, mix.inputs[0])
+        return mix.outputs[0]
+
+    colour = None
+    if look.base_color_texture is not None and uv is not None:
+        colour = texture(look.base_color_texture, True, "base").outputs["Color"]
+    elif look.vertex_colors is not None:
+        attr = nodes.new("ShaderNodeVertexColor")
+        attr.layer_name = COLOR_ATTRIBUTE
+        colour = attr.outputs["Color"]
+    if colour is not None:
+        links.new(times_factor(colour, look.base_color), bsdf.inputs["Base Color"])
+    if look.metallic_roughness_texture is not None and uv is not None:
+        sep = nodes.new("ShaderNodeSeparateColor")
+        links.new(texture(look.metallic_roughness_texture, False, "mr").outputs["Color"], sep.inputs["Color"])
+        for channel, socket, factor in (("Green", "Roughness", look.roughness), ("Blue", "Metallic", look.metallic)):
+            mul = nodes.new("ShaderNodeMath")
+            mul.operation = "MULTIPLY"
+            mul.inputs[1].default_value = factor
+            links.new(sep.outputs[channel], mul.inputs[0])
+            links.new(mul.outputs[0], bsdf.inputs[socket])
+    if look.normal_texture is not None and uv is not None:
+        nmap = nodes.new("ShaderNodeNormalMap")
+        nmap.uv_map = UV_LAYER
+        links.new(texture(look.normal_texture, False, "normal").outputs["Color"], nmap.inputs["Color"])
+        links.new(nmap.outputs["Normal"], bsdf.inputs["Normal"])
+    links.new(bsdf.outputs[0], out.inputs["Surface"])
     return mat
 
 

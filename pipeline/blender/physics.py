@@ -8,14 +8,18 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-__all__ = ["SettleResult", "simulate_drop"]
+from ..core.contacts import MeshProbe, find_penetrations
+
+__all__ = ["SettleResult", "simulate_drop", "repair_penetrations"]
 
 
 @dataclass(frozen=True)
 class SettleResult:
-    frames: int  # frames simulated
+    frames: int  # frames simulated (all rounds)
     settled: bool  # all objects came to rest before the frame limit
     removed: tuple  # pass indices of objects that ended outside the bin
+    sunk: tuple = ()  # pass indices removed for lying deeper than max_penetration_m inside something
+    rounds: int = 0  # repair rounds run (re-settles after removing sunken objects)
 
 
 def _add_rigid_body(scene, ob, kind: str) -> None:
@@ -36,6 +40,62 @@ def _inside_bin(matrix: np.ndarray, b) -> bool:
 
 
 def simulate_drop(built, spec, physics) -> SettleResult:
+    """Drop, settle, then check and repair: no object may end deeper than
+    ``physics.max_penetration_m`` inside the bin, the ground or another object.
+
+    The check (pipeline.core.contacts) reads only the meshes and the baked poses, what the
+    dataset exports. Objects over the limit are removed (for a pair, the lighter one: the
+    one that was pushed) and the rest settle again, up to ``physics.repair_rounds`` times;
+    what still breaks the rule after the last round is removed without a re-settle.
+    """
+    result = _settle(built, spec, physics)
+    frames, settled, removed, sunk, rounds = result.frames, result.settled, list(result.removed), [], 0
+    while True:
+        victims = repair_penetrations(built, spec, physics)
+        if not victims:
+            break
+        sunk += victims
+        if rounds >= physics.repair_rounds:
+            break
+        rounds += 1
+        again = _settle(built, spec, physics)
+        frames += again.frames
+        settled = again.settled
+        removed += list(again.removed)
+    return SettleResult(frames=frames, settled=settled, removed=tuple(removed), sunk=tuple(sunk), rounds=rounds)
+
+
+_PROBES: dict = {}
+
+
+def repair_penetrations(built, spec, physics) -> list:
+    """Remove the objects that lie too deep inside something; returns their pass indices."""
+    objects = {k: (built.specs[k].asset.mesh, np.array(ob.matrix_world)) for k, ob in built.objects.items()}
+    if len(_PROBES) > 512:
+        _PROBES.clear()
+    probes = {}
+    for k in objects:
+        asset = built.specs[k].asset
+        key = (asset.name, hash(np.asarray(asset.mesh.vertices).tobytes()))
+        if key not in _PROBES:
+            _PROBES[key] = MeshProbe(asset.mesh)
+        probes[k] = _PROBES[key]
+    found = find_penetrations(objects, spec.bin, physics.max_penetration_m, probes)
+    victims = []
+    for p in found:
+        if p.pass_index in victims or (isinstance(p.other, int) and p.other in victims):
+            continue
+        k = p.pass_index
+        if isinstance(p.other, int) and built.specs[p.other].mass_kg < built.specs[k].mass_kg:
+            k = p.other
+        victims.append(k)
+    for k in victims:
+        bpy.data.objects.remove(built.objects.pop(k), do_unlink=True)
+        built.specs.pop(k)
+    return victims
+
+
+def _settle(built, spec, physics) -> SettleResult:
     """Run the simulation until every object rests or the frame limit, then bake the poses.
 
     Args:

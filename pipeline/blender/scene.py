@@ -14,7 +14,8 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
-from .materials import make_material
+from ..core.contacts import bin_boxes
+from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "build_scene", "clear_scene", "bin_mesh_parts", "studio_light_path",
            "object_poses"]
@@ -34,7 +35,7 @@ class BuiltScene:
     camera: object = None
 
 
-def _mesh(name: str, vertices, faces, smooth: bool = False) -> bpy.types.Mesh:
+def _mesh(name: str, vertices, faces, smooth: bool = False, look=None) -> bpy.types.Mesh:
     me = bpy.data.meshes.new(name)
     v = np.asarray(vertices, np.float32)
     f = np.asarray(faces, np.int32)
@@ -44,6 +45,8 @@ def _mesh(name: str, vertices, faces, smooth: bool = False) -> bpy.types.Mesh:
     me.loops.foreach_set("vertex_index", f.ravel())
     me.polygons.add(len(f))
     me.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+    if look is not None:
+        _own_attributes(me, look, f)
     me.update(calc_edges=True)
     me.validate()
     if smooth:
@@ -51,6 +54,16 @@ def _mesh(name: str, vertices, faces, smooth: bool = False) -> bpy.types.Mesh:
         if hasattr(me, "set_sharp_from_angle"):  # 4.1+: keep creases of rims and caps sharp
             me.set_sharp_from_angle(angle=np.deg2rad(35.0))
     return me
+
+
+def _own_attributes(me, look, faces) -> None:
+    """Per-corner UVs and per-vertex colours of a file's own look (before validate, which keeps them aligned)."""
+    if look.uv is not None:
+        layer = me.uv_layers.new(name=UV_LAYER)
+        layer.data.foreach_set("uv", np.asarray(look.uv, np.float32)[faces.ravel()].ravel())
+    if look.vertex_colors is not None:
+        attr = me.color_attributes.new(COLOR_ATTRIBUTE, "FLOAT_COLOR", "POINT")
+        attr.data.foreach_set("color", np.asarray(look.vertex_colors, np.float32).ravel())
 
 
 def _link(built: BuiltScene, name: str, data) -> bpy.types.Object:
@@ -61,10 +74,7 @@ def _link(built: BuiltScene, name: str, data) -> bpy.types.Object:
 
 def bin_mesh_parts(spec) -> list:
     """Boxes (centre xyz, size xyz) of the bin's floor and four walls, world metres."""
-    L, W, H, t = spec.inner_length, spec.inner_width, spec.wall_height, spec.wall_thickness
-    return [((0, 0, -t / 2), (L + 2 * t, W + 2 * t, t)),  # floor, top face at z = 0
-            ((+(L + t) / 2, 0, H / 2), (t, W + 2 * t, H)), ((-(L + t) / 2, 0, H / 2), (t, W + 2 * t, H)),
-            ((0, +(W + t) / 2, H / 2), (L, t, H)), ((0, -(W + t) / 2, H / 2), (L, t, H))]
+    return bin_boxes(spec)
 
 
 def _boxes_mesh(name, parts) -> bpy.types.Mesh:
@@ -159,7 +169,8 @@ def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
 
     for o in spec.objects:
         mesh = o.asset.mesh
-        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, smooth=o.asset.family not in ("box",))
+        own = getattr(o.material, "own", None)
+        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, smooth=o.asset.family not in ("box",), look=own)
         me.materials.append(make_material(o.material, f"{o.asset.name}_{o.pass_index}"))
         ob = _link(built, f"{o.pass_index:03d}_{o.asset.name}", me)
         m = np.eye(4)

@@ -396,6 +396,36 @@ def check_disjoint_models(view: DatasetView) -> list[str]:
     return out
 
 
+def check_disjoint_geometry(view: DatasetView) -> list[str]:
+    """No shape is in two splits under different model names: the exported meshes of each
+    split's annotations are compared by ``user_meshes.geometry_signature`` (moved, rotated,
+    scaled or re-saved copies of one shape match)."""
+    import trimesh
+
+    from .user_meshes import geometry_signature, same_geometry
+
+    out, signatures = [], {}
+    for split in view.splits:
+        files = sorted({a.get("mesh_file") for a in view.annotations(split) if isinstance(a.get("mesh_file"), str)})
+        for rel in files:
+            path = os.path.join(view.root, rel)
+            if not os.path.isfile(path):
+                continue  # check_files names it
+            try:
+                mesh = trimesh.load(path, process=False, force="mesh")
+                signatures.setdefault(split, []).append((rel, geometry_signature(mesh.vertices, mesh.faces)))
+            except Exception as exc:  # a damaged mesh file: name it, keep checking
+                out.append(f"{split}: mesh {rel} cannot be read ({type(exc).__name__}: {exc})")
+    splits = list(signatures)
+    for i, a in enumerate(splits):
+        for b in splits[i + 1:]:
+            for rel_a, sig_a in signatures[a]:
+                for rel_b, sig_b in signatures[b]:
+                    if rel_a != rel_b and same_geometry(sig_a, sig_b):
+                        out.append(f"{a} mesh {rel_a} and {b} mesh {rel_b} have the same geometry")
+    return out
+
+
 def check_order(view: DatasetView) -> list[str]:
     """Each image's ``order`` values are a permutation of 1..N (1 = nearest)."""
     out = []
@@ -460,6 +490,7 @@ CHECKS = {
     "occlusion_rate": check_occlusion_rate,
     "unique_ids": check_unique_ids,
     "disjoint_models": check_disjoint_models,
+    "disjoint_geometry": check_disjoint_geometry,
     "order": check_order,
     "occluded_by": check_occluded_by,
 }

@@ -84,7 +84,7 @@ class ObjectsConfig:
     mesh_dir: str = _f("", "folder of user meshes (obj, stl, ply, glb, gltf, off; sub-folders and BOP model "
                            "folders too), relative to the preset; empty for none")
     mesh_units: str = _f("m", "unit of the user mesh files, kept as their real size: m, cm or mm; fit scales "
-                              "each into mesh_size_m instead (BOP model folders are always mm)",
+                              "each into mesh_size_m instead (BOP model folders are mm unless fit)",
                          choices=("m", "cm", "mm", "fit"))
     mesh_size_m: Range = _f(Range(0.06, 0.16), "with mesh_units = fit: the longest side of each user mesh "
                                                "is drawn from this range, m", 0.005, 2.0)

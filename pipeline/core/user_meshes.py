@@ -31,7 +31,7 @@ from .looks import SurfaceLook, extract_look, missing_material_files
 
 __all__ = ["MESH_EXTENSIONS", "UNITS_M", "MeshWarning", "MeshSkippedWarning", "MeshLookWarning", "UserMesh",
            "load_user_meshes", "split_user_meshes", "prepare_mesh", "geometry_signature", "same_geometry",
-           "decimate", "BOP_INFO"]
+           "decimate", "BOP_INFO", "show_mesh_warnings_plainly"]
 
 MESH_EXTENSIONS = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -85,6 +85,25 @@ class UserMesh:
     concave: bool
     signature: np.ndarray
     bop_obj_id: int | None = None
+
+
+def show_mesh_warnings_plainly(stream=None) -> None:
+    """Print every :class:`MeshWarning` as one ``warning: <message>`` line, without Python's
+    source line (the command line installs this; other warnings print as before)."""
+    import sys
+
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, MeshWarning):
+            print(f"warning: {message}", file=stream or sys.stderr, flush=True)
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    if getattr(previous, "_amodal_plain", False):
+        return
+    show._amodal_plain = True
+    warnings.showwarning = show
 
 
 def _file_key(rel: str) -> int:
@@ -290,7 +309,7 @@ def load_user_meshes(folder: str, units: str = "m", size_range: Range | None = N
     Args:
         folder: a folder of mesh files; other files (``.mtl``, textures) are read by them.
         units: ``m``, ``cm`` or ``mm`` to keep each file's own size in that unit, or ``fit``
-            to scale each into ``size_range``. BOP model folders are always mm.
+            to scale each into ``size_range``. BOP model folders are mm unless ``fit``.
         size_range: longest-side range for ``fit``, metres.
         rng_or_seed: an int seed, or a Generator from which one seed is drawn; with ``fit``
             each file's size comes from ``SeedSequence([seed, crc32(relative path), 1])``.
@@ -354,10 +373,7 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
         _warn(f"{path}: {n} faces is over the budget of {max_faces} ([objects] max_faces); "
               f"decimated to {len(faces)} faces")
     raw = trimesh.Trimesh(verts, faces, process=False)
-    if bop_id is not None:
-        unit = "mm"
-    else:
-        unit = units
+    unit = "mm" if bop_id is not None and units != "fit" else units
     if unit == "fit":
         rng = np.random.default_rng(np.random.SeedSequence([seed, _file_key(rel), _SIZE_STREAM]))
         mesh, volume, watertight, kept = prepare_mesh(raw, longest_side_m=size_range.sample(rng))

@@ -11,7 +11,8 @@ import trimesh
 
 from pipeline.core.assets import CONCAVE_FAMILIES, GENERATORS, Asset, build_library, is_concave
 from pipeline.core.config import FAMILIES, ConfigError, ObjectsConfig, Range
-from pipeline.core.user_meshes import MeshSkippedWarning, load_user_meshes, split_user_meshes
+from pipeline.core.user_meshes import (MeshLookWarning, MeshSkippedWarning, MeshWarning, load_user_meshes,
+                                       split_user_meshes)
 
 SEEDS = range(4)
 
@@ -201,3 +202,128 @@ def test_user_names_stay_unique_when_stems_repeat(tmp_path):
     cfg = ObjectsConfig(families=(), mesh_dir=str(tmp_path), val_fraction=0.0)
     names = sorted(a.name for a in build_library(cfg, 0, "train"))
     assert names == ["user_odd_name_", "user_part_obj", "user_part_stl"]
+
+
+def test_the_same_shape_under_other_names_and_formats_stays_in_one_split(tmp_path):
+    from pipeline.core.user_meshes import geometry_signature, same_geometry
+
+    milk = trimesh.creation.revolve([(0, 0), (0.035, 0), (0.035, 0.15), (0.012, 0.19), (0, 0.19)], sections=28)
+    milk.export(tmp_path / "milk.stl")
+    moved = milk.copy()
+    moved.apply_transform(trimesh.transformations.random_rotation_matrix(np.random.default_rng(1).random(3)))
+    moved.apply_scale(1000.0)  # the same shape saved in mm, rotated, with a ply's vertex order
+    trimesh.Trimesh(moved.vertices[::-1], (len(moved.vertices) - 1 - moved.faces)).export(tmp_path / "lait.ply")
+    trimesh.Scene([milk]).export(tmp_path / "zz_milk.glb")
+    for i, extents in enumerate([(0.1, 0.06, 0.04), (0.08, 0.08, 0.02), (0.05, 0.05, 0.12), (0.1, 0.03, 0.03)]):
+        trimesh.creation.box(extents=extents).export(tmp_path / f"box{i}.obj")
+    loaded = load_user_meshes(str(tmp_path), "fit", Range(0.1, 0.1), 0, looks=False)
+    milks = {"milk.stl", "lait.ply", "zz_milk.glb"}
+    sigs = {os.path.basename(m.path): m.signature for m in loaded}
+    assert all(same_geometry(sigs["milk.stl"], sigs[n]) for n in milks)
+    assert not any(same_geometry(sigs["milk.stl"], sigs[f"box{i}.obj"]) for i in range(4))
+    assert not same_geometry(sigs["box0.obj"], sigs["box3.obj"])
+    for seed in range(12):
+        halves = split_user_meshes(loaded, 0.5, seed)
+        where = {os.path.basename(m.path): s for s, ms in halves.items() for m in ms}
+        assert len({where[n] for n in milks}) == 1, (seed, where)
+        assert halves["train"] and halves["val"]
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    assert same_geometry(geometry_signature(sphere.vertices, sphere.faces),
+                         geometry_signature(sphere.vertices * 3 + 1, sphere.faces[:, [1, 2, 0]]))
+
+
+def test_check_finds_one_shape_in_both_splits(tmp_path):
+    import json
+
+    from pipeline.core.checks import check_disjoint_geometry, load_dataset
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "annotations").mkdir()
+    shape = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=20)
+    shape.export(tmp_path / "meshes" / "user_milk.ply")
+    shape.copy().apply_scale(1.5).export(tmp_path / "meshes" / "user_other_milk.ply")
+    trimesh.creation.box((0.1, 0.05, 0.02)).export(tmp_path / "meshes" / "user_box.ply")
+    for split, files in (("train", ["user_milk.ply"]), ("val", ["user_box.ply"])):
+        anns = [{"id": i, "image_id": 1, "mesh_file": f"meshes/{f}"} for i, f in enumerate(files)]
+        (tmp_path / "annotations" / f"{split}.json").write_text(json.dumps({"images": [], "annotations": anns}))
+    assert check_disjoint_geometry(load_dataset(str(tmp_path))) == []
+    anns = [{"id": 5, "image_id": 1, "mesh_file": "meshes/user_box.ply"},
+            {"id": 6, "image_id": 1, "mesh_file": "meshes/user_other_milk.ply"}]
+    (tmp_path / "annotations" / "val.json").write_text(json.dumps({"images": [], "annotations": anns}))
+    found = check_disjoint_geometry(load_dataset(str(tmp_path)))
+    assert len(found) == 1 and "user_milk.ply" in found[0] and "user_other_milk.ply" in found[0]
+
+
+def test_real_sizes_in_the_stated_unit_and_bop_folders_in_mm(tmp_path):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    from benchmarks.user_objects import MODELS, write_object_folder
+
+    write_object_folder(str(tmp_path))
+    loaded = {m.rel: m for m in load_user_meshes(str(tmp_path), "cm")}
+    assert set(loaded) == set(MODELS)
+    for rel, (_, longest) in MODELS.items():
+        assert loaded[rel].mesh.extents.max() == pytest.approx(longest, rel=1e-6), rel
+    assert loaded["bop/obj_000002.ply"].bop_obj_id == 2 and loaded["parts/ball.ply"].bop_obj_id is None
+    with pytest.warns(MeshWarning, match="crate.obj: 12 m long read in m"):
+        again = {m.rel: m for m in load_user_meshes(str(tmp_path), "m")}
+    assert again["bop/obj_000001.ply"].mesh.extents.max() == pytest.approx(0.09)  # BOP: mm whatever the unit
+    fitted = load_user_meshes(str(tmp_path), "fit", Range(0.05, 0.05), 0)
+    assert all(m.mesh.extents.max() == pytest.approx(0.05) for m in fitted)
+    # The library: categories per sub-folder, ids shared by both splits, BOP ids kept.
+    cfg = ObjectsConfig(families=("can",), models_per_family=1, mesh_dir=str(tmp_path), mesh_units="cm",
+                        categories="folder", val_fraction=0.4)
+    lib = build_library(cfg, 0, "train") + build_library(cfg, 0, "val")
+    cats = {a.category: a.category_id for a in lib}
+    assert cats == {"bop": 1, "can": 2, "parts": 3}
+    assert {a.bop_obj_id for a in lib if a.category == "bop"} <= {1, 2}
+
+
+def test_own_looks_are_read_from_mtl_gltf_and_ply(tmp_path):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    from benchmarks.user_objects import MODELS, write_object_folder
+
+    write_object_folder(str(tmp_path))
+    loaded = {m.rel: m for m in load_user_meshes(str(tmp_path), "cm")}
+    for rel, (rgb, _) in MODELS.items():
+        look = loaded[rel].look
+        assert look is not None, rel
+        if rel.endswith((".obj", ".glb")):
+            tex = look.base_color_texture
+            assert look.uv is not None and look.uv.shape == (len(loaded[rel].mesh.vertices), 2)
+            assert np.array_equal(tex[0, 0, :3], rgb), rel
+        else:
+            from pipeline.core.materials import srgb_to_linear
+            assert look.vertex_colors.shape == (len(loaded[rel].mesh.vertices), 4)
+            assert np.allclose(look.vertex_colors[0, :3], srgb_to_linear(np.array(rgb) / 255.0), atol=1e-6)
+    assert loaded["parts/bottle.glb"].look.roughness == pytest.approx(0.35)
+
+
+def test_missing_mtl_or_texture_is_one_warning_naming_the_file(tmp_path):
+    trimesh.creation.box((0.1, 0.1, 0.1)).export(tmp_path / "bare.obj")
+    (tmp_path / "lost.obj").write_text("mtllib lost.mtl\n" + (tmp_path / "bare.obj").read_text())
+    (tmp_path / "notex.mtl").write_text("newmtl m\nKd 1 0 0\nmap_Kd gone.png\n")
+    (tmp_path / "notex.obj").write_text("mtllib notex.mtl\nusemtl m\n" + (tmp_path / "bare.obj").read_text())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        load_user_meshes(str(tmp_path), "m")
+        load_user_meshes(str(tmp_path), "m")  # the second split's load: no second warning
+    looks = [str(w.message) for w in caught if issubclass(w.category, MeshLookWarning)]
+    assert len(looks) == 3, looks
+    assert any("bare.obj: has no material library" in m for m in looks)
+    assert any("lost.obj: names the material library lost.mtl" in m for m in looks)
+    assert any("notex.obj: uses the texture gone.png" in m for m in looks)
+
+
+def test_infinite_vertices_are_named_before_any_repair_and_big_meshes_are_decimated(tmp_path):
+    (tmp_path / "inf.obj").write_text("v 0 0 0\nv 1 0 0\nv inf 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    big = trimesh.creation.icosphere(subdivisions=5, radius=0.05)  # 20480 faces
+    big.export(tmp_path / "big.ply")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = load_user_meshes(str(tmp_path), "m", max_faces=2000)
+    messages = [str(w.message) for w in caught]
+    assert any("inf.obj: skipped: non-finite vertex coordinates (1 infinite of 4 vertices)" in m for m in messages)
+    assert any("big.ply: 20480 faces is over the budget of 2000" in m for m in messages)
+    (mesh,) = [m.mesh for m in loaded]
+    assert 100 < len(mesh.faces) <= 2000
+    assert mesh.extents.max() == pytest.approx(0.1, rel=0.05)
