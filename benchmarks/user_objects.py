@@ -82,7 +82,7 @@ def write_object_folder(folder: str) -> dict:
     uv = np.stack([np.arctan2(bottle.vertices[:, 2], bottle.vertices[:, 0]) / (2 * np.pi) + 0.5,
                    bottle.vertices[:, 1] / 20.0], axis=1)
     material = trimesh.visual.material.PBRMaterial(baseColorTexture=_checker(MODELS["parts/bottle.glb"][0]),
-                                                   metallicFactor=0.0, roughnessFactor=0.35)
+                                                   metallicFactor=0.0, roughnessFactor=0.6)
     bottle.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
     bottle.export(os.path.join(folder, "parts", "bottle.glb"))
 

@@ -98,7 +98,7 @@ class MeshProbe:
         self.normals = normals / np.maximum(length, 1e-300)[:, None]
         self.tree = cKDTree(self.triangles.mean(1))
         self.bounds = np.array([self.vertices.min(0), self.vertices.max(0)])
-        pts, _ = trimesh.sample.sample_surface_even(mesh, samples, seed=0) if samples else (np.zeros((0, 3)), None)
+        pts = trimesh.sample.sample_surface(mesh, samples, seed=0)[0] if samples else np.zeros((0, 3))
         self.points = np.concatenate([self.vertices, np.asarray(pts, np.float64)])
         # Against other meshes a bounded probe set: every vertex of a dense scan is too many.
         stride = max(1, len(self.vertices) // _PAIR_VERTICES)

@@ -295,7 +295,7 @@ def test_own_looks_are_read_from_mtl_gltf_and_ply(tmp_path):
             from pipeline.core.materials import srgb_to_linear
             assert look.vertex_colors.shape == (len(loaded[rel].mesh.vertices), 4)
             assert np.allclose(look.vertex_colors[0, :3], srgb_to_linear(np.array(rgb) / 255.0), atol=1e-6)
-    assert loaded["parts/bottle.glb"].look.roughness == pytest.approx(0.35)
+    assert loaded["parts/bottle.glb"].look.roughness == pytest.approx(0.6)
 
 
 def test_missing_mtl_or_texture_is_one_warning_naming_the_file(tmp_path):

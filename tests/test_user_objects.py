@@ -1,0 +1,150 @@
+"""Real object models end to end: their own looks render, their sizes and BOP ids survive
+export, categories load in pycocotools, and settled objects do not sink into anything."""
+
+import colorsys
+import dataclasses
+import os
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+from pycocotools.coco import COCO
+
+from support import ROOT, render_cli
+from benchmarks.user_objects import MODELS, write_object_folder
+from pipeline.core.contacts import find_penetrations
+from pipeline.core.geometry import rasterize_silhouette
+from pipeline.core.rle import decode_rle
+
+pytestmark = pytest.mark.blender
+
+PRESET = """[objects]
+families = []
+mesh_dir = "objects"
+mesh_units = "cm"
+count = [6, 7]
+val_fraction = 0.0
+categories = "folder"
+[camera]
+width_px = 128
+height_px = 96
+[lighting]
+hdris = []
+color_temperature_k = 6500.0
+area_power_w = 25.0  # dim enough that no colour saturates to white
+[render]
+samples = 4
+denoise = false
+[output]
+num_train = 2
+num_val = 0
+"""
+
+
+def _asset_rel(asset: str) -> str:
+    for rel in MODELS:
+        if asset == "user_" + re.sub(r"[^A-Za-z0-9_-]", "_", os.path.splitext(rel)[0]):
+            return rel
+    raise KeyError(asset)
+
+
+@pytest.fixture(scope="module")
+def objects_dataset(tmp_path_factory):
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    root = tmp_path_factory.mktemp("user_objects")
+    write_object_folder(str(root / "objects"))
+    (root / "objects.toml").write_text(PRESET)
+    proc = render_cli(root / "out", preset=str(root / "objects.toml"))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return root / "out", proc
+
+
+def test_rendered_colour_of_unoccluded_objects_is_their_own(objects_dataset):
+    from scipy.ndimage import distance_transform_edt
+
+    out, _ = objects_dataset
+    coco = COCO(str(out / "annotations" / "train.json"))
+    checked = set()
+    for ann in coco.loadAnns(coco.getAnnIds()):
+        visible = decode_rle(ann["visible_mask"])
+        if ann["occlude_rate"] > 0.02 or ann["truncated"] or visible.sum() < 25:
+            continue
+        img = coco.loadImgs(ann["image_id"])[0]
+        rgb = np.asarray(Image.open(out / img["file_name"]).convert("RGB"), float) / 255.0
+        inner = distance_transform_edt(visible) >= 2  # away from the silhouette's anti-aliased edge
+        pixel = np.median(rgb[inner], axis=0)
+        rel = _asset_rel(ann["asset"])
+        want = colorsys.rgb_to_hsv(*(np.asarray(MODELS[rel][0]) / 255.0))
+        got = colorsys.rgb_to_hsv(*pixel)
+        hue_gap = min(abs(got[0] - want[0]), 1 - abs(got[0] - want[0])) * 360
+        assert got[1] > 0.12 and hue_gap < 30, f"{rel}: rendered {np.round(pixel, 3)}, its look is {MODELS[rel][0]}"
+        assert ann["material"] in ("own", "metal")
+        checked.add(rel)
+    assert len(checked) >= 3, checked
+
+
+def test_exported_meshes_keep_the_file_sizes_and_reproject(objects_dataset):
+    out, _ = objects_dataset
+    coco = COCO(str(out / "annotations" / "train.json"))
+    for ann in coco.loadAnns(coco.getAnnIds()):
+        mesh = trimesh.load(out / ann["mesh_file"], force="mesh")
+        assert mesh.extents.max() == pytest.approx(MODELS[_asset_rel(ann["asset"])][1], rel=1e-5)
+        img = coco.loadImgs(ann["image_id"])[0]
+        R, t = np.array(ann["pose"]["R_cam"]), np.array(ann["pose"]["t_cam"])
+        proj = rasterize_silhouette(mesh.vertices @ R.T + t, mesh.faces, np.array(img["K"]), img["height"],
+                                    img["width"])
+        amodal = coco.annToMask(ann).astype(bool)
+        iou = (proj & amodal).sum() / max((proj | amodal).sum(), 1)
+        assert iou >= 0.9 if amodal.sum() < 60 else iou >= 0.97, (ann["asset"], iou)
+
+
+def test_categories_bop_ids_and_the_checker(objects_dataset):
+    out, proc = objects_dataset
+    coco = COCO(str(out / "annotations" / "train.json"))
+    names = {c["id"]: c["name"] for c in coco.loadCats(coco.getCatIds())}
+    assert set(names.values()) <= {"bop", "parts"} and len(names) == 2
+    for ann in coco.loadAnns(coco.getAnnIds()):
+        rel = _asset_rel(ann["asset"])
+        assert names[ann["category_id"]] == rel.split("/")[0]
+        if rel.startswith("bop/"):
+            assert ann["bop_obj_id"] == int(rel[-10:-4])
+        else:
+            assert "bop_obj_id" not in ann
+    check = subprocess.run([sys.executable, "-m", "pipeline.check", str(out), "--no-pictures"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+    assert check.returncode == 0, check.stdout[-2000:] + check.stderr[-2000:]
+    assert "disjoint_geometry" in check.stdout
+
+
+def test_heavy_object_dropped_on_a_thin_light_one_sinks_into_nothing(bpy_module):
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.assets import Asset
+    from pipeline.core.config import PhysicsConfig, SceneConfig
+    from pipeline.core.materials import MaterialSpec
+    from pipeline.core.sampling import sample_scene
+
+    heavy = trimesh.creation.box((0.22, 0.2, 0.12))
+    thin = trimesh.creation.box((0.14, 0.12, 0.004))
+    assets = [Asset("heavy", "user", "train", heavy, False, volume_m3=heavy.volume),
+              Asset("thin", "user", "train", thin, False, volume_m3=thin.volume)]
+    cfg = SceneConfig().replace(objects={"count": [2, 2], "families": ["box"]},
+                                lighting={"hdris": []})
+    spec = sample_scene(cfg, assets, 1, "train", 5)
+    look = MaterialSpec("plastic", (0.5, 0.5, 0.5))
+    objs = (dataclasses.replace(spec.objects[0], asset=assets[1], position=(0.0, 0.0, 0.01),
+                                quaternion=(1.0, 0.0, 0.0, 0.0), mass_kg=0.005, material=look),
+            dataclasses.replace(spec.objects[1], asset=assets[0], position=(0.01, 0.0, 0.35),
+                                quaternion=(1.0, 0.0, 0.0, 0.0), mass_kg=40.0, material=look))
+    spec = dataclasses.replace(spec, objects=objs)
+    built = build_scene(spec)
+    result = simulate_drop(built, spec, PhysicsConfig())
+    poses = {k: (built.specs[k].asset.mesh, np.array(ob.matrix_world)) for k, ob in built.objects.items()}
+    assert find_penetrations(poses, spec.bin, 0.002) == []
+    # Both either rest on top of each other, or the one that sank in was removed and counted.
+    assert set(poses) | set(result.sunk) | set(result.removed) == {1, 2}
+    assert 2 in poses and poses[2][1][2, 3] < 0.1, "the heavy box did not come to rest in the bin"
