@@ -119,7 +119,8 @@ def main() -> int:
         preset = os.path.join(args.out, "objects.toml")
         with open(preset, "w") as fh:
             fh.write('[objects]\nfamilies = []\nmesh_dir = "objects"\nmesh_units = "cm"\ncount = [10, 12]\n'
-                     'val_fraction = 0.0\ncategories = "folder"\n[output]\nnum_train = 1\nnum_val = 0\n')
+                     'val_fraction = 0.0\ncategories = "folder"\n[camera]\nheight_m = 0.8\n[render]\nsamples = 32\n'
+                     '[output]\nnum_train = 1\nnum_val = 0\nseed = 3\n')
         return subprocess.call([sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset", preset,
                                 "--out", os.path.join(args.out, "render")])
     return 0

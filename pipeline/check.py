@@ -23,7 +23,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset folder (holds config.toml, images/, annotations/ ...)")
     p.add_argument("--pictures", metavar="OUTDIR", help="where to write pictures (default DATASET/check)")
     p.add_argument("--no-pictures", action="store_true", help="only check, draw nothing")
+    p.add_argument("--target", metavar="LOW,MEDIUM,HIGH",
+                   help="print the occlusion distribution's difference to this one, in percent "
+                        "(e.g. the paper's ViTA-SimData: 43.50,33.69,22.81)")
     return p
+
+
+def parse_target(text: str) -> list[float]:
+    """``"43.5,33.69,22.81"`` -> one percentage per occlusion bin; ValueError naming the problem."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"--target {text!r}: expected {len(OCCLUSION_BINS)} numbers separated by commas") from None
+    if len(values) != len(OCCLUSION_BINS) or any(not 0 <= v <= 100 for v in values):
+        raise ValueError(f"--target {text!r}: expected {len(OCCLUSION_BINS)} percentages (0-100), one per bin")
+    return values
+
+
+def format_target(report: Report, target: list[float]) -> str:
+    """Each bin's share over all splits next to the target, and the largest gap in points."""
+    names = [n for n, _, _ in OCCLUSION_BINS]
+    total = sum(n for _, n in report.counts.values())
+    got = [100.0 * sum(report.occlusion[s][n] for s in report.occlusion) / max(total, 1) for n in names]
+    cells = [f"{n} {g:.2f} % (target {t:.2f}, {g - t:+.2f})" for n, g, t in zip(names, got, target)]
+    worst = max(abs(g - t) for g, t in zip(got, target))
+    return f"occlusion vs target over {total} instances: " + "; ".join(cells) + f"; largest gap {worst:.2f} points"
 
 
 def format_report(report: Report) -> str:
@@ -57,6 +82,13 @@ def format_report(report: Report) -> str:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     root = args.dataset
+    target = None
+    if args.target is not None:
+        try:
+            target = parse_target(args.target)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     if not os.path.isdir(root):
         print(f"error: dataset folder not found: {root}", file=sys.stderr)
         return 2
@@ -65,6 +97,8 @@ def main(argv=None) -> int:
         return 2
     report = check_dataset(root)
     print(format_report(report))
+    if target is not None:
+        print(format_target(report, target))
     pictures_failed = False
     if not args.no_pictures:
         from .core.pictures import write_pictures

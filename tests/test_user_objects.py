@@ -114,10 +114,13 @@ def test_categories_bop_ids_and_the_checker(objects_dataset):
             assert ann["bop_obj_id"] == int(rel[-10:-4])
         else:
             assert "bop_obj_id" not in ann
-    check = subprocess.run([sys.executable, "-m", "pipeline.check", str(out), "--no-pictures"], cwd=ROOT,
-                           capture_output=True, text=True, timeout=300)
+    check = subprocess.run([sys.executable, "-m", "pipeline.check", str(out), "--no-pictures",
+                            "--target", "100,0,0"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert check.returncode == 0, check.stdout[-2000:] + check.stderr[-2000:]
-    assert "disjoint_geometry" in check.stdout
+    assert "ok   disjoint_geometry" in check.stdout
+    rates = [a["occlude_rate"] for a in coco.loadAnns(coco.getAnnIds())]
+    low = 100.0 * sum(r < 0.2 for r in rates) / len(rates)
+    assert f"low {low:.2f} % (target 100.00, {low - 100:+.2f})" in check.stdout
 
 
 def test_heavy_object_dropped_on_a_thin_light_one_sinks_into_nothing(bpy_module):

@@ -327,3 +327,21 @@ def test_infinite_vertices_are_named_before_any_repair_and_big_meshes_are_decima
     (mesh,) = [m.mesh for m in loaded]
     assert 100 < len(mesh.faces) <= 2000
     assert mesh.extents.max() == pytest.approx(0.1, rel=0.05)
+
+
+def test_each_mesh_warning_prints_once_as_one_line(tmp_path):
+    trimesh.creation.box((0.1, 0.06, 0.04)).export(tmp_path / "good.stl")
+    trimesh.creation.icosphere(radius=0.04).export(tmp_path / "ball.stl")
+    (tmp_path / "broken.obj").write_text("this is not a mesh\n")
+    code = ("import sys; sys.modules['bpy'] = None\n"
+            "from pipeline.core.user_meshes import show_mesh_warnings_plainly\n"
+            "from pipeline.core.assets import build_library\n"
+            "from pipeline.core.config import ObjectsConfig\n"
+            "show_mesh_warnings_plainly()\n"
+            f"cfg = ObjectsConfig(families=(), mesh_dir={str(tmp_path)!r}, val_fraction=0.5)\n"
+            "print(len(build_library(cfg, 0, 'train')) + len(build_library(cfg, 0, 'val')))\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "2"
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"warning: {tmp_path / 'broken.obj'}: skipped"), out.stderr
