@@ -5,8 +5,9 @@ The folder holds, each with its own look and a known real size:
 - ``parts/crate.obj`` + ``crate.mtl`` + ``crate.png``: a textured box, 12 x 8 x 6 cm, in cm;
 - ``parts/bottle.glb``: a glTF bottle with a PBR base-colour texture, 7 cm wide, 20 cm tall;
 - ``parts/ball.ply``: a ball with vertex colours, 6.5 cm across;
-- ``bop/models_info.json`` + ``obj_000001.ply``, ``obj_000002.ply``: a BOP model folder in
-  mm with vertex colours (a 9 x 9 x 3 cm puck and a 15 x 5 x 5 cm bar).
+- ``bop/models_info.json`` + ``obj_000001.ply``, ``obj_000002.ply`` (+ ``.png``): a BOP model
+  folder in mm: a 9 x 9 x 3 cm puck with vertex colours and a 15 x 5 x 5 cm bar with a
+  texture (BOP's ``comment TextureFile`` and per-vertex ``texture_u/v``).
 
 Non-BOP files are written in centimetres, so a preset reads them with
 ``mesh_units = "cm"``. Usage::
@@ -92,11 +93,19 @@ def write_object_folder(folder: str) -> dict:
 
     info = {}
     puck = trimesh.creation.cylinder(radius=0.045 * mm, height=0.03 * mm, sections=40)
-    bar = trimesh.creation.box(extents=np.array([0.15, 0.05, 0.05]) * mm)
+    puck.visual.vertex_colors = np.array([*MODELS["bop/obj_000001.ply"][0], 255], np.uint8)
+    puck.export(os.path.join(folder, "bop", "obj_000001.ply"))
+    # BOP's textured models: per-vertex texture_u/v and a "comment TextureFile" naming the PNG.
+    bar = _uv_box(np.array([0.15, 0.05, 0.05]) * mm)
+    _checker(MODELS["bop/obj_000002.ply"][0]).save(os.path.join(folder, "bop", "obj_000002.png"))
+    with open(os.path.join(folder, "bop", "obj_000002.ply"), "w") as fh:
+        fh.write(f"ply\nformat ascii 1.0\ncomment TextureFile obj_000002.png\nelement vertex {len(bar.vertices)}\n"
+                 "property float x\nproperty float y\nproperty float z\nproperty float texture_u\n"
+                 f"property float texture_v\nelement face {len(bar.faces)}\nproperty list uchar int vertex_indices\n"
+                 "end_header\n")
+        fh.writelines(f"{x:.4f} {y:.4f} {z:.4f} {u:.6f} {v:.6f}\n" for (x, y, z), (u, v) in zip(bar.vertices, bar.visual.uv))
+        fh.writelines(f"3 {a} {b} {c}\n" for a, b, c in bar.faces)
     for i, mesh in ((1, puck), (2, bar)):
-        rel = f"bop/obj_{i:06d}.ply"
-        mesh.visual.vertex_colors = np.array([*MODELS[rel][0], 255], np.uint8)
-        mesh.export(os.path.join(folder, rel))
         lo, size = mesh.bounds[0], mesh.extents
         info[str(i)] = {"diameter": float(np.linalg.norm(size)), "min_x": float(lo[0]), "min_y": float(lo[1]),
                         "min_z": float(lo[2]), "size_x": float(size[0]), "size_y": float(size[1]),

@@ -287,7 +287,7 @@ def test_own_looks_are_read_from_mtl_gltf_and_ply(tmp_path):
     for rel, (rgb, _) in MODELS.items():
         look = loaded[rel].look
         assert look is not None, rel
-        if rel.endswith((".obj", ".glb")):
+        if rel.endswith((".obj", ".glb", "obj_000002.ply")):
             tex = look.base_color_texture
             assert look.uv is not None and look.uv.shape == (len(loaded[rel].mesh.vertices), 2)
             assert np.array_equal(tex[0, 0, :3], rgb), rel
