@@ -345,3 +345,39 @@ def test_each_mesh_warning_prints_once_as_one_line(tmp_path):
     assert out.stdout.strip() == "2"
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"warning: {tmp_path / 'broken.obj'}: skipped"), out.stderr
+
+
+def test_masses_come_from_volume_and_the_material_density():
+    from pipeline.core.config import SceneConfig
+    from pipeline.core.sampling import sample_scene
+
+    cereal = trimesh.creation.box((0.30, 0.20, 0.07))  # a real cereal box: 4.2 litres of mostly air
+    can = trimesh.creation.cylinder(radius=0.033, height=0.115)  # a 400 ml food can, full
+    lib = [Asset("cereal", "box", "train", cereal, False, volume_m3=cereal.volume),
+           Asset("can", "can", "train", can, False, volume_m3=can.volume)]
+    masses = {"cereal": [], "can": []}
+    for seed in range(6):
+        for o in sample_scene(SceneConfig(), lib, 1, "train", seed).objects:
+            masses[o.asset.name].append(o.mass_kg)
+    assert max(masses["cereal"]) < 0.6 and min(masses["can"]) > 0.35
+    density = {k: np.mean(v) / {"cereal": cereal.volume, "can": can.volume}[k] for k, v in masses.items()}
+    assert density["cereal"] < 150 < 900 < density["can"]
+
+
+def test_scale_jitter_makes_exact_scaled_models(tmp_path):
+    from pipeline.core.config import SceneConfig
+    from pipeline.core.sampling import sample_scene
+
+    trimesh.creation.box((0.1, 0.06, 0.04)).export(tmp_path / "block.stl")
+    cfg = SceneConfig().replace(objects={"families": [], "mesh_dir": str(tmp_path), "val_fraction": 0.0,
+                                         "scale_jitter": 0.2, "count": [8, 8]})
+    lib = build_library(cfg.objects, 0, "train")
+    objs = sample_scene(cfg, lib, 1, "train", 3).objects
+    scales = {o.asset.scale for o in objs}
+    assert len(scales) > 3 and all(0.8 <= s <= 1.2 for s in scales)
+    for o in objs:
+        assert o.asset.name == f"user_block_s{round(o.asset.scale * 1000):04d}"
+        assert o.asset.mesh.extents.max() == pytest.approx(0.1 * o.asset.scale, rel=1e-9)
+        assert o.asset.volume_m3 == pytest.approx(0.1 * 0.06 * 0.04 * o.asset.scale ** 3, rel=1e-6)
+    plain = sample_scene(cfg.replace(objects={"scale_jitter": 0.0}), lib, 1, "train", 3).objects
+    assert [o.position for o in plain] != [] and {o.asset.name for o in plain} == {"user_block"}
