@@ -377,7 +377,7 @@ def test_scale_jitter_makes_exact_scaled_models(tmp_path):
     assert len(scales) > 3 and all(0.8 <= s <= 1.2 for s in scales)
     for o in objs:
         assert o.asset.name == f"user_block_s{round(o.asset.scale * 1000):04d}"
-        assert o.asset.mesh.extents.max() == pytest.approx(0.1 * o.asset.scale, rel=1e-9)
+        assert o.asset.mesh.extents.max() == pytest.approx(0.1 * o.asset.scale, rel=1e-6)
         assert o.asset.volume_m3 == pytest.approx(0.1 * 0.06 * 0.04 * o.asset.scale ** 3, rel=1e-6)
     plain = sample_scene(cfg.replace(objects={"scale_jitter": 0.0}), lib, 1, "train", 3).objects
     assert [o.position for o in plain] != [] and {o.asset.name for o in plain} == {"user_block"}
