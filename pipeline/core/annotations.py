@@ -167,8 +167,10 @@ def categories_of(annotations: list[dict]) -> list[dict]:
     found = {}
     for a in annotations:
         cid = a.get("category_id", CATEGORY["id"])
+        if isinstance(cid, bool) or not isinstance(cid, int):
+            continue  # a damaged record: the checker names it
         name = a.get("category", CATEGORY["name"] if cid == CATEGORY["id"] else str(cid))
-        found.setdefault(cid, name)
+        found.setdefault(cid, name if isinstance(name, str) else str(name))
     if not found:
         return [CATEGORY]
     return [{"id": cid, "name": name, "supercategory": "object"} for cid, name in sorted(found.items())]

@@ -387,10 +387,13 @@ def check_shapes(view: DatasetView) -> list[str]:
                 out.append(f"{_split_file(split)}: is a JSON {type(data).__name__ if data is not None else 'null'}, "
                            f"not a COCO object with images, annotations and categories")
                 continue
-            from .annotations import CATEGORY
+            from .annotations import categories_of
 
-            if isinstance(data.get("categories"), list) and data["categories"] != [CATEGORY]:
-                out.append(f"{_split_file(split)}: categories is {data['categories']!r}, expected [{CATEGORY!r}]")
+            # What the writer lists: the categories the split's annotations name ([objects] categories).
+            anns = data.get("annotations")
+            want = categories_of([a for a in anns if isinstance(a, dict)]) if isinstance(anns, list) else None
+            if want is not None and isinstance(data.get("categories"), list) and data["categories"] != want:
+                out.append(f"{_split_file(split)}: categories is {data['categories']!r}, expected {want!r}")
             for key in ("images", "annotations", "categories"):
                 items = data.get(key)
                 if not isinstance(items, list):
