@@ -102,12 +102,25 @@ def test_the_trainer_uses_the_same_machinery_and_error_style(tmp_path):
     (["--set", "nosuch.key=1"], "--set nosuch.key: unknown section [nosuch]"),
     (["--shard", "5/10"], "--shard 5/10: holds no images (3 images in 10 shards"),
 ])
-def test_bad_flags_exit_2_in_one_line_and_write_nothing(tmp_path, args, expected):
+def test_bad_flags_exit_2_in_one_line_and_write_nothing(tmp_path, capsys, args, expected):
+    from pipeline.cli import main
+
     out = tmp_path / "out"
-    proc = render_cli(out, *args)
-    assert proc.returncode == 2
-    assert expected in one_error_line(proc)
+    rc = main(["--preset", QUICK, "--out", str(out), *args])  # in-process: nothing is imported from Blender
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert expected in one_error_line(subprocess.CompletedProcess([], rc, "", err))
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--python-version", "3"], "--python-version: expected X.Y"),
+    (["--blender", "/no/such/blender"], "--blender /no/such/blender: No such file"),
+])
+def test_deps_bad_input_exits_2_in_one_line(args, expected):
+    proc = subprocess.run([sys.executable, "-m", "pipeline.deps", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert proc.returncode == 2 and expected in one_error_line(proc)
 
 
 def test_a_non_utf8_preset_exits_2(tmp_path):
@@ -265,6 +278,15 @@ def test_a_second_run_is_refused_naming_the_holder_and_the_lock_dies_with_it(tmp
             time.sleep(0.1)
 
 
+def test_an_output_folder_that_cannot_be_created_is_bad_input():
+    target = "/sys/amodal-studio-test/out"  # a file system that refuses new folders, as a read-only one does
+    if os.access("/sys", os.W_OK) and not os.path.ismount("/sys"):
+        pytest.skip("/sys accepts new folders here")
+    with pytest.raises(ConfigError, match=r"/sys/amodal-studio-test/out: cannot create the output folder"):
+        with dataset.hold_folder(target):
+            pass
+
+
 def test_the_lock_is_reentrant_and_a_refused_new_folder_is_removed(tmp_path):
     out = tmp_path / "new"
     with dataset.hold_folder(str(out)):
@@ -361,13 +383,17 @@ def test_the_checker_cli_exits_1_without_a_traceback_on_malformed_files(copy):
 # ---------------------------------------------------------------- merge
 
 @pytest.mark.blender
-@pytest.mark.parametrize("damage", ["truncated", "not_a_record"])
+@pytest.mark.parametrize("damage", ["truncated", "not_a_record", "damaged_png"])
 def test_merge_refuses_a_corrupt_shard_record_before_writing(tiny_dataset, tmp_path, damage):
     shard = tmp_path / "shard"
     shutil.copytree(tiny_dataset, shard)
     record = _first_record(shard)
     if damage == "truncated":
         record.write_bytes(record.read_bytes()[:50])
+    elif damage == "damaged_png":
+        png = shard / json.loads(record.read_text())["image"]["file_name"]
+        png.write_bytes(png.read_bytes()[:-30])
+        record = png  # the error names the damaged file
     else:
         record.write_text('{"image": 3, "annotations": {}}')
     out = tmp_path / "merged"
@@ -385,6 +411,20 @@ def _evaluate(*args):
                           text=True, cwd=ROOT, timeout=300)
 
 
+def _evaluate_here(capsys, *args):
+    """``python -m train.evaluate`` in this process (its run_cli wrapper included): torch loads once."""
+    from train.cli import run_cli
+    from train.evaluate import main
+
+    try:
+        run_cli(lambda: main([str(a) for a in args]))
+        rc = 0
+    except SystemExit as exc:
+        rc = exc.code
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, rc, out.out, out.err)
+
+
 @pytest.fixture
 def toy(tmp_path):
     from train.data.toy import export_toy_dataset
@@ -392,7 +432,7 @@ def toy(tmp_path):
     return export_toy_dataset(tmp_path / "toy", {"train": 2, "val": 3}, seed=1, size=64)
 
 
-def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
+def test_evaluate_refuses_unreadable_instances_or_reports_them(toy, capsys):
     path = toy / "annotations" / "val.json"
     data = json.loads(path.read_text())
     n = len(data["annotations"])
@@ -403,7 +443,7 @@ def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert str(path) in line and f"annotation {victim['id']}" in line and "visible_mask does not decode" in line
-    proc = _evaluate("--data", toy, "--split", "val", "--skip-unreadable")
+    proc = _evaluate_here(capsys, "--data", toy, "--split", "val", "--skip-unreadable")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert f"scoring {n - 1} of {n} instances (1 unreadable" in proc.stderr and "left out:" in proc.stderr
 
@@ -411,15 +451,18 @@ def test_evaluate_refuses_unreadable_instances_or_reports_them(toy):
 @pytest.mark.parametrize("damage, expected", [
     ("rgb", "does not decode"),
     ("truncated_json", "cannot be read as JSON"),
+    ("nan_rate", "NaN is not a JSON number"),
 ])
-def test_evaluate_names_a_damaged_image_or_annotation_file(toy, damage, expected):
+def test_evaluate_names_a_damaged_image_or_annotation_file(toy, capsys, damage, expected):
     path = toy / "annotations" / "val.json"
     if damage == "rgb":
         im = json.loads(path.read_text())["images"][0]
         (toy / im["file_name"]).write_bytes(os.urandom(500))
+    elif damage == "nan_rate":
+        _edit_text(path, '"occlude_rate":', '"occlude_rate":NaN,"was":')
     else:
         path.write_bytes(path.read_bytes()[:-40])
-    proc = _evaluate("--data", toy, "--split", "val")
+    proc = _evaluate_here(capsys, "--data", toy, "--split", "val")
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert expected in line and ("val.json" in line)
@@ -444,7 +487,7 @@ def checkpoints(tmp_path_factory):
         def __reduce__(self):
             return (os.system, ("touch " + str(folder / "pwned"),))
 
-    (folder / "crafted.pt").write_bytes(pickle.dumps({"model": Evil(), "config": {}}))
+    (folder / "crafted.pt").write_bytes(pickle.dumps({"model": Evil(), "config": {}}, protocol=2))
     return folder
 
 
@@ -454,8 +497,8 @@ def checkpoints(tmp_path_factory):
     ("crafted.pt", "not a readable trainer checkpoint"),
     ("other_model.pt", "its weights are not this model's"),
 ])
-def test_damaged_checkpoints_exit_2_in_one_line(toy, checkpoints, name, expected):
-    proc = _evaluate("--checkpoint", checkpoints / name, "--data", toy, "--split", "val", "--device", "cpu")
+def test_damaged_checkpoints_exit_2_in_one_line(toy, checkpoints, capsys, name, expected):
+    proc = _evaluate_here(capsys, "--checkpoint", checkpoints / name, "--data", toy, "--split", "val", "--device", "cpu")
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert expected in line and name in line and len(line) < 600

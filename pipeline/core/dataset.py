@@ -22,7 +22,6 @@ loaded dataset in ``checks.py``.
 from __future__ import annotations
 
 import errno
-import fcntl
 import glob
 import hashlib
 import json
@@ -33,11 +32,23 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from .config import ConfigError, SceneConfig, config_from_dict, config_to_dict, dump_toml
+
+try:  # POSIX: flock, released by the kernel when the process ends
+    import fcntl
+
+    def _try_lock(fd: int) -> None:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+except ImportError:  # Windows: a byte-range lock, also released with the process
+    import msvcrt
+
+    def _try_lock(fd: int) -> None:
+        os.lseek(fd, 0, os.SEEK_SET)
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
 from .strict_toml import toml_value
 
 __all__ = ["SPLITS", "TMP_PREFIX", "LOCK_NAME", "FINGERPRINT_NAME", "image_paths", "record_path", "record_ids",
            "read_json", "read_records", "DatasetView", "load_dataset", "read_dataset_config", "FolderBusy",
-           "hold_folder", "input_fingerprint", "mesh_fingerprint", "prepare_output", "check_numbering"]
+           "hold_folder", "sha256_file", "input_fingerprint", "mesh_fingerprint", "prepare_output", "check_numbering"]
 
 SPLITS = ("train", "val")
 TMP_PREFIX = ".tmp-"
@@ -244,7 +255,7 @@ def _acquire(folder: str) -> int:
         except OSError as exc:
             raise ConfigError(f"{folder}: cannot write into the output folder ({exc.strerror or exc})") from None
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _try_lock(fd)
         except OSError as exc:
             os.close(fd)
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
@@ -321,7 +332,8 @@ def _remove_if_empty(folder: str) -> None:
 
 # ---------------------------------------------------------------- content fingerprint
 
-def _sha256(path: str) -> str:
+def sha256_file(path: str) -> str:
+    """Hex SHA-256 of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -346,7 +358,7 @@ def mesh_fingerprint(mesh_dir: str) -> dict:
                 continue
             path = os.path.join(dirpath, name)
             if os.path.isfile(path):
-                out[os.path.relpath(path, mesh_dir).replace(os.sep, "/")] = _sha256(path)
+                out[os.path.relpath(path, mesh_dir).replace(os.sep, "/")] = sha256_file(path)
     return out
 
 
