@@ -370,7 +370,7 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
         n = len(faces)
         verts, faces, keep = decimate(verts, faces, max_faces)
         look = look.subset(keep) if look is not None else None
-        _warn(f"{path}: {n} faces is over the budget of {max_faces} ([objects] max_faces); "
+        _warn(f"{path}: {n} faces is over the budget of {max_faces} (objects.max_faces); "
               f"decimated to {len(faces)} faces")
     raw = trimesh.Trimesh(verts, faces, process=False)
     unit = "mm" if bop_id is not None and units != "fit" else units
@@ -382,7 +382,7 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
         longest = float(mesh.extents.max())
         if not _PLAUSIBLE_M[0] <= longest <= _PLAUSIBLE_M[1]:
             _warn(f"{path}: {longest:.4g} m long read in {unit}; if the file is in another unit set "
-                  f"[objects] mesh_units (m, cm, mm, or fit to scale it into mesh_size_m)")
+                  f"objects.mesh_units (m, cm, mm, or fit to scale it into objects.mesh_size_m)")
     if look is not None:
         look = look.subset(kept)
     hull = mesh.convex_hull.volume if watertight else 0.0
