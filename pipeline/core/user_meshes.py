@@ -156,18 +156,29 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
     Returns:
         (vertices, faces, keep): ``keep[i]`` is the input vertex that output vertex i is.
     """
-    lo, size = vertices.min(0), float(np.ptp(vertices, 0).max())
-    cell = size / (4.0 * np.sqrt(max_faces))
+    lo = vertices.min(0)
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    # A surface of area A on a grid of cell c occupies about A / c^2 cells, each a vertex with
+    # about two faces: start there and grow the cell until few enough faces survive.
+    cell = max(float(np.sqrt(2.0 * area / max_faces)), 1e-12)
     while True:
         key = np.floor((vertices - lo) / cell).astype(np.int64)
-        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        span = key.max(0) + 1
+        flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
+        _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
         inverse = inverse.ravel()
         f = inverse[faces]
         f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
-        f = f[np.sort(np.unique(np.sort(f, axis=1), axis=0, return_index=True)[1])]
+        ordered = np.sort(f, axis=1)
+        if len(first) < 2_000_000:  # n^3 still fits in int64
+            flat_f = (ordered[:, 0] * len(first) + ordered[:, 1]) * len(first) + ordered[:, 2]
+            f = f[np.sort(np.unique(flat_f, return_index=True)[1])]
+        else:
+            f = f[np.sort(np.unique(ordered, axis=0, return_index=True)[1])]
         if len(f) <= max_faces:
             break
-        cell *= 1.25
+        cell *= 1.15
     used = np.unique(f)
     remap = np.full(len(first), -1, np.int64)
     remap[used] = np.arange(len(used))
