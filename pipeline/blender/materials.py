@@ -79,13 +79,24 @@ def make_material(spec, name: str) -> bpy.types.Material:
     return mat
 
 
+_IMAGES: dict = {}  # (id, shape, checksum, colour) of a texture array -> its Blender image's name
+
+
 def _image(name: str, pixels: np.ndarray, color: bool) -> bpy.types.Image:
-    """A Blender image from (H, W, 4) uint8 rows top-first (Blender stores bottom-first)."""
+    """A Blender image from (H, W, 4) uint8 rows top-first (Blender stores bottom-first).
+
+    Instances of one model share one image per scene (clear_scene purges it with the scene).
+    """
+    key = (id(pixels), pixels.shape, int(pixels[::17, ::13].sum()), color)
+    known = bpy.data.images.get(_IMAGES.get(key, ""))
+    if known is not None:
+        return known
     h, w = pixels.shape[:2]
     img = bpy.data.images.new(name, w, h, alpha=True)
     img.colorspace_settings.name = "sRGB" if color else "Non-Color"
     img.pixels.foreach_set((pixels[::-1].astype(np.float32) / 255.0).ravel())
     img.pack()  # survives saving the artist's file; the pixels exist nowhere else
+    _IMAGES[key] = img.name
     return img
 
 
