@@ -43,6 +43,10 @@ def test_no_object_model_in_two_splits(dataset_view):
     _assert_clean(checks.check_disjoint_models(dataset_view))
 
 
+def test_no_shape_in_two_splits(dataset_view):
+    _assert_clean(checks.check_disjoint_geometry(dataset_view))
+
+
 def test_order_is_a_permutation(dataset_view):
     _assert_clean(checks.check_order(dataset_view))
 
@@ -69,5 +73,5 @@ def test_every_image_and_depth_file_decodes(dataset_view):
 
 def test_every_check_has_a_test():
     tested = {"shapes", "file_hashes", "numbers", "images_decode", "files", "split_files", "masks_decode", "visible_inside_amodal", "occluded_is_difference",
-              "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models", "order", "occluded_by"}
+              "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models", "disjoint_geometry", "order", "occluded_by"}
     assert set(checks.CHECKS) == tested, f"checks without a test here: {sorted(set(checks.CHECKS) - tested)}"
