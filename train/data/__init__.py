@@ -2,7 +2,7 @@
 
 from .augment import AugmentSpec
 from .crop import CropSpec, crop_box, crop_resize, make_input, paste_back
-from .dataset import CropDataset, read_rgb
+from .dataset import CropDataset, finish_batch, read_rgb
 from .formats import FORMATS, AmodalSet, ImageInfo, Instance, detect_format, load_annotations, resolve_split
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "crop_box",
     "crop_resize",
     "detect_format",
+    "finish_batch",
     "load_annotations",
     "make_input",
     "paste_back",

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 
 @dataclass(frozen=True)
@@ -31,14 +32,21 @@ class AugmentSpec:
 
 
 def morph(mask: np.ndarray, radius: int, dilate: bool) -> np.ndarray:
-    """Binary dilation or erosion of an (H, W) bool mask with a square of side 2r+1."""
+    """Binary dilation or erosion of an (H, W) bool mask with a square of side 2r+1.
+
+    A square is separable: one pass along the rows, then one along the columns (4r + 2
+    shifted ORs instead of (2r + 1)^2); pixels outside the mask count as background.
+    """
     src = mask if dilate else ~mask
-    padded = np.pad(src, radius, constant_values=False)
     h, w = mask.shape
+    padded = np.pad(src, ((0, 0), (radius, radius)), constant_values=False)
+    rows = np.zeros_like(mask)
+    for dx in range(2 * radius + 1):
+        rows |= padded[:, dx : dx + w]
+    padded = np.pad(rows, ((radius, radius), (0, 0)), constant_values=False)
     out = np.zeros_like(mask)
     for dy in range(2 * radius + 1):
-        for dx in range(2 * radius + 1):
-            out |= padded[dy : dy + h, dx : dx + w]
+        out |= padded[dy : dy + h]
     return out if dilate else ~out
 
 
@@ -61,10 +69,32 @@ def jitter_box(bbox, strength: float, rng: np.random.Generator) -> tuple[float, 
     return x + dx * w + (w - nw) / 2, y + dy * h + (h - nh) / 2, nw, nh
 
 
+def colour_factors(strength: float, rng: np.random.Generator) -> np.ndarray:
+    """(brightness, contrast, saturation) multipliers for ``jitter_colour`` / ``jitter_colour_batch``."""
+    return rng.uniform(1 - strength, 1 + strength, size=3).astype(np.float32)
+
+
+def jitter_colour_batch(rgb: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
+    """``jitter_colour`` on a batch, on any device: (N, 3, S, S) uint8 or float in [0, 255]
+    and (N, 3) factors -> (N, 3, S, S) float32 of whole numbers in [0, 255]. Rows whose factors
+    are all 1 come back unchanged."""
+    x = rgb.float()
+    f = factors.float().to(x.device)
+    b, c, s = (f[:, i].view(-1, 1, 1, 1) for i in range(3))
+    y = x * b
+    mean = y.mean(dim=(1, 2, 3), keepdim=True)
+    y = (y - mean) * c + mean
+    grey = y.mean(dim=1, keepdim=True)
+    y = ((y - grey) * s + grey).clamp(0, 255).floor()
+    keep = (f == 1).all(dim=1).view(-1, 1, 1, 1)
+    return torch.where(keep, x, y)
+
+
 def augment_crop(
     rgb: np.ndarray, visible: np.ndarray, amodal: np.ndarray, spec: AugmentSpec, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Augment one crop.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Augment one crop, except for the colour change itself, which is returned as factors so
+    it runs batched where the batch lands (``jitter_colour_batch``).
 
     Args:
         rgb: (S, S, 3) uint8.
@@ -74,15 +104,15 @@ def augment_crop(
         rng: the sample's own generator, so a sample is the same whenever it is drawn.
 
     Returns:
-        (rgb, input visible mask, ground-truth visible mask, amodal mask), all flipped alike.
+        (rgb, input visible mask, ground-truth visible mask, amodal mask, colour factors (3,)),
+        all flipped alike; the factors are 1 when there is no colour jitter.
     """
     if rng.random() < spec.hflip:
         rgb, visible, amodal = rgb[:, ::-1], visible[:, ::-1], amodal[:, ::-1]
-    if spec.color_jitter > 0:
-        rgb = jitter_colour(rgb, spec.color_jitter, rng)
+    factors = colour_factors(spec.color_jitter, rng) if spec.color_jitter > 0 else np.ones(3, np.float32)
     vis_in = visible
     if spec.mask_morph > 0 and rng.random() < spec.mask_morph:
         radius = int(rng.integers(1, spec.mask_morph_max + 1))
         changed = morph(visible, radius, dilate=bool(rng.random() < 0.5))
         vis_in = changed if changed.any() else visible
-    return rgb, vis_in, visible, amodal
+    return rgb, vis_in, visible, amodal, factors

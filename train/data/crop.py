@@ -81,11 +81,22 @@ def crop_resize(array: np.ndarray, box: tuple[int, int, int, int], size: int, ne
     """
     x0, y0, x1, y1 = box
     part = array[y0:y1, x0:x1]
+    if nearest:
+        return part[np.ix_(nearest_index(y1 - y0, size), nearest_index(x1 - x0, size))]
     is_mask = part.dtype == bool
-    img = Image.fromarray(part.astype(np.uint8) * 255 if is_mask else part)
-    img = img.resize((size, size), Image.NEAREST if nearest else Image.BILINEAR)
-    out = np.asarray(img)
+    img = Image.fromarray(part.astype(np.uint8) * 255 if is_mask else np.ascontiguousarray(part))
+    out = np.asarray(img.resize((size, size), Image.BILINEAR))
     return out > 127 if is_mask else out
+
+
+def nearest_index(n: int, size: int) -> np.ndarray:
+    """Source rows (or columns) that Pillow's ``Image.NEAREST`` resize of ``n`` pixels to
+    ``size`` samples: pixel centres stepped by ``n / size`` from ``n / size / 2``, accumulated
+    in float64 as Pillow does, so the result is the same pixel for pixel."""
+    step = n / size
+    steps = np.full(size, step)
+    steps[0] = step * 0.5
+    return np.minimum(np.floor(np.cumsum(steps)).astype(np.int64), n - 1)
 
 
 def make_input(rgb_crop: np.ndarray, visible_crop: np.ndarray) -> torch.Tensor:
