@@ -12,6 +12,8 @@ from pathlib import Path
 
 import torch
 
+from .errors import InputError
+
 FORMAT_VERSION = 1
 
 
@@ -78,13 +80,16 @@ def load_checkpoint(path: str | Path) -> dict:
 
     Raises:
         FileNotFoundError: naming the path.
-        ValueError: when the file is not a trainer checkpoint.
+        InputError: when the file is not a readable trainer checkpoint.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    missing = [k for k in ("model", "config") if k not in ckpt]
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated, foreign or non-weights-only file
+        raise InputError(f"{path}: cannot read as a trainer checkpoint ({type(e).__name__}: {e})") from None
+    missing = [k for k in ("model", "config") if not isinstance(ckpt, dict) or k not in ckpt]
     if missing:
-        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (missing {missing})")
+        raise InputError(f"{path}: not a ViTA-Seg trainer checkpoint (missing {missing})")
     return ckpt

@@ -9,16 +9,18 @@ from typing import Callable
 
 from .config import ConfigError
 from .data import resolve_split
+from .errors import InputError
 
 
 def run_cli(main: Callable[[], object]) -> None:
-    """Run ``main``; a bad input (missing file, bad config, unknown format) prints
-    ``error: ...`` naming it and exits with status 2 instead of a traceback."""
+    """Run ``main``; a bad input (missing file, bad config, unreadable data file or
+    checkpoint: ``FileNotFoundError``, ``ConfigError``, ``InputError``) prints ``error: ...``
+    naming it and exits with status 2. Anything else is a failure, not the user's input: it
+    propagates, so Python prints its traceback and exits with status 1."""
     try:
         main()
-    except (FileNotFoundError, ConfigError, ValueError, KeyError) as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"error: {msg}", file=sys.stderr)
+    except (FileNotFoundError, ConfigError, InputError) as e:
+        print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
 
 
@@ -28,4 +30,4 @@ def annotation_source(args: argparse.Namespace) -> tuple[Path, Path]:
         return Path(args.ann), Path(args.images) if args.images else Path(args.ann).parent
     if args.data:
         return resolve_split(args.data, args.split)
-    raise ValueError("give --data DIR (with annotations/<split>.json) or --ann FILE")
+    raise InputError("give --data DIR (with annotations/<split>.json) or --ann FILE")

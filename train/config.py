@@ -48,6 +48,7 @@ class DataConfig:
     crop_on: str = "visible"  # visible (paper) | amodal (public code on COCOA)
     min_visible_area: int = 1  # instances with fewer visible pixels are skipped
     num_workers: int = 2  # DataLoader worker processes per rank
+    cache_mb: int = 1024  # per worker: decoded images kept in memory, MiB (and as much again for masks); 0 = none
 
 
 @dataclass(frozen=True)
@@ -183,6 +184,7 @@ def _check_ranges(cfg: Config, source: str) -> None:
         ("optim.warmup_steps", cfg.optim.warmup_steps >= 0, ">= 0"),
         ("train.epochs", cfg.train.epochs >= 1 or cfg.train.max_steps > 0, ">= 1 (or set train.max_steps)"),
         ("data.num_workers", cfg.data.num_workers >= 0, ">= 0"),
+        ("data.cache_mb", cfg.data.cache_mb >= 0, ">= 0"),
     ]
     for key, ok, want in checks:
         if not ok:

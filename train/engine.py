@@ -10,12 +10,15 @@ from pathlib import Path
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
+from pipeline.core.writer import atomic_write
+
 from .checkpoint import TrainState, load_checkpoint, save_checkpoint, set_rng_state
-from .config import Config, config_to_dict, dump_toml
-from .data import AugmentSpec, CropDataset, CropSpec, load_annotations, resolve_split
+from .config import Config, ConfigError, config_to_dict, dump_toml
+from .data import AugmentSpec, CropDataset, CropSpec, finish_batch, load_annotations, resolve_split
 from .data.formats import AmodalSet
+from .errors import InputError
 from .distributed import DistInfo, barrier, cleanup, replicas_in_sync, setup_distributed
-from .logs import append_jsonl, plot_curves
+from .logs import append_jsonl, plot_curves, read_jsonl
 from .losses import vita_loss
 from .models import build_model, load_encoder_weights, load_matching_weights
 from .predictor import Predictor, autocast_for, resolve_device
@@ -30,7 +33,7 @@ def load_split(cfg: Config, which: str) -> AmodalSet | None:
     split = d.train_split if which == "train" else d.val_split
     if not ann:
         if not d.root:
-            raise ValueError(f"data.root or data.{which}_ann must be set")
+            raise ConfigError(f"data.root or data.{which}_ann must be set")
         if not split:
             return None
         ann, root = resolve_split(d.root, split)
@@ -86,12 +89,14 @@ class Trainer:
         self.train_set = load_split(cfg, "train")
         self.val_set = load_split(cfg, "val")
         aug = AugmentSpec(**{k: v for k, v in config_to_dict(cfg)["augment"].items() if k != "enabled"})
-        self.dataset = CropDataset(self.train_set, crop_spec(cfg), aug if cfg.augment.enabled else None, cfg.data.crop_on)
+        self.dataset = CropDataset(self.train_set, crop_spec(cfg), aug if cfg.augment.enabled else None, cfg.data.crop_on,
+                                   cache_mb=cfg.data.cache_mb, raw=True)
+        self._data = None  # the DataLoader, made once: its workers (and their caches) live across epochs
         o = cfg.optim
         self.micro_per_epoch = micro_batches_per_epoch(len(self.dataset), o.batch_size, self.dist.world_size)
         self.steps_per_epoch = self.micro_per_epoch // o.grad_accum
         if self.steps_per_epoch == 0:
-            raise ValueError(
+            raise InputError(
                 f"{len(self.dataset)} training instances are fewer than one optimiser step needs "
                 f"(batch {o.batch_size} x accumulation {o.grad_accum} x {self.dist.world_size} ranks)"
             )
@@ -124,26 +129,47 @@ class Trainer:
             self._print(f"initialised from {m.init_from}:\n{report.summary()}")
 
     def _restore(self, ckpt: dict, path) -> None:
-        self.model.load_state_dict(ckpt["model"])
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        self.scheduler.load_state_dict(ckpt["scheduler"])
-        self.state = TrainState(**ckpt["state"])
-        set_rng_state(ckpt["rng"])
+        try:
+            self.model.load_state_dict(ckpt["model"])
+            self.optimizer.load_state_dict(ckpt["optimizer"])
+            self.scheduler.load_state_dict(ckpt["scheduler"])
+            self.state = TrainState(**ckpt["state"])
+            set_rng_state(ckpt["rng"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise InputError(f"{path}: does not fit this run's model / optimiser ({type(e).__name__}: {e})") from None
+        if self.dist.is_main:
+            self._trim_log()
         self._print(f"resumed from {path} at step {self.state.step} (epoch {self.state.epoch}, micro-batch {self.state.micro})")
 
+    def _trim_log(self) -> None:
+        """Drop log records past the resumed step (a killed run logged steps it never saved)."""
+        log = self.out / "log.jsonl"
+        if not log.is_file():
+            return
+        keep = [r for r in read_jsonl(log) if r.get("step", 0) <= self.state.step]
+        atomic_write(str(log), "".join(json.dumps(r) + "\n" for r in keep).encode())
+
     def _loader(self) -> torch.utils.data.DataLoader:
+        """The DataLoader, positioned at the current epoch and micro-batch.
+
+        One loader for the whole run: with workers they persist between epochs, keeping their
+        decoded-image caches; the batch sampler is moved to the next epoch before each pass.
+        """
         o, d = self.cfg.optim, self.cfg.data
-        sampler = EpochBatches(
-            len(self.dataset), o.batch_size, self.cfg.train.seed, self.state.epoch,
-            self.dist.rank, self.dist.world_size, self.state.micro,
-        )
-        # Its own generator: creating an iterator must not draw from the global RNG, or a
-        # resumed run (one extra iterator) would drift from an uninterrupted one.
-        gen = torch.Generator().manual_seed(self.cfg.train.seed * 100_003 + self.state.epoch)
-        return torch.utils.data.DataLoader(
-            self.dataset, batch_sampler=sampler, num_workers=d.num_workers, generator=gen,
-            pin_memory=self.device.type == "cuda", persistent_workers=False,
-        )
+        if self._data is None:
+            sampler = EpochBatches(len(self.dataset), o.batch_size, self.cfg.train.seed, self.state.epoch,
+                                   self.dist.rank, self.dist.world_size, self.state.micro)
+            # Its own generator: creating an iterator must not draw from the global RNG, or a
+            # resumed run (one extra iterator) would drift from an uninterrupted one.
+            gen = torch.Generator().manual_seed(self.cfg.train.seed * 100_003)
+            self._data = torch.utils.data.DataLoader(
+                self.dataset, batch_sampler=sampler, num_workers=d.num_workers, generator=gen,
+                pin_memory=self.device.type == "cuda", persistent_workers=d.num_workers > 0,
+                prefetch_factor=4 if d.num_workers > 0 else None,
+            )
+        sampler = self._data.batch_sampler
+        sampler.epoch, sampler.start = self.state.epoch, self.state.micro
+        return self._data
 
     def validate(self) -> dict | None:
         """ViTA-Seg metrics of the current model on the val split (rank 0), or None."""
@@ -168,16 +194,28 @@ class Trainer:
                 p.unlink()
         return path
 
+    def _throughput(self) -> float:
+        """Training samples per second (all ranks) since the last call, validation excluded."""
+        now = time.perf_counter()
+        done = self.state.step * self.cfg.optim.batch_size * self.cfg.optim.grad_accum * self.dist.world_size
+        last_t, last_n = self._rate_mark
+        self._rate_mark = (now, done)
+        return (done - last_n) / max(now - last_t, 1e-9)
+
     def _step_done(self, parts: dict, t0: float, end_of_epoch: bool) -> None:
         t, s = self.cfg.train, self.state
         if self.dist.is_main and (s.step % t.log_every == 0 or s.step == 1):
+            rate = self._throughput()
             rec = {"kind": "train", "step": s.step, "epoch": s.epoch, "lr": self.scheduler.get_last_lr()[0],
-                   "seconds": round(time.time() - t0, 2), **{k: round(v, 6) for k, v in parts.items()}}
+                   "seconds": round(time.time() - t0, 2), "samples_per_s": round(rate, 2),
+                   **{k: round(v, 6) for k, v in parts.items()}}
             append_jsonl(self.out / "log.jsonl", rec)
-            self._print(f"step {s.step}/{self.total_steps} epoch {s.epoch} loss {parts['loss']:.4f} lr {rec['lr']:.3g}")
+            self._print(f"step {s.step}/{self.total_steps} epoch {s.epoch} loss {parts['loss']:.4f} lr {rec['lr']:.3g} "
+                        f"{rate:.1f} samples/s")
         every = lambda n: (n > 0 and s.step % n == 0) or (n == 0 and end_of_epoch) or s.step == self.total_steps  # noqa: E731
         if t.eval_every >= 0 and every(t.eval_every):
             result = self.validate()
+            self._rate_mark = (time.perf_counter(), self._rate_mark[1])  # validation time is not training time
             if result is not None:
                 rec = {"kind": "val", "step": s.step, **{k: result[k] for k in ("mIoU_A", "mIoU_V", "mIoU_O", "n_instances")}}
                 append_jsonl(self.out / "log.jsonl", rec)
@@ -197,14 +235,15 @@ class Trainer:
         cfg, o, s = self.cfg, self.cfg.optim, self.state
         if self.dist.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
-            (self.out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
-            (self.out / "config.toml").write_text(dump_toml(config_to_dict(cfg)))
+            atomic_write(str(self.out / "config.json"), json.dumps(config_to_dict(cfg), indent=2).encode())
+            atomic_write(str(self.out / "config.toml"), dump_toml(config_to_dict(cfg)).encode())
         self._print(
             f"training {cfg.model.name} on {len(self.dataset)} instances ({self.train_set.format}), "
             f"{self.dist.world_size} rank(s) on {self.device}, {self.steps_per_epoch} steps/epoch, {self.total_steps} steps"
         )
         stop_at = min(self.total_steps, s.step + stop_after) if stop_after else self.total_steps
         t0 = time.time()
+        self._rate_mark = (time.perf_counter(), s.step * o.batch_size * o.grad_accum * self.dist.world_size)
         self.ddp.train()
         usable = self.steps_per_epoch * o.grad_accum
         while s.step < stop_at:
@@ -240,7 +279,7 @@ class Trainer:
         return self.out / "last.pt"
 
     def _forward_backward(self, batch: dict, sync: bool) -> dict:
-        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        batch = finish_batch(batch, self.device)
         ctx = self.ddp.no_sync() if (self.dist.enabled and not sync) else torch.enable_grad()
         with ctx:
             with autocast_for(self.device, self.cfg.train.amp):

@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from pipeline.core.writer import atomic_write
+
 from .cli import annotation_source, run_cli
 from .data import CropSpec, load_annotations
 from .metrics import BINS, PROTOCOLS
@@ -85,8 +87,7 @@ def main(argv=None) -> dict:
     print(format_table(name, rows))
     result = {"dataset": str(ann), "format": data.format, "protocol": a.protocol, "results": rows}
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps(result, indent=2))
+        atomic_write(a.out, json.dumps(result, indent=2).encode())
         print(f"wrote {a.out}")
     return result
 

@@ -19,9 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.core.writer import atomic_write
+
 from .cli import annotation_source, run_cli
 from .data import load_annotations, read_rgb
 from .data.rle import decode_mask, encode_mask, mask_bbox, to_rle
+from .errors import InputError
 from .predictor import Predictor
 
 
@@ -29,14 +32,17 @@ def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
     """Detector results grouped by image id, each with a decoded ``visible`` (H, W) bool mask."""
     if not path.is_file():
         raise FileNotFoundError(f"detections file not found: {path}")
-    dets = json.loads(path.read_text())
+    try:
+        dets = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{path}: not a JSON results file ({e})") from None
     if not isinstance(dets, list):
-        raise ValueError(f"{path}: expected a COCO results list")
+        raise InputError(f"{path}: expected a COCO results list")
     out: dict[int, list[dict]] = defaultdict(list)
     for n, d in enumerate(dets):
         im = images.get(int(d.get("image_id", -1)))
         if im is None or "segmentation" not in d:
-            raise ValueError(f"{path}: detection {n} has no known image_id or no segmentation")
+            raise InputError(f"{path}: detection {n} has no known image_id or no segmentation")
         vis = decode_mask(to_rle(d["segmentation"], im.height, im.width))
         if vis.any():
             out[im.id].append({"visible": vis, "category_id": int(d.get("category_id", 1)),
@@ -85,7 +91,7 @@ def main(argv=None) -> list[dict]:
         if (n + 1) % 50 == 0:
             print(f"  {n + 1}/{len(groups)} images", file=sys.stderr, flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(results))
+    atomic_write(a.out, json.dumps(results).encode())
     print(f"wrote {len(results)} results for {len(groups)} images to {a.out}")
     return results
 

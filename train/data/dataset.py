@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from ..errors import InputError
 from .augment import AugmentSpec, augment_crop, jitter_box, jitter_colour_batch
 from .crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec, crop_box, crop_resize, nearest_index
 from .formats import AmodalSet
@@ -126,7 +127,7 @@ class CropDataset(torch.utils.data.Dataset):
         except FileNotFoundError:
             raise FileNotFoundError(f"image not found: {info.path}") from None
         if rgb.size != (info.width, info.height):
-            raise ValueError(f"{info.path}: image is {rgb.width}x{rgb.height}, annotations say {info.width}x{info.height}")
+            raise InputError(f"{info.path}: image is {rgb.width}x{rgb.height}, annotations say {info.width}x{info.height}")
         return rgb
 
     def _decode(self, index: int) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from .rle import decode_mask, rle_area, rle_bbox, to_rle
 
 FORMATS = ("amodal_studio", "uoais", "cocoa_cls", "kins2020")
@@ -80,19 +81,19 @@ def detect_format(data: dict, source: str) -> str:
     """
     anns = data.get("annotations") or []
     if not anns:
-        raise ValueError(f"{source}: no annotations to detect the format from; pass the format explicitly")
+        raise InputError(f"{source}: no annotations to detect the format from; pass the format explicitly")
     keys = set(anns[0])
     if {"a_segm", "i_segm"} & keys:
         return "kins2020"
     if "regions" in keys:
-        raise ValueError(f"{source}: original COCOA (per-image 'regions'); convert it to COCOA-cls first")
+        raise InputError(f"{source}: original COCOA (per-image 'regions'); convert it to COCOA-cls first")
     if "visible_mask" in keys and "inmodal_seg" in keys:
         return "amodal_studio"
     if "visible_mask" in keys and "occluded_mask" in keys:
         return "uoais"
     if "visible_mask" in keys or "occlude_rate" in keys:
         return "cocoa_cls"
-    raise ValueError(
+    raise InputError(
         f"{source}: unknown annotation format (first annotation has keys {sorted(keys)}); "
         f"expected one of {FORMATS}"
     )
@@ -126,44 +127,62 @@ def load_annotations(
         raise FileNotFoundError(f"annotation file not found: {ann_file}")
     if not image_root.is_dir():
         raise FileNotFoundError(f"image folder not found: {image_root}")
-    with open(ann_file) as f:
-        data = json.load(f)
+    try:
+        with open(ann_file) as f:
+            data = json.load(f)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{ann_file}: not a JSON annotation file ({e})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("annotations", []), list):
+        raise InputError(f"{ann_file}: expected a COCO-style object with an 'annotations' list")
     if fmt == "auto":
         fmt = detect_format(data, str(ann_file))
     elif fmt not in FORMATS:
-        raise ValueError(f"unknown data format {fmt!r}; choose 'auto' or one of {FORMATS}")
-    images = {
-        int(im["id"]): ImageInfo(int(im["id"]), image_root / im["file_name"], int(im["height"]), int(im["width"]))
-        for im in data.get("images", [])
-    }
+        raise InputError(f"unknown data format {fmt!r}; choose 'auto' or one of {FORMATS}")
+    try:
+        images = {
+            int(im["id"]): ImageInfo(int(im["id"]), image_root / im["file_name"], int(im["height"]), int(im["width"]))
+            for im in data.get("images", [])
+        }
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"{ann_file}: malformed 'images' entry ({type(e).__name__}: {e})") from None
     amodal_key, visible_key = _fields(fmt)
     instances = []
     for ann in data.get("annotations", []):
-        where = f"{ann_file}: annotation {ann.get('id')}"
-        im = images.get(int(ann["image_id"]))
-        if im is None:
-            raise ValueError(f"{where} refers to unknown image_id {ann['image_id']}")
-        if amodal_key not in ann:
-            raise ValueError(f"{where} has no {amodal_key!r} (format {fmt})")
-        amodal = to_rle(ann[amodal_key], im.height, im.width)
-        # COCOA-cls leaves visible_mask out for objects that are not occluded.
-        visible = to_rle(ann[visible_key], im.height, im.width) if visible_key in ann else amodal
-        if list(amodal["size"]) != [im.height, im.width] or list(visible["size"]) != [im.height, im.width]:
-            raise ValueError(f"{where}: mask size differs from image size {im.height}x{im.width}")
-        if rle_area(visible) < max(min_visible_area, 1):
-            continue
-        instances.append(
-            Instance(
-                ann_id=int(ann.get("id", len(instances))),
-                image_id=im.id,
-                category_id=int(ann.get("category_id", 1)),
-                amodal=amodal,
-                visible=visible,
-                visible_bbox=rle_bbox(visible),
-                amodal_bbox=rle_bbox(amodal),
-            )
-        )
+        where = f"{ann_file}: annotation {ann.get('id') if isinstance(ann, dict) else ann!r}"
+        try:
+            inst = _instance(ann, images, amodal_key, visible_key, fmt, min_visible_area, where, len(instances))
+        except InputError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise InputError(f"{where}: malformed ({type(e).__name__}: {e})") from None
+        if inst is not None:
+            instances.append(inst)
     return AmodalSet(name=ann_file.stem, format=fmt, images=images, instances=instances)
+
+
+def _instance(ann, images, amodal_key, visible_key, fmt, min_visible_area, where, n) -> Instance | None:
+    """One annotation as an ``Instance``, or None when its visible mask is too small."""
+    im = images.get(int(ann["image_id"]))
+    if im is None:
+        raise InputError(f"{where} refers to unknown image_id {ann['image_id']}")
+    if amodal_key not in ann:
+        raise InputError(f"{where} has no {amodal_key!r} (format {fmt})")
+    amodal = to_rle(ann[amodal_key], im.height, im.width)
+    # COCOA-cls leaves visible_mask out for objects that are not occluded.
+    visible = to_rle(ann[visible_key], im.height, im.width) if visible_key in ann else amodal
+    if list(amodal["size"]) != [im.height, im.width] or list(visible["size"]) != [im.height, im.width]:
+        raise InputError(f"{where}: mask size differs from image size {im.height}x{im.width}")
+    if rle_area(visible) < max(min_visible_area, 1):
+        return None
+    return Instance(
+        ann_id=int(ann.get("id", n)),
+        image_id=im.id,
+        category_id=int(ann.get("category_id", 1)),
+        amodal=amodal,
+        visible=visible,
+        visible_bbox=rle_bbox(visible),
+        amodal_bbox=rle_bbox(amodal),
+    )
 
 
 def resolve_split(root: str | Path, split: str) -> tuple[Path, Path]:

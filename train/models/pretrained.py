@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ..errors import InputError
 from .vit import ViTEncoder, interpolate_pos_embed
 
 # Keys of MAE / timm checkpoints that a ViTA-Seg encoder has no use for.
@@ -51,18 +52,21 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
 
     Raises:
         FileNotFoundError: naming the path.
-        ValueError: when the file holds no tensor dictionary.
+        InputError: when the file is unreadable or holds no tensor dictionary.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    obj = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # pickle / zip / weights-only refusals all mean "not a weight file"
+        raise InputError(f"{path}: cannot read as a PyTorch weight file ({type(e).__name__}: {e})") from None
     for key in ("model", "state_dict"):
         if isinstance(obj, dict) and isinstance(obj.get(key), dict):
             obj = obj[key]
             break
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise ValueError(f"{path}: no state dict of tensors found (keys: {list(obj)[:5]})")
+        raise InputError(f"{path}: no state dict of tensors found (keys: {list(obj)[:5]})")
     return {k.removeprefix("module."): v for k, v in obj.items()}
 
 
