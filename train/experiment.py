@@ -1,0 +1,282 @@
+"""Render a dataset, train ViTA-Seg on it and score it on held-out object models: one command.
+
+    python -m train.experiment --preset presets/experiment_cpu.toml \\
+        --train-config train/configs/experiment_cpu.toml --out runs/exp_cpu
+    python -m train.experiment --preset presets/vita_simdata.toml \\
+        --train-config train/configs/experiment_gpu.toml --out runs/exp_gpu
+
+Stages, each resumable (rerun the same command after a kill and it continues where it
+stopped): ``render`` (pipeline/render.py into OUT/dataset, resuming its finished images),
+``train`` (python -m train.fit --resume auto into OUT/train), ``evaluate`` (python -m
+train.evaluate on the val split, whose object models the train split never has) and
+``report`` (OUT/report: the paper's table beside "amodal = visible" and the paper's own
+ViTA-SimData rows, training curves, a contact sheet of val predictions, the resolved configs,
+the commands to rerun each step, wall and CPU time per stage). OUT/experiment.json records
+the inputs' contents: a rerun with a changed preset or train config is refused.
+
+Exit status: 0 done, 2 bad input (named), 1 a stage failed (rerun to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import resource
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pipeline.core.writer import atomic_write
+
+from .cli import run_cli
+from .config import ConfigError, config_to_dict, dump_toml, load_config
+from .errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+STAGES = ("render", "train", "evaluate", "report")
+STATE = "experiment.json"
+
+# The paper's ViTA-SimData results (REFERENCE.md section 1): mIoU_A / mIoU_V / mIoU_O; the
+# paper gives no per-bin numbers for ViTA-SimData. Its occlusion-rate shares low / medium / high.
+PAPER_ROWS = {
+    "paper: ViTA-Seg dual head": (91.09, 91.48, 58.65),
+    "paper: ViTA-Seg single head": (88.31, 91.01, 49.33),
+    "paper: C2F-Seg": (85.17, 90.67, 53.28),
+}
+PAPER_BIN_SHARES = {"low": 43.50, "medium": 33.69, "high": 22.81}
+
+
+class StageFailed(RuntimeError):
+    """A stage's command exited non-zero for a reason other than bad input."""
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def write_json(path: Path, obj) -> None:
+    atomic_write(str(path), (json.dumps(obj, indent=2) + "\n").encode())
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _self_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+class Experiment:
+    """One experiment folder: its inputs, stage state and timings (``experiment.json``)."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.out = Path(args.out)
+        self.preset = Path(args.preset) if args.preset else None
+        self.train_config = Path(args.train_config)
+        self.render_set, self.train_set = list(args.render_set), list(args.set_train)
+        self.external = Path(args.dataset) if args.dataset else None
+        self.python = sys.executable
+        self.dataset = self.external or self.out / "dataset"
+        self.train_dir = self.out / "train"
+        self.report_dir = self.out / "report"
+        self._check_inputs()
+        self.state = self._load_state()
+
+    # ---------------------------------------------------------------- inputs and state
+    def _check_inputs(self) -> None:
+        if self.external is None and self.preset is None:
+            raise InputError("give --preset (to render a dataset) or --dataset DIR (an existing export)")
+        if self.preset is not None and not self.preset.is_file():
+            raise FileNotFoundError(f"preset not found: {self.preset}")
+        if not self.train_config.is_file():
+            raise FileNotFoundError(f"train config not found: {self.train_config}")
+        if self.external is not None:
+            for split in ("train", "val"):
+                if not (self.external / "annotations" / f"{split}.json").is_file():
+                    raise FileNotFoundError(f"--dataset {self.external}: no annotations/{split}.json")
+        # Validate the train config now (with what the experiment sets), before any stage runs.
+        self.resolved_train = load_config(self.train_config, self._train_overrides())
+
+    def _train_overrides(self) -> list[str]:
+        return [f'data.root="{self.dataset}"', f'train.out_dir="{self.train_dir}"', *self.train_set]
+
+    def _inputs(self) -> dict:
+        return {
+            "preset": str(self.preset) if self.preset else None,
+            "preset_sha256": sha256(self.preset) if self.preset and not self.external else None,
+            "render_set": self.render_set if not self.external else [],
+            "dataset": str(self.external) if self.external else None,
+            "train_config": str(self.train_config),
+            "train_config_sha256": sha256(self.train_config),
+            "set_train": self.train_set,
+        }
+
+    def _load_state(self) -> dict:
+        path = self.out / STATE
+        inputs = self._inputs()
+        if not path.is_file():
+            if self.out.exists() and any(self.out.iterdir()):
+                raise InputError(f"{self.out} exists and is not an experiment folder (no {STATE}); choose a new --out")
+            return {"inputs": inputs, "stages": {}, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        try:
+            state = json.loads(path.read_text())
+            old = state["inputs"]
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise InputError(f"{path}: unreadable experiment state ({e}); choose a new --out") from None
+        changed = [k for k in inputs if old.get(k) != inputs[k]]
+        if changed:
+            raise InputError(
+                f"{self.out} was made from other inputs ({', '.join(changed)} changed: the contents, not only the "
+                f"paths, are compared); rerun with the original inputs to resume, or choose a new --out"
+            )
+        return state
+
+    def _save(self) -> None:
+        self.state["updated"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        write_json(self.out / STATE, self.state)
+
+    def stage(self, name: str) -> dict:
+        return self.state["stages"].setdefault(name, {"done": False, "wall_s": 0.0, "cpu_s": 0.0, "runs": 0})
+
+    # ---------------------------------------------------------------- commands
+    def commands(self) -> dict[str, list[str]]:
+        """The command line of each stage, as the report's commands.sh lists them."""
+        cmds = {}
+        if not self.external:
+            cmds["render"] = [self.python, str(ROOT / "pipeline" / "render.py"), "--preset", str(self.preset),
+                              "--out", str(self.dataset)] + [x for s in self.render_set for x in ("--set", s)]
+        cmds["train"] = [self.python, "-m", "train.fit", "--config", str(self.out / "train_config.toml"), "--resume", "auto"]
+        cmds["evaluate"] = [self.python, "-m", "train.evaluate", "--checkpoint", str(self.train_dir / "last.pt"),
+                            "--data", str(self.dataset), "--split", "val", "--out", str(self.report_dir / "eval.json")]
+        return cmds
+
+    def _run(self, name: str, cmd: list[str], log_name: str) -> None:
+        """Run one stage's command, teeing its output to OUT/logs/<stage>.log; time it."""
+        st = self.stage(name)
+        st["runs"] += 1
+        self._save()
+        log_path = self.out / "logs" / log_name
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        print(f"[{name}] {shlex.join(cmd)}", flush=True)
+        t0, c0 = time.time(), _children_cpu()
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+        with open(log_path, "a") as log:
+            log.write(f"\n$ {shlex.join(cmd)}\n")
+            proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            try:
+                for line in proc.stdout:
+                    sys.stdout.write(line)
+                    sys.stdout.flush()
+                    log.write(line)
+                rc = proc.wait()
+            except BaseException:
+                proc.terminate()
+                proc.wait()
+                raise
+            finally:
+                st["wall_s"] = round(st["wall_s"] + time.time() - t0, 1)
+                st["cpu_s"] = round(st["cpu_s"] + _children_cpu() - c0, 1)
+                self._save()
+        if rc == 2:
+            raise InputError(f"stage {name} refused its input (see {log_path})")
+        if rc != 0:
+            raise StageFailed(f"stage {name} failed with exit status {rc} (see {log_path}); rerun the same command to resume")
+
+    # ---------------------------------------------------------------- stages
+    def run(self, stages: tuple[str, ...]) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._save()
+        for name in stages:
+            st = self.stage(name)
+            if st["done"] and name != "report":
+                print(f"[{name}] done already ({st['wall_s']:.0f} s wall, {st['cpu_s']:.0f} CPU s); skipping", flush=True)
+                continue
+            getattr(self, f"_stage_{name}")()
+            st["done"] = True
+            self._save()
+        print(f"experiment finished: report in {self.report_dir}", flush=True)
+
+    def _stage_render(self) -> None:
+        if self.external:
+            print(f"[render] using the existing export {self.external}", flush=True)
+            return
+        self._run("render", self.commands()["render"], "render.log")
+
+    def _stage_train(self) -> None:
+        atomic_write(str(self.out / "train_config.toml"), (
+            f"# Resolved by train.experiment from {self.train_config} (+ data.root, train.out_dir"
+            f"{', ' + ', '.join(self.train_set) if self.train_set else ''})\n"
+            + dump_toml(config_to_dict(self.resolved_train))).encode())
+        self._run("train", self.commands()["train"], "train.log")
+
+    def _stage_evaluate(self) -> None:
+        self.report_dir.mkdir(parents=True, exist_ok=True)
+        self._run("evaluate", self.commands()["evaluate"], "evaluate.log")
+
+    def _stage_report(self) -> None:
+        t0, c0 = time.time(), _self_cpu()
+        st = self.stage("report")
+        st["runs"] += 1
+        from .report import write_report
+
+        write_report(self)
+        st["wall_s"] = round(st["wall_s"] + time.time() - t0, 1)
+        st["cpu_s"] = round(st["cpu_s"] + _self_cpu() - c0, 1)
+        self._save()
+        write_report(self, timings_only=True)  # the timings table includes the report stage itself
+
+
+def held_out_check(dataset: Path) -> dict:
+    """Object models (``asset``) in each split and how many the val split shares with train."""
+    assets = {}
+    for split in ("train", "val"):
+        with open(dataset / "annotations" / f"{split}.json") as f:
+            anns = json.load(f)["annotations"]
+        assets[split] = {a.get("asset") for a in anns}
+    if None in assets["train"] or None in assets["val"]:
+        return {"known": False}
+    shared = sorted(assets["train"] & assets["val"])
+    return {"known": True, "train_models": len(assets["train"]), "val_models": len(assets["val"]), "shared": shared}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m train.experiment", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--preset", help="pipeline preset to render the dataset from (e.g. presets/experiment_cpu.toml)")
+    p.add_argument("--dataset", help="use this existing export (annotations/train.json + val.json) instead of rendering")
+    p.add_argument("--train-config", required=True, help="trainer TOML (e.g. train/configs/experiment_cpu.toml)")
+    p.add_argument("--out", required=True, help="experiment folder to create or resume")
+    p.add_argument("--render-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a preset value for the render (pipeline/render.py --set); repeatable")
+    p.add_argument("--set-train", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a train config value (train.fit --set); repeatable")
+    p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated subset of {','.join(STAGES)} (in order)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    stages = tuple(s.strip() for s in a.stages.split(",") if s.strip())
+    bad = [s for s in stages if s not in STAGES]
+    if bad:
+        raise ConfigError(f"--stages: unknown stage(s) {', '.join(bad)}; choose from {', '.join(STAGES)}")
+    exp = Experiment(a)
+    try:
+        exp.run(tuple(s for s in STAGES if s in stages))
+    except StageFailed as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(1) from None
+    except KeyboardInterrupt:
+        print("interrupted: rerun the same command to continue where it stopped", file=sys.stderr)
+        raise SystemExit(130) from None
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
