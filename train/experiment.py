@@ -25,6 +25,7 @@ import json
 import os
 import resource
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -267,6 +268,11 @@ def main(argv=None) -> int:
     if bad:
         raise ConfigError(f"--stages: unknown stage(s) {', '.join(bad)}; choose from {', '.join(STAGES)}")
     exp = Experiment(a)
+
+    def _terminate(signum, frame):  # a kill (SIGTERM) stops the stage's process too, as Ctrl-C does
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         exp.run(tuple(s for s in STAGES if s in stages))
     except StageFailed as e:

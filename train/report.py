@@ -111,7 +111,7 @@ def _tile(rgb_crop: np.ndarray, mask: np.ndarray | None, colour, size: int, seco
             if m is not None:
                 base[m] = base[m] * 0.3 + np.array(c, np.float32) * 0.7
     img = Image.fromarray(base.clip(0, 255).astype(np.uint8))
-    return img.resize((size, size), Image.NEAREST)
+    return img.resize((size, size), Image.BILINEAR)
 
 
 def contact_sheet(checkpoint: Path, dataset: Path, n: int = 8, tile: int = 112) -> tuple[Image.Image, list[dict]]:
@@ -226,7 +226,7 @@ def write_report(exp, timings_only: bool = False) -> Path:
     if (exp.train_dir / "config.toml").is_file():
         _write(rd / "train_config.toml", (exp.train_dir / "config.toml").read_text())
     cmds = exp.commands()
-    exp_cmd = ["python", "-m", "train.experiment", "--train-config", str(exp.train_config), "--out", str(exp.out)]
+    exp_cmd = [exp.python, "-m", "train.experiment", "--train-config", str(exp.train_config), "--out", str(exp.out)]
     exp_cmd += ["--dataset", str(exp.external)] if exp.external else ["--preset", str(exp.preset)]
     exp_cmd += [x for s in exp.render_set for x in ("--render-set", s)] + [x for s in exp.train_set for x in ("--set-train", s)]
     sh = ["#!/bin/sh", "# Rerun the experiment (resumes; each finished stage is skipped) or any one stage.", "set -e",

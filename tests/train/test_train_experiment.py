@@ -1,0 +1,167 @@
+"""train.experiment end to end on tiny data, the CLIs' exit codes, bf16 autocast on CPU."""
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+from PIL import Image
+
+from train.cli import run_cli
+from train.config import config_from_dict, dump_toml
+from train.errors import InputError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run(*args, timeout=600):
+    return subprocess.run([sys.executable, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+def write_cfg(path, **train) -> Path:
+    sections = {
+        "model": {"name": "vita_dual_micro"},
+        "data": {"crop_size": 32, "num_workers": 0},
+        "optim": {"lr": 1e-3, "batch_size": 4, "warmup_steps": 1},
+        "train": {"max_steps": 3, "log_every": 1, "eval_every": 2, **train},
+    }
+    config_from_dict(sections, str(path))
+    path.write_text(dump_toml(sections))
+    return path
+
+
+def test_experiment_on_an_export_reports_and_resumes(tiny_root, tmp_path):
+    cfg = write_cfg(tmp_path / "t.toml")
+    out = tmp_path / "exp"
+    args = ["-m", "train.experiment", "--dataset", str(tiny_root), "--train-config", str(cfg), "--out", str(out)]
+    proc = run(*args)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    rd = out / "report"
+    for name in ("README.md", "table.md", "table.txt", "eval.json", "curves.png", "contact_sheet.png",
+                 "train_config.toml", "commands.sh"):
+        assert (rd / name).is_file(), name
+    ev = json.loads((rd / "eval.json").read_text())["results"]
+    model = next(v for k, v in ev.items() if k != "amodal = visible")
+    table = (rd / "table.md").read_text()
+    assert f"| vita_dual_micro (this run) | {model['mIoU_A']:.2f} | {model['mIoU_V']:.2f} |" in table
+    assert f"| amodal = visible | {ev['amodal = visible']['mIoU_A']:.2f} | 100.00 | 0.00 |" in table
+    assert "| paper: ViTA-Seg dual head | 91.09 | 91.48 | 58.65 |" in table
+    assert "train.fit --config" in (rd / "commands.sh").read_text()
+    readme = (rd / "README.md").read_text()
+    assert "CPU-tier bar: mIoU_A" in readme and "| train |" in readme
+    Image.open(rd / "contact_sheet.png").verify()
+    recs = [json.loads(x) for x in (out / "train" / "log.jsonl").read_text().splitlines()]
+    train_recs = [r for r in recs if r["kind"] == "train"]
+    assert train_recs and all(r["samples_per_s"] > 0 for r in train_recs)
+    assert "samples/s" in (out / "logs" / "train.log").read_text()
+
+    again = run(*args)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "[train] done already" in again.stdout and "[evaluate] done already" in again.stdout
+    state = json.loads((out / "experiment.json").read_text())
+    assert state["stages"]["train"]["runs"] == 1 and state["stages"]["train"]["cpu_s"] > 0
+
+    write_cfg(cfg, max_steps=5)  # same path, other contents: refused
+    changed = run(*args)
+    assert changed.returncode == 2
+    assert "train_config_sha256" in changed.stderr and "Traceback" not in changed.stderr
+
+
+@pytest.mark.slow
+def test_experiment_renders_a_preset_with_held_out_models(tmp_path):
+    preset = tmp_path / "p.toml"
+    preset.write_text(textwrap.dedent("""
+        [objects]
+        count = [4, 5]
+        models_per_family = 1
+        [camera]
+        width_px = 64
+        height_px = 48
+        [lighting]
+        hdris = []
+        area_lights = [1, 1]
+        [render]
+        samples = 1
+        denoise = false
+        [output]
+        num_train = 2
+        num_val = 1
+    """))
+    cfg = write_cfg(tmp_path / "t.toml", max_steps=2)
+    out = tmp_path / "exp"
+    proc = run("-m", "train.experiment", "--preset", str(preset), "--train-config", str(cfg), "--out", str(out), timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert (out / "dataset" / "annotations" / "val.json").is_file()
+    readme = (out / "report" / "README.md").read_text()
+    assert ", 0 shared" in readme
+    assert "pipeline/render.py --preset" in (out / "report" / "commands.sh").read_text()
+    st = json.loads((out / "experiment.json").read_text())["stages"]
+    assert st["render"]["done"] and st["render"]["cpu_s"] > 0
+
+
+def test_experiment_bad_inputs_exit_2(tiny_root, tmp_path):
+    cfg = write_cfg(tmp_path / "t.toml")
+    cases = [
+        (["--preset", "/no/preset.toml", "--train-config", str(cfg)], "preset not found: /no/preset.toml"),
+        (["--dataset", str(tmp_path), "--train-config", str(cfg)], "no annotations/train.json"),
+        (["--dataset", str(tiny_root), "--train-config", str(cfg), "--set-train", "optim.lr=-1"], "optim.lr must be > 0"),
+        (["--dataset", str(tiny_root), "--train-config", str(cfg), "--stages", "train,paint"], "unknown stage(s) paint"),
+    ]
+    for extra, message in cases:
+        proc = run("-m", "train.experiment", "--out", str(tmp_path / "e"), *extra)
+        assert proc.returncode == 2, (extra, proc.stderr)
+        assert message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_bad_checkpoint_and_annotation_files_exit_2_naming_them(tiny_root, tmp_path):
+    bad_ckpt = tmp_path / "broken.pt"
+    bad_ckpt.write_bytes(b"not a checkpoint")
+    proc = run("-m", "train.evaluate", "--checkpoint", str(bad_ckpt), "--data", str(tiny_root))
+    assert proc.returncode == 2 and f"{bad_ckpt}: cannot read as a trainer checkpoint" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    ann = tmp_path / "a.json"
+    ann.write_text("{ not json")
+    proc = run("-m", "train.evaluate", "--ann", str(ann), "--images", str(tmp_path))
+    assert proc.returncode == 2 and f"{ann}: not a JSON annotation file" in proc.stderr
+    ann.write_text(json.dumps({"images": [{"id": 1, "file_name": "x.png", "height": 8, "width": 8}],
+                               "annotations": [{"id": 3, "segmentation": [], "visible_mask": []}]}))
+    proc = run("-m", "train.evaluate", "--ann", str(ann), "--images", str(tmp_path), "--format", "uoais")
+    assert proc.returncode == 2 and "annotation 3: malformed (KeyError: 'image_id')" in proc.stderr
+
+
+def test_run_cli_maps_only_bad_input_to_2():
+    def bad_input():
+        raise InputError("data/x.json: broken")
+
+    with pytest.raises(SystemExit) as e:
+        run_cli(bad_input)
+    assert e.value.code == 2
+
+    def bug():
+        raise KeyError("a key deep in training")
+
+    with pytest.raises(KeyError):  # propagates: Python prints the traceback and exits 1
+        run_cli(bug)
+    code = "from train.cli import run_cli\ndef main():\n    raise ValueError('shape mismatch deep in training')\nrun_cli(main)"
+    proc = run("-c", code)
+    assert proc.returncode == 1 and "Traceback" in proc.stderr and "shape mismatch deep in training" in proc.stderr
+
+
+def test_bf16_autocast_trains_on_cpu(tiny_root, tmp_path):
+    from train.config import load_config
+    from train.engine import Trainer
+
+    cfg = write_cfg(tmp_path / "t.toml", max_steps=2, amp="bf16", device="cpu", eval_every=-1)
+    config = load_config(cfg, [f'data.root="{tiny_root}"', f'train.out_dir="{tmp_path / "run"}"'])
+    trainer = Trainer(config, log=False)
+    dtypes = []
+    trainer.model.encoder.blocks[0].attn.qkv.register_forward_hook(lambda m, i, o: dtypes.append(o.dtype))
+    trainer.fit()
+    assert dtypes and all(d == torch.bfloat16 for d in dtypes)
+    recs = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert all(math.isfinite(r["loss"]) for r in recs if r["kind"] == "train")
+    assert all(p.dtype == torch.float32 for p in trainer.model.parameters())  # weights stay fp32
