@@ -12,7 +12,8 @@ train.evaluate on the val split, whose object models the train split never has) 
 ``report`` (OUT/report: the paper's table beside "amodal = visible" and the paper's own
 ViTA-SimData rows, training curves, a contact sheet of val predictions, the resolved configs,
 the commands to rerun each step, wall and CPU time per stage). OUT/experiment.json records
-the inputs' contents: a rerun with a changed preset or train config is refused.
+the inputs' contents: a rerun with a changed preset once the render has begun, or a changed
+train config once a checkpoint exists, is refused.
 
 Exit status: 0 done, 2 bad input (named), 1 a stage failed (rerun to resume).
 """
@@ -40,6 +41,10 @@ from .errors import InputError
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("render", "train", "evaluate", "report")
 STATE = "experiment.json"
+STAGE_INPUTS = {
+    "render": ("preset", "preset_sha256", "render_set", "dataset"),
+    "train": ("train_config", "train_config_sha256", "set_train"),
+}
 
 # The paper's ViTA-SimData results (REFERENCE.md section 1): mIoU_A / mIoU_V / mIoU_O; the
 # paper gives no per-bin numbers for ViTA-SimData. Its occlusion-rate shares low / medium / high.
@@ -130,12 +135,21 @@ class Experiment:
             old = state["inputs"]
         except (json.JSONDecodeError, KeyError, TypeError) as e:
             raise InputError(f"{path}: unreadable experiment state ({e}); choose a new --out") from None
-        changed = [k for k in inputs if old.get(k) != inputs[k]]
+        # An input is fixed once something was made from it: the preset once the render has
+        # begun, the train config once a checkpoint exists. Until then it may still change,
+        # e.g. the train config while the dataset renders.
+        fixed = set()
+        if state.get("stages", {}).get("render", {}).get("runs", 0) > 0 or (self.out / "dataset").exists():
+            fixed |= set(STAGE_INPUTS["render"])
+        if (self.train_dir / "last.pt").exists():
+            fixed |= set(STAGE_INPUTS["render"]) | set(STAGE_INPUTS["train"])
+        changed = [k for k in inputs if k in fixed and old.get(k) != inputs[k]]
         if changed:
             raise InputError(
                 f"{self.out} was made from other inputs ({', '.join(changed)} changed: the contents, not only the "
                 f"paths, are compared); rerun with the original inputs to resume, or choose a new --out"
             )
+        state["inputs"] = inputs
         return state
 
     def _save(self) -> None:
