@@ -88,6 +88,7 @@ class TrainConfig:
     max_steps: int = 0  # > 0: stop after this many optimiser steps instead
     seed: int = 0  # model init, data order and augmentation
     device: str = "auto"  # auto | cpu | cuda | cuda:N
+    threads: int = 0  # CPU threads for torch; 0 = torch's default (one per core)
     amp: str = "auto"  # auto (bf16 on CUDA) | bf16 | off
     log_every: int = 10  # optimiser steps between log lines
     eval_every: int = 0  # optimiser steps between validations; 0 = every epoch; -1 = never
@@ -185,6 +186,7 @@ def _check_ranges(cfg: Config, source: str) -> None:
         ("train.epochs", cfg.train.epochs >= 1 or cfg.train.max_steps > 0, ">= 1 (or set train.max_steps)"),
         ("data.num_workers", cfg.data.num_workers >= 0, ">= 0"),
         ("data.cache_mb", cfg.data.cache_mb >= 0, ">= 0"),
+        ("train.threads", cfg.train.threads >= 0, ">= 0"),
     ]
     for key, ok, want in checks:
         if not ok:

@@ -79,6 +79,8 @@ class Trainer:
 
     def __init__(self, cfg: Config, resume: str | Path | None = None, log: bool = True):
         self.cfg = cfg
+        if cfg.train.threads > 0:
+            torch.set_num_threads(cfg.train.threads)
         self.device = resolve_device(cfg.train.device)
         self.dist: DistInfo = setup_distributed(self.device.type)
         if self.dist.enabled and self.device.type == "cuda":
@@ -106,6 +108,9 @@ class Trainer:
         ckpt = load_checkpoint(resume) if resume else None
         if ckpt is None:
             self._initialise_weights()
+            log = self.out / "log.jsonl"
+            if self.dist.is_main and log.is_file():  # a fresh run: records of an earlier, checkpoint-less one go
+                log.unlink()
         self.model.to(self.device)
         self.optimizer = torch.optim.AdamW(param_groups(self.model, o.weight_decay), lr=o.lr, betas=o.betas)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(

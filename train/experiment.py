@@ -181,6 +181,8 @@ class Experiment:
         print(f"[{name}] {shlex.join(cmd)}", flush=True)
         t0, c0 = time.time(), _children_cpu()
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+        if name != "render" and self.resolved_train.train.threads > 0:  # train.evaluate follows train.threads
+            env["OMP_NUM_THREADS"] = str(self.resolved_train.train.threads)
         with open(log_path, "a") as log:
             log.write(f"\n$ {shlex.join(cmd)}\n")
             proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
