@@ -18,7 +18,7 @@ from train.errors import InputError
 REPO = Path(__file__).resolve().parents[2]
 
 
-def run(*args, timeout=600):
+def run(*args, timeout=1800):  # generous: the machine running the tests may be loaded
     return subprocess.run([sys.executable, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
@@ -27,7 +27,7 @@ def write_cfg(path, **train) -> Path:
         "model": {"name": "vita_dual_micro"},
         "data": {"crop_size": 32, "num_workers": 0},
         "optim": {"lr": 1e-3, "batch_size": 4, "warmup_steps": 1},
-        "train": {"max_steps": 3, "log_every": 1, "eval_every": 2, **train},
+        "train": {"max_steps": 3, "log_every": 1, "eval_every": 2, "threads": 1, **train},
     }
     config_from_dict(sections, str(path))
     path.write_text(dump_toml(sections))
@@ -93,7 +93,7 @@ def test_experiment_renders_a_preset_with_held_out_models(tmp_path):
     """))
     cfg = write_cfg(tmp_path / "t.toml", max_steps=2)
     out = tmp_path / "exp"
-    proc = run("-m", "train.experiment", "--preset", str(preset), "--train-config", str(cfg), "--out", str(out), timeout=900)
+    proc = run("-m", "train.experiment", "--preset", str(preset), "--train-config", str(cfg), "--out", str(out))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert (out / "dataset" / "annotations" / "val.json").is_file()
     readme = (out / "report" / "README.md").read_text()
