@@ -93,15 +93,18 @@ def main(argv=None) -> None:
     print(f"\nsamples/s of one worker process ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, {a.rounds} interleaved rounds, median):")
     print(f"{'input path':<20}{'samples/s':>12}{'per CPU s':>12}")
-    med = {}
+    med, med_cpu = {}, {}
     for name, rows in results.items():
         rates = sorted(n / w for n, w, _ in rows)
         cpu_rates = sorted(n / max(c, 1e-9) for n, _, c in rows)
-        med[name] = rates[len(rates) // 2]
-        print(f"{name:<20}{med[name]:>12.0f}{cpu_rates[len(cpu_rates) // 2]:>12.0f}")
-    w = med["worker, cached"]
-    print(f"cache speed-up: {w / med['worker, no cache']:.2f}x; target 400 samples/s per worker core: "
-          f"{'met' if w >= 400 else 'NOT met'} ({w:.0f}); 4 workers: ~{4 * w:.0f} samples/s")
+        med[name], med_cpu[name] = rates[len(rates) // 2], cpu_rates[len(cpu_rates) // 2]
+        print(f"{name:<20}{med[name]:>12.0f}{med_cpu[name]:>12.0f}")
+    w, c = med["worker, cached"], med_cpu["worker, cached"]
+    print(f"cache speed-up: {w / med['worker, no cache']:.2f}x wall, {c / med_cpu['worker, no cache']:.2f}x CPU")
+    # On an idle core wall and CPU rates agree; on a shared machine the CPU rate is the core's.
+    print(f"target 400 samples/s per worker core: {'met' if c >= 400 else 'NOT met'} per CPU second ({c:.0f}), "
+          f"{'met' if w >= 400 else 'not met'} on the wall clock ({w:.0f}{', machine busy' if c > 1.5 * w else ''}); "
+          f"4 workers on 4 free cores: ~{4 * c:.0f} samples/s")
 
 
 if __name__ == "__main__":

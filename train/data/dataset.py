@@ -8,6 +8,7 @@ resize and its augmentation, not a PNG decode and two full-image RLE decodes.
 
 from __future__ import annotations
 
+import warnings
 from collections import OrderedDict
 
 import numpy as np
@@ -63,6 +64,18 @@ class _LRU:
                 _, old = self.items.popitem(last=False)
                 self.bytes -= _nbytes(old)
         return value
+
+
+def _tensor(a: np.ndarray) -> torch.Tensor:
+    """A tensor on ``a``'s memory (a copy only if ``a`` is not contiguous). Pillow's arrays are
+    read-only; the tensor is only ever read (collated, or finished into a new one), so the
+    copy that would make it writable is skipped, and so is torch's warning about it."""
+    a = a if a.flags.c_contiguous else np.ascontiguousarray(a)
+    if a.flags.writeable:
+        return torch.from_numpy(a)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.from_numpy(a)
 
 
 def _union_box(a, b) -> tuple[int, int, int, int]:
@@ -170,7 +183,7 @@ class CropDataset(torch.utils.data.Dataset):
             rgb_c, vis_in, vis_c, amo_c, colour = augment_crop(rgb_c, vis_c, amo_c, self.augment, rng)
         masks = np.stack([vis_in, amo_c, vis_c, amo_c & ~vis_c]).view(np.uint8)
         return {
-            "rgb": torch.from_numpy(np.require(rgb_c, requirements=["C", "W"])),
+            "rgb": _tensor(rgb_c),
             "masks": torch.from_numpy(masks),
             "colour": torch.from_numpy(colour),
             "box": torch.tensor(box, dtype=torch.int64),
