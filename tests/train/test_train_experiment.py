@@ -126,7 +126,7 @@ def test_bad_checkpoint_and_annotation_files_exit_2_naming_them(tiny_root, tmp_p
     ann = tmp_path / "a.json"
     ann.write_text("{ not json")
     proc = run("-m", "train.evaluate", "--ann", str(ann), "--images", str(tmp_path))
-    assert proc.returncode == 2 and f"{ann}: not a JSON annotation file" in proc.stderr
+    assert proc.returncode == 2 and f"{ann}: cannot be read as JSON" in proc.stderr
     ann.write_text(json.dumps({"images": [{"id": 1, "file_name": "x.png", "height": 8, "width": 8}],
                                "annotations": [{"id": 3, "segmentation": [], "visible_mask": []}]}))
     proc = run("-m", "train.evaluate", "--ann", str(ann), "--images", str(tmp_path), "--format", "uoais")
