@@ -121,7 +121,7 @@ def test_bad_checkpoint_and_annotation_files_exit_2_naming_them(tiny_root, tmp_p
     bad_ckpt = tmp_path / "broken.pt"
     bad_ckpt.write_bytes(b"not a checkpoint")
     proc = run("-m", "train.evaluate", "--checkpoint", str(bad_ckpt), "--data", str(tiny_root))
-    assert proc.returncode == 2 and f"{bad_ckpt}: cannot read as a trainer checkpoint" in proc.stderr
+    assert proc.returncode == 2 and f"{bad_ckpt}: not a readable trainer checkpoint" in proc.stderr
     assert "Traceback" not in proc.stderr
     ann = tmp_path / "a.json"
     ann.write_text("{ not json")
