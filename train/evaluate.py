@@ -20,9 +20,11 @@ from pathlib import Path
 
 from pipeline.core.dataset import read_json
 from pipeline.core.rle import decode_checked
+from pipeline.core.writer import atomic_write
 
 from .cli import annotation_source, run_cli
 from .data import CropSpec, load_annotations
+from .errors import InputError
 from .metrics import BINS, PROTOCOLS
 from .predictor import Predictor
 from .scoring import score_split
@@ -68,25 +70,28 @@ def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto",
     the images that are scored (the first N ids with annotations) are checked.
 
     Raises:
-        ValueError: naming the file when it is not JSON or not an annotation file at all.
+        InputError: naming the file when it is not JSON or not an annotation file at all.
     """
-    data = read_json(str(ann_file))
+    try:
+        data = read_json(str(ann_file))
+    except ValueError as e:  # read_json names the file
+        raise InputError(str(e)) from None
     if not isinstance(data, dict) or not isinstance(data.get("images"), list) \
             or not isinstance(data.get("annotations"), list):
-        raise ValueError(f"{ann_file}: not a COCO annotation file (an object with images and annotations lists)")
+        raise InputError(f"{ann_file}: not a COCO annotation file (an object with images and annotations lists)")
     problems, bad = [], set()
     images, unreadable_images = {}, set()
     for im in data["images"]:
         if not (isinstance(im, dict) and isinstance(im.get("id"), int) and isinstance(im.get("file_name"), str)
                 and isinstance(im.get("width"), int) and isinstance(im.get("height"), int)):
-            raise ValueError(f"{ann_file}: image entry {im!r:.80} lacks an integer id, width, height or a file_name")
+            raise InputError(f"{ann_file}: image entry {im!r:.80} lacks an integer id, width, height or a file_name")
         images[im["id"]] = im
     keys = ("a_segm", "i_segm") if fmt == "kins2020" or (
         fmt == "auto" and data["annotations"] and isinstance(data["annotations"][0], dict)
         and "a_segm" in data["annotations"][0]) else ("segmentation", "visible_mask")
     for ann in data["annotations"]:
         if not isinstance(ann, dict):
-            raise ValueError(f"{ann_file}: an annotation is a {type(ann).__name__}, not an object")
+            raise InputError(f"{ann_file}: an annotation is a {type(ann).__name__}, not an object")
     scored = sorted({a.get("image_id") for a in data["annotations"] if isinstance(a.get("image_id"), int)})
     scored = set(scored[:max_images] if max_images > 0 else scored)
     checked = {}
@@ -157,7 +162,7 @@ def main(argv=None) -> dict:
     problems, bad = unreadable_instances(ann, images, a.format, a.max_images)
     if problems and not a.skip_unreadable:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
-        raise ValueError(f"{len(problems)} unreadable entries: {'; '.join(problems[:3])}{more}; fix them, or pass "
+        raise InputError(f"{len(problems)} unreadable entries: {'; '.join(problems[:3])}{more}; fix them, or pass "
                          f"--skip-unreadable to score the rest")
     for line in problems:
         print(f"warning: left out: {line}", file=sys.stderr)
@@ -194,9 +199,6 @@ def main(argv=None) -> dict:
               "instances": {"in_file": total, "scored": len(data.instances), "unreadable": len(bad)},
               "unreadable": problems}
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        from pipeline.core.writer import atomic_write
-
         atomic_write(str(a.out), json.dumps(result, indent=2).encode())
         print(f"wrote {a.out}")
     return result
