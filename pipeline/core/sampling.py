@@ -141,6 +141,13 @@ def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, see
         chosen = [scaled_variant(a, jitter.uniform(1 - oc.scale_jitter, 1 + oc.scale_jitter))
                   if a.family == "user" else a for a in chosen]
     radii = [float(np.linalg.norm(a.mesh.vertices, axis=1).max()) for a in chosen]
+    if pc.drop_order == "largest_first":
+        # The largest footprint lying down (the product of the two longest sides of the
+        # model's box) first: they fill the lowest spawn layer and land on the floor, the
+        # smaller ones spawn above them and come to rest partly over them.
+        foot = [float(np.prod(np.sort(a.mesh.extents)[1:])) for a in chosen]
+        order = sorted(range(n), key=lambda k: -foot[k])
+        chosen, radii = [chosen[k] for k in order], [radii[k] for k in order]
     z0 = bin_spec.wall_height + pc.drop_height_m.sample(rng)
     spread = pc.spawn_spread
     positions = spawn_positions(radii, spread * bin_spec.inner_length / 2, spread * bin_spec.inner_width / 2,

@@ -381,3 +381,26 @@ def test_scale_jitter_makes_exact_scaled_models(tmp_path):
         assert o.asset.volume_m3 == pytest.approx(0.1 * 0.06 * 0.04 * o.asset.scale ** 3, rel=1e-6)
     plain = sample_scene(cfg.replace(objects={"scale_jitter": 0.0}), lib, 1, "train", 3).objects
     assert [o.position for o in plain] != [] and {o.asset.name for o in plain} == {"user_block"}
+
+
+def test_largest_first_drop_spawns_the_big_footprints_lowest():
+    from pipeline.core.config import SceneConfig
+    from pipeline.core.sampling import sample_scene
+
+    # Flat plates of known footprint: 20 x 20, 10 x 10 and 4 x 4 cm, each 1 cm thick.
+    sides = {"big": 0.2, "mid": 0.1, "small": 0.04}
+    assets = [Asset(k, "user", "train", trimesh.creation.box((s, s, 0.01)), False) for k, s in sides.items()]
+    cfg = SceneConfig().replace(objects={"count": [18, 18]}, physics={"drop_order": "largest_first"},
+                                lighting={"hdris": []})
+    spec = sample_scene(cfg, assets, 1, "train", 3)
+    side = [sides[o.asset.name] for o in spec.objects]
+    assert side == sorted(side, reverse=True), "pass indices follow the footprint, largest first"
+    # Each spawn layer starts where the previous one is full: the bottom of an object's
+    # bounding sphere never lies below that of an object spawned before it.
+    bottom = [o.position[2] - float(np.linalg.norm(o.asset.mesh.vertices, axis=1).max()) for o in spec.objects]
+    assert all(b >= a - 1e-9 for a, b in zip(bottom, bottom[1:]))
+    assert bottom[-1] > bottom[0], "the small ones spawn in a higher layer than the big ones"
+    # The same draw with the random order holds the same models, mixed.
+    mixed = sample_scene(cfg.replace(physics={"drop_order": "random"}), assets, 1, "train", 3)
+    assert sorted(o.asset.name for o in mixed.objects) == sorted(o.asset.name for o in spec.objects)
+    assert [sides[o.asset.name] for o in mixed.objects] != side
