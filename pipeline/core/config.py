@@ -88,6 +88,9 @@ class ObjectsConfig:
                                                "is drawn from this range, m", 0.005, 2.0)
     scale_jitter: float = _f(0.0, "each user-mesh instance is scaled by a factor drawn from "
                                   "[1 - scale_jitter, 1 + scale_jitter]; 0 keeps the exact size", 0.0, 0.5)
+    family_scale: Range = _f(Range(1.0, 1.0), "each procedural-family instance is scaled by a factor drawn "
+                                              "from this range (object-size spread); 1 keeps the models' size",
+                             0.1, 10.0)
     looks: str = _f("own", "user mesh looks: own (the file's texture, PBR material or vertex colours; "
                            "random where it has none), random, or mix", choices=("own", "random", "mix"))
     own_look_share: float = _f(0.5, "with looks = mix: share of user-mesh instances that keep their own look",

@@ -404,3 +404,24 @@ def test_largest_first_drop_spawns_the_big_footprints_lowest():
     mixed = sample_scene(cfg.replace(physics={"drop_order": "random"}), assets, 1, "train", 3)
     assert sorted(o.asset.name for o in mixed.objects) == sorted(o.asset.name for o in spec.objects)
     assert [sides[o.asset.name] for o in mixed.objects] != side
+
+
+def test_family_scale_scales_procedural_instances_and_leaves_user_meshes():
+    from pipeline.core.config import SceneConfig
+    from pipeline.core.sampling import sample_scene
+
+    box = trimesh.creation.box((0.1, 0.06, 0.04))
+    assets = [Asset("box_train_00", "box", "train", box, False, volume_m3=box.volume),
+              Asset("mine", "user", "train", box.copy(), False, volume_m3=box.volume)]
+    cfg = SceneConfig().replace(objects={"count": [12, 12], "family_scale": [1.5, 2.0]}, lighting={"hdris": []})
+    spec = sample_scene(cfg, assets, 1, "train", 4)
+    for o in spec.objects:
+        k = float(o.asset.mesh.extents[0] / 0.1)
+        if o.asset.family == "user":
+            assert o.asset.name == "mine" and k == pytest.approx(1.0)
+        else:
+            assert 1.5 - 1e-3 <= k <= 2.0 + 1e-3 and o.asset.name.startswith("box_train_00_s")
+            assert o.asset.volume_m3 == pytest.approx(box.volume * k ** 3, rel=1e-6)
+    assert {o.asset.family for o in spec.objects} == {"box", "user"}
+    plain = sample_scene(cfg.replace(objects={"family_scale": [1.0, 1.0]}), assets, 1, "train", 4)
+    assert all(o.asset in assets for o in plain.objects)
