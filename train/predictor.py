@@ -1,8 +1,21 @@
-"""Inference: RGB image + visible masks from any detector -> full-resolution amodal masks."""
+"""Inference: RGB image + visible masks from any detector -> full-resolution amodal masks.
+
+One ``Predictor`` API over three backends:
+
+- ``TorchBackend`` (PyTorch eager, or ``torch.compile`` with ``compile=True``), from a trainer
+  checkpoint: ``Predictor.from_checkpoint(path, backend="eager" | "compile")``;
+- ``OrtBackend`` (ONNX Runtime), from a file ``python -m train.export`` wrote:
+  ``Predictor.from_onnx(path)``; the crop convention comes from the file's metadata.
+
+``Predictor.load(path)`` picks by file type. Each backend maps a float32 (N, 4, S, S) batch
+of crops to probabilities; the predictor crops, batches, pastes back and thresholds the
+same way for all of them, so they differ only by the network's arithmetic.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -10,8 +23,10 @@ import torch
 from .checkpoint import load_checkpoint
 from .config import config_from_dict
 from .data.crop import CropSpec, crop_box, crop_resize, make_input, paste_back
-from .data.rle import mask_bbox
+from .data.rle import encode_mask, mask_bbox
 from .models import VitaSeg, build_model
+
+BACKENDS = ("eager", "compile", "onnxruntime")
 
 
 @dataclass
@@ -25,6 +40,7 @@ class Prediction:
         scores: (K,) float, mean amodal probability inside the predicted mask.
         boxes: K clipped crop boxes ``(x0, y0, x1, y1)``.
         occluded_from_head: whether ``occluded`` is a dual head's own output.
+        visible: (K, H, W) bool, the visible masks the prediction was made from.
     """
 
     amodal: np.ndarray
@@ -32,6 +48,35 @@ class Prediction:
     scores: np.ndarray
     boxes: list[tuple[int, int, int, int]]
     occluded_from_head: bool = False
+    visible: np.ndarray | None = None
+
+    def annotations(self, image_id: int = 0, first_id: int = 1, category_ids=None) -> list[dict]:
+        """The K instances as annotation records with the exporter's field names and RLE.
+
+        ``segmentation`` / ``bbox`` / ``area`` are amodal (compressed RLE, string counts), then
+        ``visible_mask`` / ``visible_bbox`` / ``visible_area``, ``occluded_mask`` /
+        ``occluded_area``, ``occlude_rate`` = ``occluded_rate``, ``inmodal_seg`` /
+        ``inmodal_bbox`` (COCOA-cls, UOAIS and KINS-COCO names, as in docs/dataset.md), and
+        ``score``. ``COCO.loadRes`` reads a list of them.
+        """
+        out = []
+        for k in range(len(self.amodal)):
+            a = self.amodal[k]
+            vis = self.visible[k] if self.visible is not None else np.zeros_like(a)
+            occ = self.occluded[k]
+            v_rle = encode_mask(vis)
+            rate = float(occ.sum() / max(int(a.sum()), 1))
+            out.append({
+                "id": first_id + k, "image_id": image_id,
+                "category_id": int(category_ids[k]) if category_ids is not None else 1, "iscrowd": 0,
+                "segmentation": encode_mask(a), "bbox": mask_bbox(a), "area": int(a.sum()),
+                "visible_mask": v_rle, "visible_bbox": mask_bbox(vis), "visible_area": int(vis.sum()),
+                "occluded_mask": encode_mask(occ), "occluded_area": int(occ.sum()),
+                "occlude_rate": rate, "occluded_rate": rate,
+                "inmodal_seg": v_rle, "inmodal_bbox": mask_bbox(vis),
+                "score": round(float(self.scores[k]), 6),
+            })
+        return out
 
 
 def resolve_device(name: str = "auto") -> torch.device:
@@ -49,50 +94,244 @@ def autocast_for(device: torch.device, amp: str):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
+def load_trained_model(path: str | Path) -> tuple[VitaSeg, dict]:
+    """Rebuild the model a trainer checkpoint was trained with and load its weights.
+
+    Returns:
+        the model (eval mode, CPU) and ``{"model_name", "crop", "crop_on", "step"}``.
+
+    Raises:
+        FileNotFoundError: naming the path.
+        ValueError: naming the path, when it is not a readable trainer checkpoint or its
+            weights do not fit the model its config names.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = load_checkpoint(path)
+    except ValueError:
+        raise
+    except Exception as e:  # torch.load: pickle, zip and EOF errors for a damaged or foreign file
+        raise ValueError(f"{path}: not a readable PyTorch checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(ckpt.get("config"), dict) or not isinstance(ckpt.get("model"), dict):
+        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (config / model entries are not tables)")
+    cfg = config_from_dict(ckpt["config"], f"{path} (stored config)")
+    model = build_model(cfg.model.name, cfg.data.crop_size, cfg.model.block)
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()
+        raise ValueError(f"{path}: weights do not fit {cfg.model.name} ({first[1].strip() if len(first) > 1 else first[0]})") from None
+    step = int(ckpt.get("state", {}).get("step", 0)) if isinstance(ckpt.get("state"), dict) else 0
+    crop = CropSpec(cfg.data.crop_size, cfg.data.crop_pad, cfg.data.crop_enlarge)
+    return model.eval(), {"model_name": cfg.model.name, "crop": crop, "crop_on": cfg.data.crop_on, "step": step}
+
+
+class TorchBackend:
+    """PyTorch eager or compiled forward pass returning probabilities.
+
+    Args:
+        model: a ``VitaSeg`` model (put in eval mode here).
+        device: where to run (``"auto"``: CUDA when present).
+        amp: ``"auto"`` (bf16 on CUDA), ``"bf16"`` (also on CPU) or ``"off"``.
+        compile: wrap the model in ``torch.compile`` (static shapes; the predictor pads the last
+            batch to the batch size so one graph serves every call).
+        compile_mode: ``torch.compile`` mode, e.g. ``"max-autotune"``.
+        channels_last: run the convolutions in NHWC memory format (default: on for CPU).
+    """
+
+    def __init__(self, model: VitaSeg, device: str | torch.device = "auto", amp: str = "auto",
+                 compile: bool = False, compile_mode: str | None = None, channels_last: bool | None = None):
+        self.device = resolve_device(device) if isinstance(device, str) else device
+        self.model = model.to(self.device).eval()
+        self.amp = amp
+        self.channels_last = self.device.type == "cpu" if channels_last is None else channels_last
+        if self.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+        self.compiled = compile
+        self.fn = torch.compile(self.model, mode=compile_mode, dynamic=False) if compile else self.model
+        self.has_occluded_head = model.has_occluded_head
+        self.name = "compile" if compile else "eager"
+
+    @torch.inference_mode()
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(N, 4, S, S) -> {"amodal", ["occluded"]}: (N, S, S) float32 probabilities on the device."""
+        x = x.to(self.device, non_blocking=True)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with autocast_for(self.device, self.amp):
+            logits = self.fn(x)
+        return {k: torch.sigmoid(v.float())[:, 0] for k, v in logits.items()}
+
+    def __call__(self, x) -> dict[str, np.ndarray]:
+        x = torch.as_tensor(x)
+        return {k: v.cpu().numpy() for k, v in self.forward(x).items()}
+
+
+def ort_providers(device: str = "auto") -> list[str]:
+    """ONNX Runtime execution providers to ask for, best first, among those installed.
+
+    ``"cpu"``: CPU only; ``"cuda"``: TensorRT, then CUDA (error if neither is installed);
+    ``"auto"``: TensorRT / CUDA when installed, then CPU.
+    """
+    import onnxruntime as ort
+
+    have = ort.get_available_providers()
+    gpu = [p for p in ("TensorrtExecutionProvider", "CUDAExecutionProvider") if p in have]
+    if device == "cpu":
+        return ["CPUExecutionProvider"]
+    if device == "cuda" and not gpu:
+        raise ValueError(f"no CUDA / TensorRT execution provider in this onnxruntime (has {', '.join(have)}); "
+                         "install onnxruntime-gpu or use --device cpu")
+    return gpu + ["CPUExecutionProvider"]
+
+
+class OrtBackend:
+    """ONNX Runtime session over a model ``train.export`` wrote.
+
+    Args:
+        path: the ``.onnx`` file.
+        device: ``"auto"``, ``"cpu"`` or ``"cuda"`` (see ``ort_providers``).
+        threads: intra-op threads (0: ONNX Runtime's default, one per physical core).
+        optimize: apply all of ONNX Runtime's graph optimisations (fusions, layout changes).
+        providers: explicit execution-provider list; overrides ``device``.
+    """
+
+    def __init__(self, path: str | Path, device: str = "auto", threads: int = 0, optimize: bool = True,
+                 providers: list | None = None):
+        import onnxruntime as ort
+
+        from .export import read_contract
+
+        self.path = Path(path)
+        self.contract = read_contract(self.path)
+        so = ort.SessionOptions()
+        so.graph_optimization_level = (ort.GraphOptimizationLevel.ORT_ENABLE_ALL if optimize
+                                       else ort.GraphOptimizationLevel.ORT_DISABLE_ALL)
+        so.intra_op_num_threads = threads
+        so.inter_op_num_threads = 1
+        so.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(self.path), so, providers=providers or ort_providers(device))
+        except Exception as e:
+            raise ValueError(f"{self.path}: ONNX Runtime cannot load it ({type(e).__name__}: {e})") from None
+        inp = self.session.get_inputs()[0]
+        self.input_name = inp.name
+        self.input_dtype = np.float16 if "float16" in inp.type else np.float32
+        self.outputs = [o.name for o in self.session.get_outputs()]
+        self.has_occluded_head = "occluded" in self.outputs
+        c = self.contract
+        self.crop = CropSpec(int(c["crop_size"]), float(c["crop_pad"]), float(c["crop_enlarge"]))
+        self.threshold = float(c.get("threshold", 0.5))
+        self.name = "onnxruntime"
+
+    def __call__(self, x) -> dict[str, np.ndarray]:
+        """(N, 4, S, S) float -> {"amodal", ["occluded"]}: (N, S, S) float32 probabilities."""
+        x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+        res = self.session.run(self.outputs, {self.input_name: np.ascontiguousarray(x, dtype=self.input_dtype)})
+        return {k: np.asarray(v, dtype=np.float32)[:, 0] for k, v in zip(self.outputs, res)}
+
+
+def is_onnx_file(path: str | Path) -> bool:
+    """True for a ``.onnx`` name (checkpoints are ``.pt`` / ``.pth``)."""
+    return Path(path).suffix.lower() == ".onnx"
+
+
 class Predictor:
     """Batched amodal inference with the ViTA-Seg protocol (crop, predict, paste back, > 0.5).
 
     Args:
-        model: a ``VitaSeg`` model (put in eval mode here).
+        model: a ``VitaSeg`` model (run eagerly with PyTorch) or a backend
+            (``TorchBackend``, ``OrtBackend``, or any callable mapping an (N, 4, S, S) float32
+            array to ``{"amodal": (N, S, S)[, "occluded": ...]}`` probabilities with a
+            ``has_occluded_head`` attribute).
         crop: crop convention; its ``size`` is the network input side.
-        device: where to run.
+        device: where a ``VitaSeg`` model runs.
         batch_size: crops per forward pass.
-        amp: ``"auto"`` (bf16 on CUDA), ``"bf16"`` or ``"off"``.
+        amp: for a ``VitaSeg`` model: ``"auto"`` (bf16 on CUDA), ``"bf16"`` or ``"off"``.
     """
 
-    def __init__(self, model: VitaSeg, crop: CropSpec, device: str | torch.device = "auto", batch_size: int = 16, amp: str = "auto"):
-        self.device = resolve_device(device) if isinstance(device, str) else device
-        self.model = model.to(self.device).eval()
-        self.crop, self.batch_size, self.amp = crop, batch_size, amp
+    def __init__(self, model, crop: CropSpec, device: str | torch.device = "auto", batch_size: int = 16, amp: str = "auto"):
+        if isinstance(model, VitaSeg):
+            model = TorchBackend(model, device, amp, channels_last=False)
+        self.backend = model
+        self.crop, self.batch_size = crop, max(1, int(batch_size))
+
+    @property
+    def model(self) -> VitaSeg | None:
+        """The PyTorch model of a torch backend (None for ONNX Runtime)."""
+        return getattr(self.backend, "model", None)
 
     @classmethod
-    def from_checkpoint(cls, path, device: str = "auto", batch_size: int = 16, amp: str = "auto", crop: CropSpec | None = None) -> "Predictor":
-        """Rebuild the model a trainer checkpoint was trained with and load its weights."""
-        ckpt = load_checkpoint(path)
-        cfg = config_from_dict(ckpt["config"], f"{path} (stored config)")
-        model = build_model(cfg.model.name, cfg.data.crop_size, cfg.model.block)
-        model.load_state_dict(ckpt["model"])
-        crop = crop or CropSpec(cfg.data.crop_size, cfg.data.crop_pad, cfg.data.crop_enlarge)
-        return cls(model, crop, device, batch_size, amp)
+    def from_checkpoint(cls, path, device: str = "auto", batch_size: int = 16, amp: str = "auto",
+                        crop: CropSpec | None = None, backend: str = "eager", compile_mode: str | None = None,
+                        channels_last: bool | None = None) -> "Predictor":
+        """A PyTorch predictor from a trainer checkpoint (``backend`` ``"eager"`` or ``"compile"``)."""
+        if backend not in ("eager", "compile"):
+            raise ValueError(f"backend {backend!r} needs an exported model; a checkpoint runs 'eager' or 'compile'")
+        model, info = load_trained_model(path)
+        tb = TorchBackend(model, device, amp, compile=backend == "compile", compile_mode=compile_mode,
+                          channels_last=channels_last)
+        return cls(tb, crop or info["crop"], batch_size=batch_size)
 
-    @torch.no_grad()
-    def forward_crops(self, inputs: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Probabilities for a stack of crops: (N, 4, S, S) -> {"amodal", ["occluded"]}: (N, S, S) float."""
-        out = {}
-        for i in range(0, len(inputs), self.batch_size):
-            x = inputs[i : i + self.batch_size].to(self.device, non_blocking=True)
-            with autocast_for(self.device, self.amp):
-                logits = self.model(x)
-            for k, v in logits.items():
-                out.setdefault(k, []).append(torch.sigmoid(v.float())[:, 0])
+    @classmethod
+    def from_onnx(cls, path, device: str = "auto", batch_size: int = 16, threads: int = 0,
+                  providers: list | None = None) -> "Predictor":
+        """An ONNX Runtime predictor from an exported model; the crop convention is the file's."""
+        ob = OrtBackend(path, device, threads, providers=providers)
+        return cls(ob, ob.crop, batch_size=batch_size)
+
+    @classmethod
+    def load(cls, path, device: str = "auto", batch_size: int = 16, backend: str = "auto", **kw) -> "Predictor":
+        """``from_onnx`` for a ``.onnx`` file, else ``from_checkpoint`` (``backend`` ``auto``/``eager``: eager)."""
+        if backend not in ("auto", *BACKENDS):
+            raise ValueError(f"unknown backend {backend!r}; choose one of auto, {', '.join(BACKENDS)}")
+        if is_onnx_file(path):
+            if backend not in ("auto", "onnxruntime"):
+                raise ValueError(f"{path} is an ONNX model; it runs with backend onnxruntime, not {backend}")
+            return cls.from_onnx(path, device, batch_size, **kw)
+        if backend == "onnxruntime":
+            raise ValueError(f"{path} is not an .onnx file; export it first (python -m train.export)")
+        return cls.from_checkpoint(path, device, batch_size, backend="eager" if backend == "auto" else backend, **kw)
+
+    @property
+    def has_occluded_head(self) -> bool:
+        return bool(self.backend.has_occluded_head)
+
+    def forward_crops(self, inputs) -> dict[str, torch.Tensor]:
+        """Probabilities for a stack of crops: (N, 4, S, S) -> {"amodal", ["occluded"]}: (N, S, S) float (CPU)."""
+        inputs = torch.as_tensor(inputs)
+        n = len(inputs)
+        pad = bool(getattr(self.backend, "compiled", False))
+        out: dict[str, list] = {}
+        for i in range(0, n, self.batch_size):
+            x = inputs[i : i + self.batch_size]
+            m = len(x)
+            if pad and m < self.batch_size:  # one static shape for a compiled graph
+                x = torch.cat([x, x.new_zeros((self.batch_size - m, *x.shape[1:]))])
+            for k, v in self.backend(x).items():
+                out.setdefault(k, []).append(torch.as_tensor(v)[:m])
         return {k: torch.cat(v) for k, v in out.items()}
+
+    def crops(self, image: np.ndarray, visible_masks: np.ndarray, boxes=None) -> tuple[torch.Tensor, list]:
+        """Network inputs (K, 4, S, S) and clipped crop boxes for an image's instances."""
+        h, w = image.shape[:2]
+        s = self.crop.size
+        crop_boxes, inputs = [], []
+        for i, vis in enumerate(visible_masks):
+            bbox = boxes[i] if boxes is not None else mask_bbox(vis)
+            box = crop_box(bbox, self.crop, h, w)
+            crop_boxes.append(box)
+            inputs.append(make_input(crop_resize(image, box, s, False), crop_resize(vis, box, s, True)))
+        return torch.stack(inputs), crop_boxes
 
     def predict(self, image: np.ndarray, visible_masks: np.ndarray, boxes=None) -> Prediction:
         """Predict amodal and occluded masks for every visible mask of one image.
 
         Args:
             image: (H, W, 3) uint8 RGB.
-            visible_masks: (K, H, W) bool, one visible (modal) mask per instance.
+            visible_masks: (K, H, W) bool, one visible (modal) mask per instance, any K.
             boxes: optional K ``(x, y, w, h)`` boxes to crop on instead of the visible boxes.
 
         Returns:
@@ -105,27 +344,23 @@ class Predictor:
         h, w = image.shape[:2]
         if visible_masks.ndim != 3 or visible_masks.shape[1:] != (h, w):
             raise ValueError(f"visible_masks must be (K, {h}, {w}), got {visible_masks.shape}")
+        if boxes is not None and len(boxes) != len(visible_masks):
+            raise ValueError(f"got {len(boxes)} boxes for {len(visible_masks)} visible masks")
         k = len(visible_masks)
         if k == 0:
             empty = np.zeros((0, h, w), bool)
-            return Prediction(empty, empty.copy(), np.zeros(0, np.float32), [], self.model.has_occluded_head)
-        s = self.crop.size
-        crop_boxes, inputs = [], []
-        for i, vis in enumerate(visible_masks):
-            bbox = boxes[i] if boxes is not None else mask_bbox(vis)
-            box = crop_box(bbox, self.crop, h, w)
-            crop_boxes.append(box)
-            inputs.append(make_input(crop_resize(image, box, s, False), crop_resize(vis, box, s, True)))
-        probs = self.forward_crops(torch.stack(inputs))
+            return Prediction(empty, empty.copy(), np.zeros(0, np.float32), [], self.has_occluded_head, empty.copy())
+        inputs, crop_boxes = self.crops(image, visible_masks, boxes)
+        probs = self.forward_crops(inputs)
         amodal = np.zeros((k, h, w), bool)
         occluded = np.zeros((k, h, w), bool)
         scores = np.zeros(k, np.float32)
         for i, box in enumerate(crop_boxes):
             full = paste_back(probs["amodal"][i], box, h, w)
-            amodal[i] = (full > 0.5).cpu().numpy()
+            amodal[i] = (full > 0.5).numpy()
             scores[i] = float(full[full > 0.5].mean()) if amodal[i].any() else 0.0
             if "occluded" in probs:
-                occluded[i] = (paste_back(probs["occluded"][i], box, h, w) > 0.5).cpu().numpy()
+                occluded[i] = (paste_back(probs["occluded"][i], box, h, w) > 0.5).numpy()
             else:
                 occluded[i] = amodal[i] & ~visible_masks[i]
-        return Prediction(amodal, occluded, scores, crop_boxes, "occluded" in probs)
+        return Prediction(amodal, occluded, scores, crop_boxes, "occluded" in probs, visible_masks)

@@ -1,0 +1,304 @@
+"""Export a trained ViTA-Seg model to ONNX, with its pre-processing contract in the metadata.
+
+    python -m train.export --checkpoint runs/toy/last.pt --out runs/toy/model.onnx
+    python -m train.export --checkpoint runs/a/last.pt --out model.onnx --int8 model.int8.onnx
+
+The graph takes ``input``: (N, 4, S, S) float32, NCHW, N dynamic, and returns probabilities
+(the sigmoid is inside the graph): ``amodal`` (N, 1, S, S) and, for the dual head,
+``occluded`` (N, 1, S, S). Everything a caller needs to build the input and use the output
+(channel order, normalisation, the crop convention, paste-back and threshold) is written
+into the model's ``metadata_props`` (``amodal_studio.contract`` holds it as one JSON object;
+the same values are also stored one key each for viewers such as Netron), so a robot stack
+can run the file without this repository: see docs/train.md, "Exported models".
+
+The file is written atomically (a temporary file in the same folder, then a rename) and only
+after ONNX Runtime reproduced PyTorch's probabilities on a test batch (``--no-verify`` skips it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .cli import run_cli
+from .data.crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec
+from .models import VitaSeg
+
+CONTRACT_KEY = "amodal_studio.contract"
+CONTRACT_VERSION = 1
+VERIFY_TOLERANCE = 1e-4
+
+
+class ProbabilityHead(nn.Module):
+    """Wrap a ``VitaSeg`` so it returns probabilities as a tuple (amodal[, occluded])."""
+
+    def __init__(self, model: VitaSeg):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor):
+        out = self.model(x)
+        if "occluded" in out:
+            return torch.sigmoid(out["amodal"]), torch.sigmoid(out["occluded"])
+        return (torch.sigmoid(out["amodal"]),)
+
+
+def output_names(model: VitaSeg) -> list[str]:
+    return ["amodal", "occluded"] if model.has_occluded_head else ["amodal"]
+
+
+def contract(model_name: str, model: VitaSeg, crop: CropSpec, crop_on: str, source: dict) -> dict:
+    """The pre- and post-processing an exported model expects, as plain JSON types.
+
+    Args:
+        model_name: registry name the model was built with.
+        model: the model (its head decides the outputs).
+        crop: crop convention it was trained with.
+        crop_on: which box the crops were taken around in training (``visible`` or ``amodal``).
+        source: provenance (checkpoint path, sha256, training step).
+    """
+    return {
+        "format": "amodal-studio-vitaseg",
+        "version": CONTRACT_VERSION,
+        "model": model_name,
+        "head": model.head,
+        "input_name": "input",
+        "input_layout": "NCHW",
+        "input_shape": ["N", 4, crop.size, crop.size],
+        "input_dtype": "float32",
+        "input_channels": ["R", "G", "B", "visible"],
+        "rgb_scale": 1.0 / 255.0,
+        "mean": [float(v) for v in IMAGENET_MEAN],
+        "std": [float(v) for v in IMAGENET_STD],
+        "rgb_formula": "(rgb_uint8 / 255 - mean) / std, per channel",
+        "mask_channel": "visible mask of the instance in the crop, 0.0 or 1.0",
+        "outputs": output_names(model),
+        "output_shape": ["N", 1, crop.size, crop.size],
+        "output_kind": "probability (sigmoid applied in the graph)",
+        "crop_on": f"{crop_on} box: COCO [x, y, w, h] of the instance's mask, w = xmax - xmin + 1",
+        "crop_size": crop.size,
+        "crop_pad": crop.pad,
+        "crop_enlarge": crop.enlarge,
+        "crop_box": (
+            f"enlarge > 0: box scaled {crop.enlarge} about its centre, floor/ceil; else int(pad * w) and "
+            "int(pad * h) added on each side; then clipped to the image, x1/y1 exclusive, at least 1 px"
+        ),
+        "resize_image": "bilinear (PIL), crop -> crop_size x crop_size, aspect ignored",
+        "resize_mask": "nearest (PIL)",
+        "paste_back": "probability map resized bilinearly (align_corners=False) to the clipped crop box, "
+                      "placed in a zero full-resolution canvas",
+        "threshold": 0.5,
+        "threshold_rule": "mask = probability > threshold, after paste-back",
+        "single_head_occluded": "amodal & ~visible",
+        "source": source,
+    }
+
+
+def flat_metadata(c: dict) -> dict[str, str]:
+    """``metadata_props`` entries: the whole contract as JSON, plus one key per field."""
+    props = {CONTRACT_KEY: json.dumps(c, sort_keys=True)}
+    for k, v in c.items():
+        props[f"amodal_studio.{k}"] = v if isinstance(v, str) else json.dumps(v)
+    return props
+
+
+def read_contract(path: str | Path) -> dict:
+    """The contract stored in an exported model (reads the metadata only, not the weights).
+
+    Raises:
+        FileNotFoundError: naming the path.
+        ValueError: when the file is not an ONNX model written by this exporter.
+    """
+    import onnx
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ONNX model not found: {path}")
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except Exception as e:  # protobuf raises several kinds for a damaged file
+        raise ValueError(f"{path}: not a readable ONNX model ({type(e).__name__}: {e})") from None
+    props = {p.key: p.value for p in proto.metadata_props}
+    if CONTRACT_KEY not in props:
+        raise ValueError(f"{path}: ONNX model without an {CONTRACT_KEY} entry (not written by train.export)")
+    c = json.loads(props[CONTRACT_KEY])
+    if c.get("version", 0) > CONTRACT_VERSION:
+        raise ValueError(f"{path}: contract version {c['version']} is newer than this code ({CONTRACT_VERSION})")
+    return c
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _atomic_target(out: Path) -> Path:
+    """A fresh temporary file next to ``out`` (same file system, so ``os.replace`` is atomic),
+    with the permissions a plainly created file would get."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return Path(tmp)
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Silence the exporter's and the quantizer's advisory log lines and warnings."""
+    loggers = [logging.getLogger(n) for n in ("", "torch.onnx", "torch.onnx._internal.exporter._registration")]
+    levels = [lg.level for lg in loggers]
+    try:
+        for lg in loggers:
+            lg.setLevel(logging.ERROR)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
+
+
+def export_onnx(model: VitaSeg, out: str | Path, metadata: dict[str, str], opset: int = 18) -> Path:
+    """Write ``model`` (probabilities, dynamic batch) as one self-contained ONNX file, atomically."""
+    import onnx
+
+    out = Path(out)
+    model = model.eval().cpu()
+    size = model.encoder.spec.img_size
+    wrapper = ProbabilityHead(model).eval()
+    example = (torch.zeros(2, 4, size, size),)
+    batch = torch.export.Dim("batch", min=1, max=4096)
+    tmp = _atomic_target(out)
+    try:
+        with _quiet():
+            program = torch.onnx.export(
+                wrapper, example, input_names=["input"], output_names=output_names(model),
+                dynamic_shapes={"x": {0: batch}}, opset_version=opset, dynamo=True, verbose=False,
+            )
+        proto = program.model_proto
+        for name in ["input", *output_names(model)]:
+            vi = next(v for v in [*proto.graph.input, *proto.graph.output] if v.name == name)
+            vi.type.tensor_type.shape.dim[0].dim_param = "N"
+        del proto.metadata_props[:]
+        for k, v in metadata.items():
+            proto.metadata_props.add(key=k, value=v)
+        proto.doc_string = "ViTA-Seg amodal mask predictor exported by Amodal Studio (train.export)"
+        onnx.save_model(proto, str(tmp))
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def verify(model: VitaSeg, onnx_path: str | Path, inputs: torch.Tensor) -> float:
+    """Max |p_ort - p_torch| over all outputs and pixels of ``inputs`` (fp32, CPU)."""
+    from .predictor import OrtBackend
+
+    with torch.no_grad():
+        ref = ProbabilityHead(model.eval().cpu())(inputs)
+    got = OrtBackend(onnx_path, optimize=False)(inputs.numpy())
+    return max(float(np.abs(got[name] - r[:, 0].numpy()).max()) for name, r in zip(output_names(model), ref))
+
+
+def test_batch(size: int, n: int = 3, seed: int = 0) -> torch.Tensor:
+    """A deterministic crop-like batch: normalised noise images and blob-shaped {0,1} masks."""
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(n, 3, size, size, generator=g)
+    mean, std = torch.tensor(IMAGENET_MEAN)[:, None, None], torch.tensor(IMAGENET_STD)[:, None, None]
+    yy, xx = torch.meshgrid(torch.linspace(-1, 1, size), torch.linspace(-1, 1, size), indexing="ij")
+    radius = torch.rand(n, 1, 1, generator=g) * 0.6 + 0.2
+    mask = ((xx**2 + yy**2)[None] < radius**2).float()
+    return torch.cat([(rgb - mean) / std, mask[:, None]], dim=1)
+
+
+def quantize_int8(src: str | Path, dst: str | Path) -> Path:
+    """Dynamic int8 quantization of the model's MatMul / Gemm weights (the ViT's linear layers).
+
+    Activations are quantized per batch at run time, so no calibration data is needed; the
+    convolutions of the decoder stay fp32. The contract metadata is carried over. Atomic.
+    """
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    src, dst = Path(src), Path(dst)
+    c = read_contract(src)
+    tmp = _atomic_target(dst)
+    try:
+        with _quiet():
+            quantize_dynamic(str(src), str(tmp), weight_type=QuantType.QInt8, per_channel=True,
+                             op_types_to_quantize=["MatMul", "Gemm"])
+        proto = onnx.load(str(tmp))
+        c = {**c, "precision": "int8 dynamic (MatMul/Gemm weights per channel, activations per batch)"}
+        del proto.metadata_props[:]
+        for k, v in flat_metadata(c).items():
+            proto.metadata_props.add(key=k, value=v)
+        onnx.save_model(proto, str(tmp))
+        os.replace(tmp, dst)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return dst
+
+
+def main(argv=None) -> Path:
+    p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt)")
+    p.add_argument("--out", required=True, help="ONNX file to write")
+    p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
+    p.add_argument("--int8", metavar="PATH", help="also write a dynamically int8-quantized copy here")
+    p.add_argument("--no-verify", action="store_true", help="skip the ONNX Runtime vs PyTorch check")
+    a = p.parse_args(argv)
+    from .predictor import load_trained_model
+
+    ckpt_path = Path(a.checkpoint)
+    model, info = load_trained_model(ckpt_path)
+    out = Path(a.out)
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; give a file name such as {out / 'model.onnx'}")
+    source = {"checkpoint": str(ckpt_path), "sha256": _sha256(ckpt_path), "step": info["step"]}
+    meta = flat_metadata(contract(info["model_name"], model, info["crop"], info["crop_on"], source))
+    print(f"exporting {info['model_name']} ({model.head} head, {info['crop'].size}x{info['crop'].size} crops) "
+          f"from {ckpt_path}", file=sys.stderr, flush=True)
+    if a.no_verify:
+        export_onnx(model, out, meta, a.opset)
+    else:
+        staging = _atomic_target(out.with_name(out.name + ".verify"))
+        try:
+            export_onnx(model, staging, meta, a.opset)
+            diff = verify(model, staging, test_batch(info["crop"].size))
+            if not diff < VERIFY_TOLERANCE:
+                print(f"error: ONNX Runtime differs from PyTorch by {diff:.3g} (> {VERIFY_TOLERANCE}) on the "
+                      f"test batch; {out} not written", file=sys.stderr)
+                raise SystemExit(1)
+            os.replace(staging, out)
+        finally:
+            if staging.exists():
+                staging.unlink()
+        print(f"verified: max |p_onnxruntime - p_torch| = {diff:.2e} on a test batch", file=sys.stderr)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    if a.int8:
+        quantize_int8(out, a.int8)
+        print(f"wrote {a.int8} ({Path(a.int8).stat().st_size / 1e6:.1f} MB, int8 dynamic)")
+    return out
+
+
+if __name__ == "__main__":
+    run_cli(main)
