@@ -1,26 +1,101 @@
-"""Inference speed of ViTA-Seg models: ms per instance at batch 1 and instances/s batched.
+"""Inference speed and accuracy of ViTA-Seg backends, side by side in one run.
 
-Forward pass only, as the paper times it (REFERENCE.md section 3): 10 warm-up passes, the
-device synchronised before and after each timed pass. CPU in float32; CUDA (when present)
-with bf16 autocast.
+Backends (each where this machine supports it):
 
-    python benchmarks/inference.py                          # vita_single and vita_dual, CPU (+ CUDA)
-    python benchmarks/inference.py --models vita_dual_micro --batch-sizes 1 16 64
+- ``eager``        PyTorch eager, fp32, NCHW: the reference every ratio is taken to;
+- ``eager-cl``     PyTorch eager, fp32, channels-last convolutions;
+- ``eager-bf16``   PyTorch eager under bf16 autocast (CPUs with AVX512-BF16 / AMX, and CUDA);
+- ``compile``      ``torch.compile`` (``--compile-mode``, default "default"; channels-last on CPU);
+- ``ort-fp32``     ONNX Runtime on the ``train.export`` file, all graph optimisations;
+- ``ort-int8``     ONNX Runtime on its dynamically int8-quantized copy (``train.export --int8``);
+- ``ort-gpu``      ONNX Runtime with the TensorRT / CUDA execution provider (when installed).
+
+Speed: forward pass only on one batch of real toy crops, as the paper times it (warm-up passes
+first, the device synchronised around each timed pass); rounds are interleaved (round r runs
+every backend once per batch size), so a machine whose load changes slows all backends alike;
+the medians over all timed passes are reported, with the ratio to ``eager`` at the same batch.
+Models have random weights (seed 0), as in the paper's and issue 12's timings.
+
+Accuracy: the same backends built from a toy-trained dual-head model (``--checkpoint``, or one
+trained here on a toy set in a temporary folder, about 300 steps) score the toy val split with
+``train.evaluate``'s protocol; the table prints mIoU_A / mIoU_V / mIoU_O and their change
+against eager (points).
+
+    python benchmarks/inference.py                                  # vita_dual, batch 1 and 8
+    python benchmarks/inference.py --models vita_single vita_dual --rounds 7
+    python benchmarks/inference.py --device cuda                    # bf16 + ORT CUDA / TensorRT
+    python benchmarks/inference.py --models vita_dual_micro --size 64 --skip-accuracy   # quick check
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from train.data import load_annotations, read_rgb, resolve_split  # noqa: E402
+from train.export import export_onnx, flat_metadata, contract, quantize_int8  # noqa: E402
+from train.data.crop import CropSpec  # noqa: E402
 from train.models import build_model  # noqa: E402
+from train.predictor import OrtBackend, Predictor, TorchBackend, load_trained_model, ort_providers  # noqa: E402
+
+ALL_BACKENDS = ("eager", "eager-cl", "eager-bf16", "compile", "ort-fp32", "ort-int8", "ort-gpu")
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def supported(name: str, device: torch.device) -> str:
+    """Empty if ``name`` can run on ``device`` here, else why not."""
+    import onnxruntime as ort
+
+    if name == "eager-bf16" and device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        return "this CPU has no bf16 support in oneDNN"
+    if name == "ort-gpu":
+        if device.type != "cuda":
+            return "CPU run"
+        if not {"CUDAExecutionProvider", "TensorrtExecutionProvider"} & set(ort.get_available_providers()):
+            return "onnxruntime has no CUDA / TensorRT provider (pip install onnxruntime-gpu)"
+    if name in ("ort-fp32", "ort-int8") and device.type == "cuda":
+        return "CPU execution provider; run with --device cpu"
+    return ""
+
+
+def make_backend(name: str, model, onnx_dir: Path, crop: CropSpec, crop_on: str, device: torch.device,
+                 threads: int, compile_mode: str):
+    """A callable backend ``(N, 4, S, S) -> probabilities`` for ``model`` (exported on demand)."""
+    if name.startswith("eager") or name == "compile":
+        m = build_model_copy(model)
+        cl = name == "eager-cl" or (name == "compile" and device.type == "cpu")
+        amp = "bf16" if (name == "eager-bf16" or device.type == "cuda") else "off"
+        return TorchBackend(m, device, amp, compile=name == "compile",
+                            compile_mode=None if compile_mode == "default" else compile_mode, channels_last=cl)
+    fp32 = onnx_dir / "model.onnx"
+    if not fp32.exists():
+        meta = flat_metadata(contract("benchmark", model, crop, crop_on, {"checkpoint": "benchmark"}))
+        export_onnx(model, fp32, meta)
+    if name == "ort-int8":
+        q = onnx_dir / "model.int8.onnx"
+        if not q.exists():
+            quantize_int8(fp32, q)
+        return OrtBackend(q, "cpu", threads)
+    return OrtBackend(fp32, "cuda" if name == "ort-gpu" else "cpu", threads)
+
+
+def build_model_copy(model):
+    import copy
+
+    return copy.deepcopy(model).eval()
 
 
 def _sync(device: torch.device) -> None:
@@ -28,68 +103,175 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def time_passes(model, x: torch.Tensor, warmup: int, iters: int, bf16: bool) -> list[float]:
-    """Seconds of each of ``iters`` timed forward passes after ``warmup`` untimed ones."""
-    device = x.device
-    times = []
-    with torch.inference_mode(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-        for i in range(warmup + iters):
-            _sync(device)
-            t0 = time.perf_counter()
-            model(x)
-            _sync(device)
-            if i >= warmup:
-                times.append(time.perf_counter() - t0)
-    return times
+def run_once(backend, x, device: torch.device) -> float:
+    _sync(device)
+    t0 = time.perf_counter()
+    out = backend.forward(x) if isinstance(backend, TorchBackend) else backend(x.cpu().numpy())
+    _sync(device)
+    del out
+    return time.perf_counter() - t0
 
 
-def bench(name: str, device: torch.device, batch_sizes: list[int], warmup: int, iters: int, size: int) -> list[dict]:
-    """One row per batch size for model ``name`` on ``device``."""
+def real_crops(root: Path, size: int, n: int) -> torch.Tensor:
+    """``n`` network inputs cut from the toy val split with the predictor's own crop code."""
+    data = load_annotations(*resolve_split(root, "val"))
+    pred = Predictor(lambda x: None, CropSpec(size))
+    out = []
+    by_image: dict[int, list[int]] = {}
+    for i, inst in enumerate(data.instances):
+        by_image.setdefault(inst.image_id, []).append(i)
+    for image_id, idx in sorted(by_image.items()):
+        vis = np.stack([data.masks(i)[1] for i in idx])
+        x, _ = pred.crops(read_rgb(data.images[image_id].path), vis)
+        out.append(x)
+        if sum(len(t) for t in out) >= n:
+            break
+    return torch.cat(out)[:n]
+
+
+def time_model(name: str, a, device: torch.device, crops: torch.Tensor, backends: list[str], tmp: Path) -> list[dict]:
+    """Interleaved rounds over ``backends`` and ``a.batch_sizes`` for random-weight model ``name``."""
     torch.manual_seed(0)
-    model = build_model(name, size).to(device).eval()
-    bf16 = device.type == "cuda"
+    model = build_model(name, a.size).eval()
+    crop = CropSpec(a.size)
+    onnx_dir = tmp / name
+    onnx_dir.mkdir(exist_ok=True)
+    made = {}
+    for b in backends:
+        t0 = time.perf_counter()
+        made[b] = make_backend(b, model, onnx_dir, crop, "visible", device, a.threads, a.compile_mode)
+        for bs in a.batch_sizes:  # warm-up, and for compile the graph builds, per batch size
+            x = crops[:bs].to(device)
+            for _ in range(a.warmup if bs == 1 else max(1, a.warmup // 4)):
+                run_once(made[b], x, device)
+        log(f"  {name} {b}: ready in {time.perf_counter() - t0:.0f} s")
+    times = {(b, bs): [] for b in backends for bs in a.batch_sizes}
+    cpu0 = time.process_time()
+    for r in range(a.rounds):
+        for bs in a.batch_sizes:
+            x = crops[:bs].to(device)
+            for b in backends:
+                for _ in range(a.iters if bs == 1 else max(1, a.iters // 4)):
+                    times[(b, bs)].append(run_once(made[b], x, device))
+        log(f"  {name} round {r + 1}/{a.rounds}: " + ", ".join(
+            f"{b}@{bs} {1000 * statistics.median(times[(b, bs)]) / bs:.0f}" for bs in a.batch_sizes for b in backends)
+            + " ms/instance")
+    log(f"  {name}: {time.process_time() - cpu0:.0f} process CPU seconds in the timed rounds")
     rows = []
-    for b in batch_sizes:
-        x = torch.randn(b, 4, size, size, device=device)
-        n_warm, n_iter = (warmup, iters) if b == 1 else (max(2, warmup // 5), max(3, iters // 4))
-        t = time_passes(model, x, n_warm, n_iter, bf16)
-        med = statistics.median(t)
-        rows.append({"model": name, "device": device.type + (" bf16" if bf16 else " fp32"), "batch": b,
-                     "ms_per_instance": 1000 * med / b, "instances_per_s": b / med, "passes": n_iter})
-        print(f"  {name} {rows[-1]['device']} batch {b}: {rows[-1]['ms_per_instance']:.1f} ms/instance", file=sys.stderr, flush=True)
+    for bs in a.batch_sizes:
+        ref = statistics.median(times[("eager", bs)]) if ("eager", bs) in times else None
+        for b in backends:
+            med = statistics.median(times[(b, bs)])
+            rows.append({"model": name, "backend": b, "batch": bs, "ms_per_instance": 1000 * med / bs,
+                         "instances_per_s": bs / med, "speedup": (ref / med) if ref else None,
+                         "passes": len(times[(b, bs)])})
     return rows
 
 
-def main(argv=None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--models", nargs="+", default=["vita_single", "vita_dual"])
-    p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 8, 32])
-    p.add_argument("--cpu-batch-sizes", nargs="+", type=int, help="batch sizes on CPU (default: --batch-sizes capped at 8)")
-    p.add_argument("--warmup", type=int, default=10)
-    p.add_argument("--iters", type=int, default=20, help="timed passes at batch 1")
-    p.add_argument("--size", type=int, default=224, help="crop side, pixels")
-    p.add_argument("--device", choices=("all", "cpu", "cuda"), default="all")
-    a = p.parse_args(argv)
-    devices = []
-    if a.device in ("all", "cpu"):
-        devices.append(torch.device("cpu"))
-    if a.device in ("all", "cuda") and torch.cuda.is_available():
-        devices.append(torch.device("cuda"))
-    if a.device == "cuda" and not devices:
-        raise SystemExit("error: --device cuda but no CUDA device is available")
+def train_toy(tmp: Path, data_root: Path, steps: int) -> Path:
+    """A vita_dual_micro model trained on the toy set (train/configs/toy.toml, dual head)."""
+    from train import fit
+
+    out = tmp / "toy_run"
+    cfg = Path(__file__).resolve().parents[1] / "train" / "configs" / "toy.toml"
+    fit.main(["--config", str(cfg), "--set", "model.name=vita_dual_micro", "--set", f"data.root={data_root}",
+              "--set", f"train.out_dir={out}", "--set", f"train.max_steps={steps}", "--set", "train.eval_every=-1"])
+    return out / "last.pt"
+
+
+def accuracy(a, device: torch.device, backends: list[str], tmp: Path, data_root: Path) -> list[dict]:
+    """mIoU of each backend built from a trained checkpoint on the toy val split, and the change vs eager."""
+    from train.scoring import score_split
+
+    ckpt = Path(a.checkpoint) if a.checkpoint else train_toy(tmp, data_root, a.train_steps)
+    model, info = load_trained_model(ckpt)
+    root = Path(a.val_data) if a.val_data else data_root
+    data = load_annotations(*resolve_split(root, "val"))
+    onnx_dir = tmp / "accuracy"
+    onnx_dir.mkdir(exist_ok=True)
     rows = []
-    for device in devices:
-        sizes = a.batch_sizes if device.type == "cuda" else (a.cpu_batch_sizes or [b for b in a.batch_sizes if b <= 8])
-        for name in a.models:
-            rows += bench(name, device, sizes, a.warmup, a.iters, a.size)
-    cpu = platform.processor() or platform.machine()
-    hw = f"CPU {cpu}, {torch.get_num_threads()} threads" + (f"; GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else "")
-    print(f"torch {torch.__version__}; {hw}; {a.size}x{a.size} crops; median of timed passes")
-    print("| model | device | batch | ms / instance | instances / s |")
-    print("|---|---|---|---|---|")
+    for b in backends:
+        backend = make_backend(b, model, onnx_dir, info["crop"], info["crop_on"], device, a.threads, a.compile_mode)
+        pred = Predictor(backend, info["crop"], batch_size=8)
+        r = score_split(data, pred, "vita")
+        rows.append({"backend": b, **{k: r[k] for k in ("mIoU_A", "mIoU_V", "mIoU_O")}, "n": r["n_instances"]})
+        log(f"  accuracy {b}: mIoU_A {r['mIoU_A']:.2f}")
+    ref = rows[0]
     for r in rows:
-        print(f"| {r['model']} | {r['device']} | {r['batch']} | {r['ms_per_instance']:.1f} | {r['instances_per_s']:.1f} |")
-    return rows
+        for k in ("mIoU_A", "mIoU_V", "mIoU_O"):
+            r["d_" + k] = r[k] - ref[k]
+    return rows, ckpt, root, len(data.instances)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--models", nargs="+", default=["vita_dual"])
+    p.add_argument("--backends", nargs="+", default=list(ALL_BACKENDS), choices=ALL_BACKENDS)
+    p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 8])
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    p.add_argument("--iters", type=int, default=3, help="timed passes per backend per round at batch 1 (a quarter at larger batches)")
+    p.add_argument("--warmup", type=int, default=4, help="untimed passes per backend before the rounds")
+    p.add_argument("--size", type=int, default=224, help="crop side, pixels")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--threads", type=int, default=torch.get_num_threads(), help="intra-op threads for every backend")
+    p.add_argument("--compile-mode", default="default", help="torch.compile mode: default | reduce-overhead | max-autotune")
+    p.add_argument("--checkpoint", help="trained checkpoint for the accuracy table (default: train a toy one)")
+    p.add_argument("--val-data", help="dataset folder whose val split scores the accuracy (default: a toy set)")
+    p.add_argument("--train-steps", type=int, default=300)
+    p.add_argument("--skip-accuracy", action="store_true")
+    p.add_argument("--skip-speed", action="store_true")
+    a = p.parse_args(argv)
+    device = torch.device(a.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("error: --device cuda but no CUDA device is available")
+    torch.set_num_threads(a.threads)
+    backends = []
+    for b in a.backends:
+        why = supported(b, device)
+        if why:
+            log(f"skipping {b}: {why}")
+        else:
+            backends.append(b)
+    if "eager" not in backends:
+        backends.insert(0, "eager")
+    from train.data.toy import export_toy_dataset
+
+    result: dict = {"speed": [], "accuracy": []}
+    with tempfile.TemporaryDirectory(prefix="amodal-bench-") as tmp_s:
+        tmp = Path(tmp_s)
+        toy = export_toy_dataset(tmp / "toy", {"train": 300, "val": 60}, seed=0, size=128)
+        if not a.skip_speed:
+            crops = real_crops(toy, a.size, max(a.batch_sizes))
+            for name in a.models:
+                log(f"timing {name} ({', '.join(backends)}) at batch {a.batch_sizes}, {a.rounds} interleaved rounds")
+                result["speed"] += time_model(name, a, device, crops, backends, tmp)
+        if not a.skip_accuracy:
+            log("accuracy on the toy val split")
+            acc_backends = [b for b in backends if b != "eager-cl"]
+            result["accuracy"], ckpt, root, n = accuracy(a, device, acc_backends, tmp, toy)
+            result["accuracy_source"] = f"{ckpt if a.checkpoint else 'vita_dual_micro trained here'} on {root if a.val_data else 'the toy val split (60 images)'}, {n} instances"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpu = platform.processor() or platform.machine()
+    import onnxruntime as ort
+
+    hw = f"CPU {cpu}, {a.threads} threads, load average {load:.1f} at the end"
+    if device.type == "cuda":
+        hw += f"; GPU {torch.cuda.get_device_name(0)}"
+    print(f"torch {torch.__version__}, onnxruntime {ort.__version__}; {hw}; {a.size}x{a.size} crops; "
+          f"median of {a.rounds} interleaved rounds")
+    if result["speed"]:
+        print("| model | backend | batch | ms / instance | instances / s | vs eager |")
+        print("|---|---|---|---|---|---|")
+        for r in result["speed"]:
+            print(f"| {r['model']} | {r['backend']} | {r['batch']} | {r['ms_per_instance']:.1f} | "
+                  f"{r['instances_per_s']:.2f} | {r['speedup']:.2f}x |")
+    if result["accuracy"]:
+        print(f"\naccuracy: {result['accuracy_source']}")
+        print("| backend | mIoU_A | mIoU_V | mIoU_O | change in mIoU_A (points) |")
+        print("|---|---|---|---|---|")
+        for r in result["accuracy"]:
+            print(f"| {r['backend']} | {r['mIoU_A']:.2f} | {r['mIoU_V']:.2f} | {r['mIoU_O']:.2f} | {r['d_mIoU_A']:+.2f} |")
+    return result
 
 
 if __name__ == "__main__":

@@ -46,7 +46,10 @@ def format_table(dataset: str, rows: dict[str, dict]) -> str:
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", action="append", default=[], help="trainer checkpoint; repeat to compare models")
+    p.add_argument("--checkpoint", action="append", default=[],
+                   help="trainer checkpoint (.pt) or exported model (.onnx); repeat to compare models")
+    p.add_argument("--backend", default="auto", choices=("auto", "eager", "compile", "onnxruntime"),
+                   help="auto: onnxruntime for a .onnx file, else PyTorch eager")
     src = p.add_argument_group("data (a folder in this project's layout, or an explicit file)")
     src.add_argument("--data", help="dataset folder with annotations/<split>.json")
     src.add_argument("--split", default="val", help="split name under --data (default: val)")
@@ -74,8 +77,10 @@ def main(argv=None) -> dict:
     enlarge = a.crop_enlarge if a.crop_enlarge is not None else (2.0 if a.protocol == "c2f" else None)
     rows = {"amodal = visible": score_split(data, None, a.protocol, a.crop_on, a.max_images)}
     for path in a.checkpoint:
-        predictor = Predictor.from_checkpoint(path, a.device, a.batch_size)
+        predictor = Predictor.load(path, a.device, a.batch_size, a.backend)
         c = predictor.crop
+        if a.crop_size and a.crop_size != c.size and predictor.model is None:
+            raise ValueError(f"{path} takes {c.size}x{c.size} crops; --crop-size {a.crop_size} needs a checkpoint")
         predictor.crop = CropSpec(a.crop_size or c.size, c.pad, c.enlarge if enlarge is None else enlarge)
         print(f"evaluating {path} on {ann} ({data.format}, {len(data.instances)} instances)", file=sys.stderr)
         rows[Path(path).parent.name + "/" + Path(path).name] = score_split(

@@ -46,7 +46,7 @@ def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
 
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(prog="python -m train.predict", description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt) or exported model (.onnx)")
     p.add_argument("--data", help="dataset folder with annotations/<split>.json")
     p.add_argument("--split", default="val")
     p.add_argument("--ann", help="annotation file giving the images (and visible masks)")
@@ -56,6 +56,8 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--out", required=True, help="results JSON to write")
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--backend", default="auto", choices=("auto", "eager", "compile", "onnxruntime"),
+                   help="auto: onnxruntime for a .onnx file, else PyTorch eager")
     a = p.parse_args(argv)
     ann, images = annotation_source(a)
     data = load_annotations(ann, images, a.format)
@@ -66,7 +68,7 @@ def main(argv=None) -> list[dict]:
         for i, inst in enumerate(data.instances):
             groups[inst.image_id].append({"visible": data.masks(i)[1], "category_id": inst.category_id,
                                           "score": 1.0, "source": inst.ann_id})
-    predictor = Predictor.from_checkpoint(a.checkpoint, a.device, a.batch_size)
+    predictor = Predictor.load(a.checkpoint, a.device, a.batch_size, a.backend)
     results = []
     for n, image_id in enumerate(sorted(groups)):
         items = groups[image_id]
