@@ -5,7 +5,8 @@ Backends (each where this machine supports it):
 - ``eager``        PyTorch eager, fp32, NCHW: the reference every ratio is taken to;
 - ``eager-cl``     PyTorch eager, fp32, channels-last convolutions;
 - ``eager-bf16``   PyTorch eager under bf16 autocast (CPUs with AVX512-BF16 / AMX, and CUDA);
-- ``compile``      ``torch.compile`` (``--compile-mode``, default "default"; channels-last on CPU);
+- ``compile``      ``torch.compile`` (``--compile-mode``, default "default"; channels-last on CPU,
+                   bf16 autocast on CUDA);
 - ``ort-fp32``     ONNX Runtime on the ``train.export`` file, all graph optimisations;
 - ``ort-int8``     ONNX Runtime on its dynamically int8-quantized copy (``train.export --int8``);
 - ``ort-gpu``      ONNX Runtime with the TensorRT / CUDA execution provider (when installed).
@@ -77,7 +78,7 @@ def make_backend(name: str, model, onnx_dir: Path, crop: CropSpec, crop_on: str,
     if name.startswith("eager") or name == "compile":
         m = build_model_copy(model)
         cl = name == "eager-cl" or (name == "compile" and device.type == "cpu")
-        amp = "bf16" if (name == "eager-bf16" or device.type == "cuda") else "off"
+        amp = "bf16" if (name == "eager-bf16" or (name == "compile" and device.type == "cuda")) else "off"
         return TorchBackend(m, device, amp, compile=name == "compile",
                             compile_mode=None if compile_mode == "default" else compile_mode, channels_last=cl)
     fp32 = onnx_dir / "model.onnx"
@@ -245,33 +246,58 @@ def main(argv=None) -> dict:
             for name in a.models:
                 log(f"timing {name} ({', '.join(backends)}) at batch {a.batch_sizes}, {a.rounds} interleaved rounds")
                 result["speed"] += time_model(name, a, device, crops, backends, tmp)
+            print_speed(a, device, result["speed"])
         if not a.skip_accuracy:
             log("accuracy on the toy val split")
             acc_backends = [b for b in backends if b != "eager-cl"]
             result["accuracy"], ckpt, root, n = accuracy(a, device, acc_backends, tmp, toy)
             result["accuracy_source"] = f"{ckpt if a.checkpoint else 'vita_dual_micro trained here'} on {root if a.val_data else 'the toy val split (60 images)'}, {n} instances"
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    cpu = platform.processor() or platform.machine()
+            print_accuracy(result)
+    if result["speed"] and result["accuracy"]:
+        print_target(result)
+    return result
+
+
+def print_target(result: dict, speedup: float = 1.5, points: float = 0.2) -> None:
+    """Which backends reach issue 12's CPU target: >= 1.5x eager at batch 1, mIoU_A within 0.2 points."""
+    first = result["speed"][0]["model"]
+    fast = {r["backend"]: r["speedup"] for r in result["speed"] if r["model"] == first and r["batch"] == 1}
+    acc = {r["backend"]: r["d_mIoU_A"] for r in result["accuracy"]}
+    ok = [f"{b} ({fast[b]:.2f}x, {acc[b]:+.2f} points)" for b in fast
+          if b in acc and b != "eager" and fast[b] >= speedup and abs(acc[b]) <= points]
+    print(f"\ntarget (>= {speedup}x eager {first} at batch 1, mIoU_A within {points} points of eager): "
+          + (f"met by {', '.join(ok)}" if ok else "not met by any backend"))
+
+
+def header(a, device: torch.device) -> str:
     import onnxruntime as ort
 
-    hw = f"CPU {cpu}, {a.threads} threads, load average {load:.1f} at the end"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpu = platform.processor() or platform.machine()
+    hw = f"CPU {cpu} ({os.cpu_count()} cores), {a.threads} threads, load average {load:.1f} now"
     if device.type == "cuda":
         hw += f"; GPU {torch.cuda.get_device_name(0)}"
-    print(f"torch {torch.__version__}, onnxruntime {ort.__version__}; {hw}; {a.size}x{a.size} crops; "
-          f"median of {a.rounds} interleaved rounds")
-    if result["speed"]:
-        print("| model | backend | batch | ms / instance | instances / s | vs eager |")
-        print("|---|---|---|---|---|---|")
-        for r in result["speed"]:
-            print(f"| {r['model']} | {r['backend']} | {r['batch']} | {r['ms_per_instance']:.1f} | "
-                  f"{r['instances_per_s']:.2f} | {r['speedup']:.2f}x |")
-    if result["accuracy"]:
-        print(f"\naccuracy: {result['accuracy_source']}")
-        print("| backend | mIoU_A | mIoU_V | mIoU_O | change in mIoU_A (points) |")
-        print("|---|---|---|---|---|")
-        for r in result["accuracy"]:
-            print(f"| {r['backend']} | {r['mIoU_A']:.2f} | {r['mIoU_V']:.2f} | {r['mIoU_O']:.2f} | {r['d_mIoU_A']:+.2f} |")
-    return result
+    return (f"torch {torch.__version__}, onnxruntime {ort.__version__}; {hw}; {a.size}x{a.size} crops; "
+            f"median over {a.rounds} interleaved rounds")
+
+
+def print_speed(a, device, rows: list[dict]) -> None:
+    print(header(a, device))
+    print("| model | backend | batch | ms / instance | instances / s | vs eager |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['model']} | {r['backend']} | {r['batch']} | {r['ms_per_instance']:.1f} | "
+              f"{r['instances_per_s']:.2f} | {r['speedup']:.2f}x |")
+    sys.stdout.flush()
+
+
+def print_accuracy(result: dict) -> None:
+    print(f"\naccuracy: {result['accuracy_source']}")
+    print("| backend | mIoU_A | mIoU_V | mIoU_O | change in mIoU_A (points) |")
+    print("|---|---|---|---|---|")
+    for r in result["accuracy"]:
+        print(f"| {r['backend']} | {r['mIoU_A']:.2f} | {r['mIoU_V']:.2f} | {r['mIoU_O']:.2f} | {r['d_mIoU_A']:+.2f} |")
+    sys.stdout.flush()
 
 
 if __name__ == "__main__":
