@@ -36,7 +36,25 @@ def train_tiny(root, out, name):
         "train": {"out_dir": str(out / name), "max_steps": 2, "eval_every": -1},
     }))
     fit.main(["--config", str(cfg)])
-    return out / name / "last.pt"
+    ckpt = out / name / "last.pt"
+    centre_heads(ckpt)
+    return ckpt
+
+
+def centre_heads(ckpt):
+    """Shift the output biases of a 2-step model so its probabilities straddle 0.5 on real
+    crops: the masks are then neither empty nor full, and paste-back / threshold differences
+    between backends would show."""
+    payload = torch.load(ckpt, weights_only=True)
+    model, _ = load_trained_model(ckpt)
+    x = crops_of(Path(payload["config"]["data"]["root"]), 32, "val")
+    with torch.no_grad():
+        logits = model(x)
+    sd = payload["model"]
+    for name, key in (("amodal", "decoder.amodal_head.1.bias"), ("occluded", "decoder.occluded_head.bias")):
+        if name in logits:
+            sd[key] = sd[key] - logits[name].median()
+    torch.save(payload, ckpt)
 
 
 @pytest.fixture(scope="module")
@@ -137,6 +155,7 @@ def test_predictor_backends_share_one_api(exported, tiny_root):
     assert onnx_pred.crop.size == 32 and onnx_pred.has_occluded_head
     got = onnx_pred.predict(image, visible)
     assert len(visible) > 2  # more instances than one batch
+    assert 0 < got.amodal.sum() < got.amodal.size and 0 < got.occluded.sum()
     for a, b in ((eager.amodal, got.amodal), (eager.occluded, got.occluded)):
         assert a.shape == b.shape == visible.shape and a.dtype == bool
         assert (a == b).mean() > 0.999
@@ -226,4 +245,5 @@ def test_docs_onnx_example_runs_and_matches_the_predictor(exported, tiny_root, t
     session, contract = example.load(str(onnx_path))
     amodal, occluded = example.predict_amodal(session, contract, image, visible)
     ref = Predictor.from_onnx(onnx_path).predict(image, visible)
+    assert amodal.any() and occluded.any()
     assert (amodal == ref.amodal).mean() > 0.999 and (occluded == ref.occluded).mean() > 0.999
