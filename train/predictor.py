@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, load_model_weights
 from .config import config_from_dict
 from .data.crop import CropSpec, crop_box, crop_resize, make_input, paste_back
 from .data.rle import encode_mask, mask_bbox
@@ -106,23 +106,10 @@ def load_trained_model(path: str | Path) -> tuple[VitaSeg, dict]:
             weights do not fit the model its config names.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ckpt = load_checkpoint(path)
-    except ValueError:
-        raise
-    except Exception as e:  # torch.load: pickle, zip and EOF errors for a damaged or foreign file
-        raise ValueError(f"{path}: not a readable PyTorch checkpoint ({type(e).__name__}: {e})") from None
-    if not isinstance(ckpt.get("config"), dict) or not isinstance(ckpt.get("model"), dict):
-        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (config / model entries are not tables)")
+    ckpt = load_checkpoint(path)  # names the path: missing, unreadable, foreign
     cfg = config_from_dict(ckpt["config"], f"{path} (stored config)")
     model = build_model(cfg.model.name, cfg.data.crop_size, cfg.model.block)
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as e:
-        first = str(e).strip().splitlines()
-        raise ValueError(f"{path}: weights do not fit {cfg.model.name} ({first[1].strip() if len(first) > 1 else first[0]})") from None
+    load_model_weights(model, ckpt["model"], path)
     step = int(ckpt.get("state", {}).get("step", 0)) if isinstance(ckpt.get("state"), dict) else 0
     crop = CropSpec(cfg.data.crop_size, cfg.data.crop_pad, cfg.data.crop_enlarge)
     return model.eval(), {"model_name": cfg.model.name, "crop": crop, "crop_on": cfg.data.crop_on, "step": step}

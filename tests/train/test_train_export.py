@@ -192,12 +192,12 @@ def test_export_refuses_bad_checkpoints_with_exit_2(tmp_path, capsys):
     out = tmp_path / "out" / "model.onnx"
     proc = run("-m", "train.export", "--checkpoint", str(garbage), "--out", str(out))
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert f"error: {garbage}: not a readable PyTorch checkpoint" in proc.stderr
+    assert f"error: {garbage}: not a readable trainer checkpoint" in proc.stderr
     wrong = tmp_path / "wrong.pt"
     torch.save({"model": {"w": torch.zeros(1)}, "config": {"model": {"name": "vita_dual_micro"}}}, wrong)
     foreign = tmp_path / "foreign.pt"
     torch.save({"state_dict": {}}, foreign)
-    cases = [(tmp_path / "missing.pt", "checkpoint not found"), (wrong, "weights do not fit vita_dual_micro"),
+    cases = [(tmp_path / "missing.pt", "checkpoint not found"), (wrong, "its weights are not this model's"),
              (foreign, "not a ViTA-Seg trainer checkpoint")]
     for ckpt, message in cases:  # the same command-line wrapper, in this process
         with pytest.raises(SystemExit) as exit_:
