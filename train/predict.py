@@ -19,9 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.core.writer import atomic_write
+
 from .cli import annotation_source, run_cli
 from .data import load_annotations, read_rgb
 from .data.rle import decode_mask, encode_mask, mask_bbox, to_rle
+from .errors import InputError
 from .predictor import Predictor
 
 
@@ -29,14 +32,17 @@ def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
     """Detector results grouped by image id, each with a decoded ``visible`` (H, W) bool mask."""
     if not path.is_file():
         raise FileNotFoundError(f"detections file not found: {path}")
-    dets = json.loads(path.read_text())
+    try:
+        dets = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{path}: not a JSON results file ({e})") from None
     if not isinstance(dets, list):
-        raise ValueError(f"{path}: expected a COCO results list")
+        raise InputError(f"{path}: expected a COCO results list")
     out: dict[int, list[dict]] = defaultdict(list)
     for n, d in enumerate(dets):
         im = images.get(int(d.get("image_id", -1)))
         if im is None or "segmentation" not in d:
-            raise ValueError(f"{path}: detection {n} has no known image_id or no segmentation")
+            raise InputError(f"{path}: detection {n} has no known image_id or no segmentation")
         vis = decode_mask(to_rle(d["segmentation"], im.height, im.width))
         if vis.any():
             out[im.id].append({"visible": vis, "category_id": int(d.get("category_id", 1)),
@@ -46,7 +52,7 @@ def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
 
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(prog="python -m train.predict", description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt) or exported model (.onnx)")
     p.add_argument("--data", help="dataset folder with annotations/<split>.json")
     p.add_argument("--split", default="val")
     p.add_argument("--ann", help="annotation file giving the images (and visible masks)")
@@ -56,6 +62,8 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--out", required=True, help="results JSON to write")
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--backend", default="auto", choices=("auto", "eager", "compile", "onnxruntime"),
+                   help="auto: onnxruntime for a .onnx file, else PyTorch eager")
     a = p.parse_args(argv)
     ann, images = annotation_source(a)
     data = load_annotations(ann, images, a.format)
@@ -66,7 +74,7 @@ def main(argv=None) -> list[dict]:
         for i, inst in enumerate(data.instances):
             groups[inst.image_id].append({"visible": data.masks(i)[1], "category_id": inst.category_id,
                                           "score": 1.0, "source": inst.ann_id})
-    predictor = Predictor.from_checkpoint(a.checkpoint, a.device, a.batch_size)
+    predictor = Predictor.load(a.checkpoint, a.device, a.batch_size, a.backend)
     results = []
     for n, image_id in enumerate(sorted(groups)):
         items = groups[image_id]
@@ -85,7 +93,7 @@ def main(argv=None) -> list[dict]:
         if (n + 1) % 50 == 0:
             print(f"  {n + 1}/{len(groups)} images", file=sys.stderr, flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(results))
+    atomic_write(a.out, json.dumps(results).encode())
     print(f"wrote {len(results)} results for {len(groups)} images to {a.out}")
     return results
 

@@ -24,7 +24,7 @@ from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_cam
 from .materials import make_amodal_material
 
 __all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device",
-           "denoiser_available"]
+           "denoiser_available", "photoreal_sampling"]
 
 
 @dataclass
@@ -70,6 +70,7 @@ def pick_device(preference: str) -> str:
                 for d in prefs.devices:
                     d.use = d.type != "CPU"
                 found = "GPU"
+                _DEVICE_CACHE["backend"] = backend  # OptiX also brings a denoiser (see _denoiser)
                 break
     except KeyError:
         pass
@@ -79,22 +80,69 @@ def pick_device(preference: str) -> str:
     return found
 
 
+_DENOISE_PASSES = {"albedo_normal": "RGB_ALBEDO_NORMAL", "albedo": "RGB_ALBEDO", "none": "RGB"}
+
+
+def _denoiser(render_cfg) -> str | None:
+    """The denoiser a denoised render gets: OpenImageDenoise where the build has it, else
+    OptiX's when rendering on an OptiX GPU, else None (the fallback sampling renders instead)."""
+    if denoiser_available():
+        return "OPENIMAGEDENOISE"
+    if pick_device(render_cfg.device) == "GPU" and _DEVICE_CACHE.get("backend") == "OPTIX":
+        return "OPTIX"
+    return None
+
+
+def photoreal_sampling(render_cfg) -> tuple:
+    """(samples, adaptive threshold, denoiser or None) the photoreal render uses with this build.
+
+    A build without OpenImageDenoise (Debian's Blender, for one) and no OptiX GPU gets the
+    preset's fallback sampling instead, which benchmarks/render_quality.py measured to reach
+    about the denoised image's quality.
+    """
+    name = _denoiser(render_cfg) if render_cfg.denoise else None
+    if render_cfg.denoise and name is None:
+        return render_cfg.fallback_samples, render_cfg.fallback_adaptive_threshold, None
+    return render_cfg.samples, render_cfg.adaptive_threshold, name
+
+
 def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True) -> None:
     scene.render.engine = "CYCLES"
     c = scene.cycles
     c.device = pick_device(render_cfg.device)
-    c.samples = render_cfg.samples if samples is None else samples
-    c.use_adaptive_sampling = adaptive and render_cfg.adaptive_threshold > 0
-    if c.use_adaptive_sampling:
-        c.adaptive_threshold = render_cfg.adaptive_threshold
-    c.use_denoising = render_cfg.denoise if denoise is None else denoise
-    if c.use_denoising and not denoiser_available():
+    want_denoise = render_cfg.denoise if denoise is None else denoise
+    threshold = render_cfg.adaptive_threshold
+    name = _denoiser(render_cfg) if want_denoise else None
+    if want_denoise and name is None:
+        fallback_samples, threshold, _ = photoreal_sampling(render_cfg)
+        if samples is None:
+            samples = fallback_samples
         if not _WARNED.get("oidn"):
-            print("warning: this Blender build has no OpenImageDenoise; rendering without denoising", flush=True)
+            print(f"note: this Blender build has no OpenImageDenoise; rendering {fallback_samples} samples, "
+                  f"adaptive threshold {threshold:g}, undenoised instead of {render_cfg.samples} denoised "
+                  f"(render.fallback_samples: about the same quality, slower)", flush=True)
             _WARNED["oidn"] = True
-        c.use_denoising = False
+        want_denoise = False
+    elif name == "OPTIX" and not _WARNED.get("optix"):
+        print("note: this Blender build has no OpenImageDenoise; denoising with OptiX on the GPU", flush=True)
+        _WARNED["optix"] = True
+    c.samples = render_cfg.samples if samples is None else samples
+    c.use_adaptive_sampling = adaptive and threshold > 0
+    if c.use_adaptive_sampling:
+        c.adaptive_threshold = threshold
+        c.adaptive_min_samples = min(render_cfg.adaptive_min_samples, c.samples)
+    c.use_denoising = want_denoise
     if c.use_denoising:
-        c.denoiser = "OPENIMAGEDENOISE"
+        c.denoiser = name
+        c.denoising_input_passes = _DENOISE_PASSES[render_cfg.denoise_passes]
+        c.denoising_prefilter = render_cfg.denoise_prefilter.upper()
+        if hasattr(c, "denoising_quality"):  # 4.1+
+            c.denoising_quality = render_cfg.denoise_quality.upper()
+        if hasattr(c, "denoising_use_gpu"):  # denoise on the GPU that renders
+            c.denoising_use_gpu = c.device == "GPU"
+    c.use_light_tree = render_cfg.light_tree
+    c.sample_clamp_indirect = render_cfg.clamp_indirect
+    c.caustics_reflective = c.caustics_refractive = render_cfg.caustics
     c.seed = 0
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:
@@ -274,7 +322,7 @@ def _amodal_single_pass(built, tmp) -> tuple:
     if box is None:  # nothing in view: every amodal mask is empty, no render needed
         return keys, np.zeros((len(keys), r.resolution_y, r.resolution_x), bool)
     saved_mats = {k: list(built.objects[k].data.materials) for k in keys}
-    saved_passes = (vl.use_pass_z, vl.use_pass_object_index)
+    saved_passes = (vl.use_pass_z, vl.use_pass_object_index, vl.use_pass_combined)
     aovs = []
     try:
         for k in keys:
@@ -284,7 +332,8 @@ def _amodal_single_pass(built, tmp) -> tuple:
             me = built.objects[k].data
             me.materials.clear()
             me.materials.append(make_amodal_material(aov.name))
-        vl.use_pass_z = vl.use_pass_object_index = False
+        # Only the AOVs: no Combined pass to fill, write and read back.
+        vl.use_pass_z = vl.use_pass_object_index = vl.use_pass_combined = False
         # Every surface crossing is a transparent bounce: allow all of them for K objects.
         scene.cycles.transparent_max_bounces = min(1024, 8 * len(keys) + 16)
         _set_border(scene, box)
@@ -302,7 +351,7 @@ def _amodal_single_pass(built, tmp) -> tuple:
     finally:
         for aov in aovs:
             vl.aovs.remove(aov)
-        vl.use_pass_z, vl.use_pass_object_index = saved_passes
+        vl.use_pass_z, vl.use_pass_object_index, vl.use_pass_combined = saved_passes
         for k in keys:
             me = built.objects[k].data
             amodal_mat = me.materials[0] if len(me.materials) else None
