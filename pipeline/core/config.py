@@ -134,8 +134,9 @@ class PhysicsConfig:
     density_kg_m3: Range = _f(Range(300.0, 1200.0), "density of user meshes with their own non-metal look "
                                                     "(material unknown), kg/m^3; other objects use their "
                                                     "material's density", 1.0, 30000.0)
-    drop_order: str = _f("random", "drop pattern: random, or largest_first (the objects with the largest footprint are spawned "
-                                   "in the lowest layer and land first, smaller ones fall on top of them)",
+    drop_order: str = _f("random", "drop pattern: random, or largest_first (the objects with the largest "
+                                   "footprint are spawned in the lowest layer and land first, smaller ones "
+                                   "fall on top of them)",
                          choices=("random", "largest_first"))
     spawn_spread: float = _f(1.0, "drop pattern: objects are dropped over this fraction of the bin opening "
                                   "(each axis); smaller piles them up in the middle", 0.05, 1.0)

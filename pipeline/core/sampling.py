@@ -142,8 +142,9 @@ def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, see
                   if a.family == "user" else a for a in chosen]
     if oc.family_scale.lo != 1.0 or oc.family_scale.hi != 1.0:
         # Own draws too, so the rest of the scene stays as it was.
-        spread = np.random.default_rng([seed, 11])
-        chosen = [a if a.family == "user" else scaled_variant(a, oc.family_scale.sample(spread)) for a in chosen]
+        sizes = np.random.default_rng([seed, 11])
+        chosen = [a if a.family == "user" else scaled_variant(a, oc.family_scale.sample(sizes))
+                  for a in chosen]
     radii = [float(np.linalg.norm(a.mesh.vertices, axis=1).max()) for a in chosen]
     if pc.drop_order == "largest_first":
         # The largest footprint lying down (the product of the two longest sides of the
