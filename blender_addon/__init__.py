@@ -24,6 +24,7 @@ def register():
     bpy.types.Scene.amodal_settings = PointerProperty(type=props.AMODAL_PG_settings, name="Amodal Studio settings")
     bpy.types.Scene.amodal_session = PointerProperty(type=props.AMODAL_PG_session, name="Amodal Studio session")
     bpy.types.WindowManager.amodal_job = PointerProperty(type=props.AMODAL_PG_job, name="Amodal Studio job")
+    bpy.types.WindowManager.amodal_preview = PointerProperty(type=props.AMODAL_PG_job, name="Amodal Studio preview")
 
 
 def unregister():
@@ -32,6 +33,7 @@ def unregister():
     from . import operators
 
     operators.stop_active_job()
+    del bpy.types.WindowManager.amodal_preview
     del bpy.types.WindowManager.amodal_job
     del bpy.types.Scene.amodal_session
     del bpy.types.Scene.amodal_settings

@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 
-__all__ = ["dataset_command", "DatasetJob", "PROGRESS"]
+__all__ = ["dataset_command", "preview_command", "DatasetJob", "PreviewJob", "PROGRESS"]
 
 PROGRESS = re.compile(r"^\[(\d+)/(\d+)\]")
 _PLANNED = re.compile(r"^Amodal Studio: (\d+) images")
@@ -40,6 +40,13 @@ def dataset_command(render_script: str, preset: str, out_dir: str, extra=(), ble
     return [sys.executable, render_script, *args]
 
 
+def preview_command(preview_script: str, blend: str, preset: str, out_npz: str, blender: str | None = None) -> list:
+    """argv of Render Preview's background render of ``blend`` (see ``preview_job.py``)."""
+    if blender:
+        return [blender, "-b", blend, "--python-exit-code", "1", "--python", preview_script, "--", preset, out_npz]
+    return [sys.executable, preview_script, blend, preset, out_npz]
+
+
 class DatasetJob:
     """One background render. Call :meth:`poll` regularly (from a timer); it never blocks.
 
@@ -53,6 +60,7 @@ class DatasetJob:
         self.argv = list(argv)
         self.state = "running"
         self.done, self.total = 0, 0
+        self.step = ""  # the text after the last "[n/N]"
         self.lines: list[str] = []
         self.returncode = None
         self._queue: queue.Queue = queue.Queue()
@@ -93,6 +101,7 @@ class DatasetJob:
             m = PROGRESS.match(line)
             if m:
                 self.done, self.total = int(m.group(1)), int(m.group(2))
+                self.step = line[m.end():].strip()
             elif m := _PLANNED.match(line):
                 self.total = int(m.group(1))
             elif m := _RESUMED.match(line):
@@ -147,3 +156,16 @@ class DatasetJob:
         if self.state == "cancelled":
             return "Cancelled: finished images are kept; Generate again to resume"
         return f"Failed (exit {self.returncode}): {self.error_summary()}"
+
+
+class PreviewJob(DatasetJob):
+    """Render Preview's background render (``preview_job.py``): two steps, image then masks."""
+
+    def status_line(self) -> str:
+        if self.state == "running":
+            return f"{self.step} ({self.done + 1} of {self.total})" if self.total else "Starting Blender"
+        if self.state == "done":
+            return "Preview rendered"
+        if self.state == "cancelled":
+            return "Preview cancelled"
+        return f"Preview failed (exit {self.returncode}): {self.error_summary()}"

@@ -11,12 +11,12 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 from bpy.types import Operator
 
-from . import jobs, overlay, preview, props
+from . import browser, jobs, overlay, preview, props, studio
 from ._pipeline import ROOT, pipeline, render_script
 
 config = pipeline("core.config")
 
-__all__ = ["CLASSES", "active_job", "stop_active_job", "draw_statusbar"]
+__all__ = ["CLASSES", "active_job", "stop_active_job", "draw_statusbar", "show_browser_image"]
 
 
 def _settings(context):
@@ -117,8 +117,8 @@ class AMODAL_OT_save_preset(Operator):
 
 
 class AMODAL_OT_build_scene(Operator):
-    """Build the bin and drop the objects in this scene: the chosen image of the dataset, exactly as the batch \
-command builds it"""
+    """Build the bin and drop the objects in the add-on's own scene "Amodal Studio" (your scenes stay as they \
+are): the chosen image of the dataset, exactly as the batch command builds it"""
 
     bl_idname = "amodal.build_scene"
     bl_label = "Build Scene"
@@ -131,6 +131,9 @@ command builds it"""
             return False
         if context.mode != "OBJECT":
             cls.poll_message_set("Switch to Object Mode to build the scene")
+            return False
+        if _PREVIEW.get("job") is not None and _PREVIEW["job"].running:
+            cls.poll_message_set("A preview is rendering: wait for it or Cancel it")
             return False
         return True
 
@@ -145,60 +148,58 @@ command builds it"""
                                    "(output num_train + num_val)")
             return {"CANCELLED"}
         job = planned[index - 1]
+        source = context.scene
+        scene_mod = pipeline("blender.scene")
         libraries = pipeline("generate").load_libraries(cfg)
-        _, built, settle = pipeline("generate").build_and_drop(cfg, libraries, job, context.scene)
+        target = studio.ensure_studio(source)
+        if target is not source:
+            studio.copy_settings(source, target)
+        before = scene_mod.id_pointers()
+        try:
+            _, built, settle = pipeline("generate").build_and_drop(cfg, libraries, job, target)
+        finally:
+            scene_mod.tag_new_ids(before)  # whatever the drop added (e.g. its rigid-body group) is ours too
         preview.forget()
-        self.report({"INFO"}, f"Built {job.split} image {job.image_id}: {len(built.objects)} objects, settled in "
-                              f"{settle.frames} frames, {len(settle.removed)} left the bin"
+        studio.show_studio(context, target)
+        studio.frame_built_scene(context, built)
+        self.report({"INFO"}, f"Built {job.split} image {job.image_id} in scene '{target.name}': "
+                              f"{len(built.objects)} objects, settled in {settle.frames} frames, "
+                              f"{len(settle.removed)} left the bin"
                               + ("" if settle.settled else " (frame limit reached before they settled)"))
         return {"FINISHED"}
 
 
-class AMODAL_OT_render_preview(Operator):
-    """Render the built scene with its masks; show the image and an overlay of visible (tint), occluded \
-(stripes) and amodal (outline) masks in an Image Editor"""
+class AMODAL_OT_remove_scene(Operator):
+    """Delete the "Amodal Studio" scene and everything Build Scene and Render Preview made, and go back to \
+your scene"""
 
-    bl_idname = "amodal.render_preview"
-    bl_label = "Render Preview"
+    bl_idname = "amodal.remove_scene"
+    bl_label = "Remove Built Scene"
+    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or preview.built_collection(context.scene) is None:
-            cls.poll_message_set("Build the scene first (Build Scene)")
+        if studio.find_studio() is None:
+            cls.poll_message_set("Nothing built yet")
             return False
-        if context.scene.camera is None:
-            cls.poll_message_set("The scene has no camera: press Build Scene again")
+        if _PREVIEW.get("job") is not None and _PREVIEW["job"].running:
+            cls.poll_message_set("A preview is rendering: wait for it or Cancel it")
             return False
         return True
 
     def execute(self, context):
-        cfg = _config(self, context)
-        if cfg is None:
-            return {"CANCELLED"}
-        scene = context.scene
         try:
-            built = preview.find_built_scene(scene)
-        except ValueError as exc:
+            n = studio.remove_studio(context)
+        except RuntimeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        passes = pipeline("blender.passes")
-        with preview.only_built_rendered(scene, built) as hidden:
-            rgb, ids, _depth = passes.render_photoreal(built, cfg.render)
-            keys, amodal = passes.render_amodal(built, cfg.render)
-        masks = pipeline("core.masks").derive_masks(ids, amodal, keys)
-        result = preview.PreviewResult(scene.name, rgb, ids, list(keys), masks, overlay.compose_overlay(rgb, masks))
-        preview.set_image(preview.RGB_IMAGE, rgb)
-        image = preview.set_image(preview.OVERLAY_IMAGE, result.overlay)
-        preview.remember(result)
-        shown = preview.show_in_image_editor(context, image)
-        note = f"; {len(hidden)} objects outside the Amodal Studio collection left out, as in a batch render" \
-            if hidden else ""
-        where = "" if shown else f" (images '{preview.RGB_IMAGE}' and '{preview.OVERLAY_IMAGE}')"
-        self.report({"INFO"}, f"Preview: {result.summary()}{where}{note}")
+        preview.forget()
+        self.report({"INFO"}, f"Removed the Amodal Studio scene ({n} data-blocks it had made)")
         return {"FINISHED"}
 
 
 _ACTIVE: dict = {}  # "job": the running DatasetJob, "tmp": its temporary preset folder
+_PREVIEW: dict = {}  # the same for Render Preview's PreviewJob
 
 
 def active_job():
@@ -208,33 +209,211 @@ def active_job():
 
 
 def stop_active_job() -> None:
-    """Cancel a running job (unregistering the add-on must not leave a render behind)."""
-    job = _ACTIVE.get("job")
-    if job is not None and job.running:
-        job.cancel()
-        job.poll()
+    """Cancel running jobs (unregistering the add-on must not leave a render behind)."""
+    for slot in (_ACTIVE, _PREVIEW):
+        job = slot.get("job")
+        if job is not None and job.running:
+            job.cancel()
+            job.poll()
 
 
 def draw_statusbar(self, context):
     """Progress in Blender's status bar, visible from every workspace while a job runs."""
-    st = context.window_manager.amodal_job
-    if st.running:
-        self.layout.progress(factor=st.progress, type="BAR", text=f"Amodal Studio: {st.status}")
+    for st, what in ((context.window_manager.amodal_job, "Amodal Studio"),
+                     (context.window_manager.amodal_preview, "Amodal Studio preview")):
+        if st.running:
+            self.layout.progress(factor=st.progress, type="BAR", text=f"{what}: {st.status}")
 
 
 def _redraw(context) -> None:
     for win in context.window_manager.windows:
         for area in win.screen.areas:
-            if area.type in ("VIEW_3D", "STATUSBAR"):
+            if area.type in ("VIEW_3D", "STATUSBAR", "IMAGE_EDITOR"):
                 area.tag_redraw()
 
 
-class AMODAL_OT_generate_dataset(Operator):
+class _BackgroundJob:
+    """A job in another process, followed from a timer: progress in the panel and status bar, Cancel.
+
+    Subclasses set ``slot`` (the module dict holding the job), ``state_prop`` (the
+    WindowManager property group) and ``title``, and define ``start`` (returns a job and its
+    temporary folder) and ``finished``. Without a UI (``blender -b``, the ``bpy`` module) the
+    operator waits for the job instead, so scripts and tests run the same process.
+    """
+
+    slot: dict
+    state_prop: str
+    title: str
+    wait_s = 3600.0
+
+    def execute(self, context):
+        started = self.start(context)
+        if started is None:
+            return {"CANCELLED"}
+        job, tmp = started
+        self.slot.update(job=job, tmp=tmp)
+        st = getattr(context.window_manager, self.state_prop)
+        st.running, st.failed, st.done, st.total, st.progress = True, False, 0, 0, 0.0
+        st.status, st.command = job.status_line(), shlex.join(job.argv)
+        print(f"Amodal Studio: {st.command}", flush=True)
+        if bpy.app.background or context.window is None:
+            job.wait(self.wait_s)
+            if job.running:
+                job.cancel()
+            return self._end(context, job)
+        if draw_statusbar not in getattr(bpy.types.STATUSBAR_HT_header.draw, "_draw_funcs", []):
+            bpy.types.STATUSBAR_HT_header.append(draw_statusbar)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        job = self.slot["job"]
+        for line in job.poll():
+            if not line.startswith("Fra:"):
+                print(f"[amodal] {line}", flush=True)
+        st = getattr(context.window_manager, self.state_prop)
+        st.done, st.total, st.progress, st.status = job.done, job.total, job.fraction, job.status_line()
+        _redraw(context)
+        if job.running:
+            return {"PASS_THROUGH"}
+        context.window_manager.event_timer_remove(self._timer)
+        return self._end(context, job)
+
+    def cancel(self, context):
+        job = self.slot.get("job")
+        if job is not None and job.running:
+            job.cancel()
+            job.poll()
+        context.window_manager.event_timer_remove(self._timer)
+        self._cleanup(context)
+
+    def _cleanup(self, context) -> None:
+        getattr(context.window_manager, self.state_prop).running = False
+        if not (_ACTIVE.get("job") and _ACTIVE["job"].running) and not (_PREVIEW.get("job") and
+                                                                         _PREVIEW["job"].running):
+            try:
+                bpy.types.STATUSBAR_HT_header.remove(draw_statusbar)
+            except ValueError:
+                pass
+        tmp = self.slot.pop("tmp", None)
+        if tmp and os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+        _redraw(context)
+
+    def _end(self, context, job):
+        st = getattr(context.window_manager, self.state_prop)
+        st.done, st.total, st.progress, st.status = job.done, job.total, job.fraction, job.status_line()
+        try:
+            if job.state == "done":
+                message = self.finished(context, job)
+                st.status = message
+                self.report({"INFO"}, f"{self.title}: {message}")
+                return {"FINISHED"}
+            st.failed = job.state == "failed"
+            self.report({"ERROR"} if st.failed else {"WARNING"}, f"{self.title}: {st.status}")
+            return {"CANCELLED"}
+        finally:
+            self._cleanup(context)
+
+
+class AMODAL_OT_render_preview(_BackgroundJob, Operator):
+    """Render the built scene with its masks in a background Blender (this one stays usable), then show the \
+image with its visible (tint), occluded (hatching over what hides it) and amodal (outline) masks in an Image \
+Editor"""
+
+    bl_idname = "amodal.render_preview"
+    bl_label = "Render Preview"
+    slot, state_prop, title = _PREVIEW, "amodal_preview", "Render Preview"
+
+    @classmethod
+    def poll(cls, context):
+        scene = studio.find_studio()
+        if scene is None or preview.built_collection(scene) is None:
+            cls.poll_message_set("Build the scene first (Build Scene)")
+            return False
+        if scene.camera is None:
+            cls.poll_message_set("The scene has no camera: press Build Scene again")
+            return False
+        if _PREVIEW.get("job") is not None and _PREVIEW["job"].running:
+            cls.poll_message_set("A preview is rendering: wait for it or Cancel it")
+            return False
+        return True
+
+    def start(self, context):
+        cfg = _config(self, context)
+        if cfg is None:
+            return None
+        scene = studio.find_studio()
+        try:
+            preview.find_built_scene(scene)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return None
+        tmp = tempfile.mkdtemp(prefix="amodal_preview_")
+        blend, preset = os.path.join(tmp, "scene.blend"), os.path.join(tmp, "preset.toml")
+        with open(preset, "w", encoding="utf-8") as fh:
+            fh.write(config.dump_toml(cfg, header="Written by the Amodal Studio panel for Render Preview."))
+        # Only the add-on's scene and what it uses: the artist's data stays out of the copy.
+        bpy.data.libraries.write(blend, {scene}, path_remap="ABSOLUTE", compress=False)
+        self.npz = os.path.join(tmp, "preview.npz")
+        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "preview_job.py")
+        argv = jobs.preview_command(script, blend, preset, self.npz, blender=bpy.app.binary_path or None)
+        try:
+            return jobs.PreviewJob(argv, cwd=ROOT), tmp
+        except OSError as exc:
+            shutil.rmtree(tmp)
+            self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
+            return None
+
+    def finished(self, context, job) -> str:
+        import numpy as np
+
+        scene = studio.find_studio()
+        with np.load(self.npz) as data:
+            rgb, ids, amodal = data["rgb"], data["instance_ids"], data["amodal"]
+            keys = [int(k) for k in data["pass_indices"]]
+        masks = pipeline("core.masks").derive_masks(ids, amodal, keys)
+        result = preview.PreviewResult(scene.name if scene else "", rgb, ids, keys, masks,
+                                       overlay.compose_overlay(rgb, masks, ids=keys))
+        preview.set_image(preview.RGB_IMAGE, rgb)
+        image = preview.set_image(preview.OVERLAY_IMAGE, result.overlay)
+        preview.remember(result)
+        shown = preview.show_in_image_editor(context, image)
+        where = "" if shown else f" (images '{preview.RGB_IMAGE}' and '{preview.OVERLAY_IMAGE}')"
+        return f"{result.summary()}{where}"
+
+
+class AMODAL_OT_cancel_preview(Operator):
+    """Stop the background preview render"""
+
+    bl_idname = "amodal.cancel_preview"
+    bl_label = "Cancel Preview"
+
+    @classmethod
+    def poll(cls, context):
+        job = _PREVIEW.get("job")
+        if job is None or not job.running:
+            cls.poll_message_set("No preview is being rendered")
+            return False
+        return True
+
+    def execute(self, context):
+        _PREVIEW["job"].cancel()
+        return {"FINISHED"}
+
+
+class AMODAL_OT_generate_dataset(_BackgroundJob, Operator):
     """Render the dataset into the output folder in a background Blender running the batch command; Blender \
 stays usable meanwhile, and finished images are kept if it stops"""
 
     bl_idname = "amodal.generate_dataset"
     bl_label = "Generate Dataset"
+    slot, state_prop, title = _ACTIVE, "amodal_job", "Generate Dataset"
+    wait_s = 7 * 24 * 3600.0
 
     @classmethod
     def poll(cls, context):
@@ -246,68 +425,32 @@ stays usable meanwhile, and finished images are kept if it stops"""
             return False
         return True
 
-    def execute(self, context):
+    def start(self, context):
         cfg = _config(self, context)
         if cfg is None:
-            return {"CANCELLED"}
+            return None
         try:
             out_dir = _abspath(_session(context).output_dir.strip())
         except config.ConfigError as exc:
             self.report({"ERROR"}, f"Output folder: {exc}")
-            return {"CANCELLED"}
+            return None
         tmp = tempfile.mkdtemp(prefix="amodal_studio_")
         preset = os.path.join(tmp, "panel_preset.toml")
         with open(preset, "w", encoding="utf-8") as fh:
             fh.write(config.dump_toml(cfg, header="Written by the Amodal Studio panel for Generate Dataset."))
         argv = jobs.dataset_command(render_script(), preset, out_dir, blender=bpy.app.binary_path or None)
         try:
-            job = jobs.DatasetJob(argv, cwd=ROOT)
+            return jobs.DatasetJob(argv, cwd=ROOT), tmp
         except OSError as exc:
             shutil.rmtree(tmp)
             self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
-            return {"CANCELLED"}
-        _ACTIVE.update(job=job, tmp=tmp)
-        st = context.window_manager.amodal_job
-        st.running, st.failed, st.done, st.total, st.progress = True, False, 0, 0, 0.0
-        st.status, st.command = job.status_line(), shlex.join(argv)
-        print(f"Amodal Studio: {st.command}", flush=True)
-        bpy.types.STATUSBAR_HT_header.append(draw_statusbar)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+            return None
 
-    def modal(self, context, event):
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        job = _ACTIVE["job"]
-        for line in job.poll():
-            print(f"[amodal] {line}", flush=True)
-        st = context.window_manager.amodal_job
-        st.done, st.total, st.progress, st.status = job.done, job.total, job.fraction, job.status_line()
-        _redraw(context)
-        if job.running:
-            return {"PASS_THROUGH"}
-        self._finish(context)
-        if job.state == "done":
-            self.report({"INFO"}, f"Amodal Studio: {st.status}")
-            return {"FINISHED"}
-        st.failed = job.state == "failed"
-        self.report({"ERROR"} if st.failed else {"WARNING"}, f"Generate Dataset: {st.status}")
-        return {"CANCELLED"}
-
-    def cancel(self, context):
-        stop_active_job()
-        self._finish(context)
-
-    def _finish(self, context) -> None:
-        context.window_manager.event_timer_remove(self._timer)
-        context.window_manager.amodal_job.running = False
-        bpy.types.STATUSBAR_HT_header.remove(draw_statusbar)
-        tmp = _ACTIVE.pop("tmp", None)
-        if tmp and os.path.isdir(tmp):
-            shutil.rmtree(tmp)
-        _redraw(context)
+    def finished(self, context, job) -> str:
+        out = _session(context).output_dir.strip()
+        if out and not _session(context).browse_dir:
+            _session(context).browse_dir = out
+        return job.status_line()
 
 
 class AMODAL_OT_cancel_dataset(Operator):
@@ -324,9 +467,85 @@ class AMODAL_OT_cancel_dataset(Operator):
         return True
 
     def execute(self, context):
-        stop_active_job()
+        _ACTIVE["job"].cancel()
         return {"FINISHED"}
 
 
-CLASSES = (AMODAL_OT_load_preset, AMODAL_OT_save_preset, AMODAL_OT_build_scene, AMODAL_OT_render_preview,
-           AMODAL_OT_generate_dataset, AMODAL_OT_cancel_dataset)
+_BROWSER: dict = {}  # "dataset": the open browser.Dataset
+
+
+def browsed():
+    """The dataset open in the browser, or None."""
+    return _BROWSER.get("dataset")
+
+
+def show_browser_image(context) -> bool:
+    """Draw the browser's current image with the chosen layers into its Image Editor image."""
+    ds = browsed()
+    if ds is None:
+        return False
+    session = _session(context)
+    index = min(max(session.browse_index, 1), len(ds)) - 1
+    layers = tuple(l for l in overlay.LAYERS if l in session.browse_layers)
+    image = preview.set_image(preview.BROWSER_IMAGE, ds.picture(index, layers))
+    preview.show_in_image_editor(context, image)
+    return True
+
+
+class AMODAL_OT_browse_open(Operator):
+    """Open an exported dataset folder in the browser: step through its images with their masks"""
+
+    bl_idname = "amodal.browse_open"
+    bl_label = "Open Dataset"
+
+    directory: StringProperty(name="Dataset folder", subtype="DIR_PATH", options={"SKIP_SAVE"})
+
+    def invoke(self, context, event):
+        if self.directory:
+            return self.execute(context)
+        if _session(context).browse_dir:
+            self.directory = _session(context).browse_dir
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        try:
+            path = _abspath(self.directory or _session(context).browse_dir)
+            ds = browser.open_dataset(path)
+        except (ValueError, OSError, config.ConfigError) as exc:
+            self.report({"ERROR"}, f"Dataset browser: {exc}")
+            return {"CANCELLED"}
+        _BROWSER["dataset"] = ds
+        session = _session(context)
+        session.browse_dir = path
+        session.browse_index = 1
+        show_browser_image(context)
+        self.report({"INFO"}, f"Opened {path}: {len(ds)} images")
+        return {"FINISHED"}
+
+
+class AMODAL_OT_browse_step(Operator):
+    """Show the previous or next image of the open dataset"""
+
+    bl_idname = "amodal.browse_step"
+    bl_label = "Step"
+
+    step: bpy.props.IntProperty(name="Step", default=1, description="Images to move forward (negative: back)")
+
+    @classmethod
+    def poll(cls, context):
+        if browsed() is None:
+            cls.poll_message_set("Open a dataset folder first")
+            return False
+        return True
+
+    def execute(self, context):
+        session, n = _session(context), len(browsed())
+        session.browse_index = (session.browse_index - 1 + self.step) % n + 1
+        show_browser_image(context)
+        return {"FINISHED"}
+
+
+CLASSES = (AMODAL_OT_load_preset, AMODAL_OT_save_preset, AMODAL_OT_build_scene, AMODAL_OT_remove_scene,
+           AMODAL_OT_render_preview, AMODAL_OT_cancel_preview, AMODAL_OT_generate_dataset,
+           AMODAL_OT_cancel_dataset, AMODAL_OT_browse_open, AMODAL_OT_browse_step)

@@ -1,52 +1,24 @@
-"""The Render Preview overlay: visible, occluded and amodal outline of every object on the RGB.
+"""The add-on's overlays, painted by the pipeline's one overlay painter (pipeline/core/pictures.py).
 
-Pure numpy, so it is tested without Blender.
+Render Preview and the dataset browser show the same picture ``pipeline.check`` writes:
+visible tint, occluded hatching drawn over the occluder, amodal outline, in the same colours.
 """
 
 from __future__ import annotations
 
-import colorsys
-
 import numpy as np
 
-__all__ = ["object_colors", "outline", "compose_overlay"]
+from ._pipeline import pipeline
+
+__all__ = ["compose_overlay", "LAYERS"]
+
+LAYERS = ("visible", "occluded", "amodal")
 
 
-def object_colors(n: int) -> np.ndarray:
-    """(n, 3) uint8 distinct, saturated colours (golden-ratio hues)."""
-    hues = (np.arange(n) * 0.618033988749895) % 1.0
-    return np.array([[round(255 * c) for c in colorsys.hsv_to_rgb(h, 0.85, 1.0)] for h in hues],
-                    np.uint8).reshape(n, 3)
-
-
-def outline(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: pixels of ``mask`` with a 4-neighbour outside it (image borders count as outside)."""
-    p = np.pad(mask, 1, constant_values=False)
-    inner = p[1:-1, 1:-1] & p[:-2, 1:-1] & p[2:, 1:-1] & p[1:-1, :-2] & p[1:-1, 2:]
-    return mask & ~inner
-
-
-def compose_overlay(rgb: np.ndarray, masks: list, stripe_px: int = 4) -> np.ndarray:
-    """Draw each object's masks over a dimmed copy of the image.
-
-    Visible pixels get the object's colour at half strength, occluded pixels (amodal but
-    not visible) diagonal stripes of it, and the amodal mask a full-strength outline.
-
-    Args:
-        rgb: (H, W, 3) uint8.
-        masks: pipeline.core.masks.ObjectMasks per object (visible, amodal, occluded: (H, W) bool).
-    Returns:
-        (H, W, 3) uint8.
-    """
-    out = rgb.astype(np.float32) * 0.5
-    h, w = rgb.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w]
-    stripes = ((xx + yy) // max(stripe_px, 1)) % 2 == 0
-    colors = object_colors(len(masks)).astype(np.float32)
-    for m, c in zip(masks, colors):
-        hatch = m.occluded & stripes
-        out[hatch] = 0.35 * out[hatch] + 0.65 * c
-        out[m.visible] = 0.5 * out[m.visible] + 0.5 * c
-    for m, c in zip(masks, colors):
-        out[outline(m.amodal)] = c
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+def compose_overlay(rgb: np.ndarray, masks: list, ids=None, layers=LAYERS, min_width: int = 512) -> np.ndarray:
+    """(H * s, W * s, 3) uint8: ``masks`` (pipeline.core.masks.ObjectMasks) over ``rgb``, enlarged by
+    the whole factor s that makes it at least ``min_width`` px wide, ids written on the objects."""
+    pictures = pipeline("core.pictures")
+    ids = list(range(1, len(masks) + 1)) if ids is None else list(ids)
+    instances = [(i, m.amodal, m.visible) for i, m in zip(ids, masks)]
+    return np.asarray(pictures.overlay_image(rgb, instances, min_width=min_width, layers=layers).convert("RGB"))

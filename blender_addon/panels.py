@@ -23,22 +23,31 @@ class VIEW3D_PT_amodal_studio(_Sidebar, Panel):
 
     def draw(self, context):
         layout = self.layout
-        session, st = context.scene.amodal_session, context.window_manager.amodal_job
+        session, wm = context.scene.amodal_session, context.window_manager
+        st, pst = wm.amodal_job, wm.amodal_preview
         out = context.scene.amodal_settings.output
 
         col = layout.column(align=True)
         row = col.row(align=True)
-        row.prop(session, "preview_image")
+        row.prop(session, "preview_image", text="Image")
         split = "train" if session.preview_image <= out.num_train else "val"
         row.label(text=f"({split})" if session.preview_image <= out.num_train + out.num_val else "(none)")
         col.operator("amodal.build_scene", icon="PHYSICS")
-        col.operator("amodal.render_preview", icon="RENDER_STILL")
+        if pst.running:
+            col.progress(factor=pst.progress, type="BAR", text=pst.status)
+            col.operator("amodal.cancel_preview", icon="CANCEL")
+        else:
+            col.operator("amodal.render_preview", icon="RENDER_STILL")
+        col.operator("amodal.remove_scene", icon="TRASH")
         last = preview.last_preview()
-        if last is not None and last.scene_name == context.scene.name:
+        if pst.failed and pst.status:
+            col.label(text=pst.status, icon="ERROR")
+        elif last is not None:
             col.label(text=last.summary(), icon="INFO")
 
         layout.separator()
         col = layout.column(align=True)
+        col.label(text="Output folder")
         col.prop(session, "output_dir", text="")
         if st.running:
             col.progress(factor=st.progress, type="BAR", text=st.status)
@@ -47,6 +56,42 @@ class VIEW3D_PT_amodal_studio(_Sidebar, Panel):
             col.operator("amodal.generate_dataset", icon="RENDER_ANIMATION")
             if st.status:
                 col.label(text=st.status, icon="ERROR" if st.failed else "INFO")
+
+
+class VIEW3D_PT_amodal_browser(_Sidebar, Panel):
+    """Step through an exported dataset: images with visible, occluded and amodal masks, and per-object facts"""
+
+    bl_label = "Dataset Browser"
+    bl_parent_id = "VIEW3D_PT_amodal_studio"
+
+    def draw(self, context):
+        from . import operators
+
+        layout, session = self.layout, context.scene.amodal_session
+        col = layout.column(align=True)
+        col.label(text="Dataset folder")
+        row = col.row(align=True)
+        row.prop(session, "browse_dir", text="")
+        row.operator("amodal.browse_open", text="Open", icon="FILEBROWSER").directory = session.browse_dir
+        ds = operators.browsed()
+        if ds is None:
+            return
+        row = layout.row(align=True)
+        row.operator("amodal.browse_step", text="", icon="TRIA_LEFT").step = -1
+        row.prop(session, "browse_index", text=f"Image (of {len(ds)})")
+        row.operator("amodal.browse_step", text="", icon="TRIA_RIGHT").step = 1
+        layout.row(align=True).prop(session, "browse_layers", expand=True)
+        index = min(max(session.browse_index, 1), len(ds)) - 1
+        layout.label(text=ds.title(index), icon="IMAGE_DATA")
+        box = layout.box()
+        grid = box.grid_flow(columns=4, even_columns=False, align=True)
+        for head in ("Id", "Category", "Occluded", "Occluders"):
+            grid.label(text=head)
+        for inst in ds.instances(index):
+            grid.label(text=str(inst.id))
+            grid.label(text=inst.category)
+            grid.label(text="-" if inst.occlusion_rate != inst.occlusion_rate else f"{100 * inst.occlusion_rate:.0f} %")
+            grid.label(text=", ".join(str(i) for i in inst.occluders) or "none")
 
 
 def draw_section(layout, pg, section: str) -> None:
@@ -64,8 +109,8 @@ def draw_section(layout, pg, section: str) -> None:
         split.label(text=f.label)
         if f.kind in ("range", "int_range"):
             row = split.row(align=True)
-            row.prop(pg, f.key, index=0, text="")
-            row.prop(pg, f.key, index=1, text="")
+            row.prop(pg, f.key, index=0, text="Min")
+            row.prop(pg, f.key, index=1, text="Max")
         else:
             split.prop(pg, f.key, text="")
 
@@ -103,6 +148,6 @@ SECTION_PANELS = tuple(_section_panel(s, label, closed) for s, label, closed in 
     ("objects", "Objects", False), ("bin", "Bin", True), ("physics", "Physics", True), ("camera", "Camera", True),
     ("lighting", "Lighting", True), ("render", "Render", True), ("output", "Output", False)))
 
-CLASSES = (VIEW3D_PT_amodal_studio, VIEW3D_PT_amodal_preset, *SECTION_PANELS)
+CLASSES = (VIEW3D_PT_amodal_studio, VIEW3D_PT_amodal_browser, VIEW3D_PT_amodal_preset, *SECTION_PANELS)
 if {p.bl_label.lower() for p in SECTION_PANELS} != set(SECTIONS):
     raise RuntimeError("every config section needs a sub-panel")

@@ -15,11 +15,12 @@ import numpy as np
 
 from ._pipeline import pipeline
 
-__all__ = ["PreviewResult", "built_collection", "find_built_scene", "only_built_rendered", "set_image",
+__all__ = ["PreviewResult", "built_collection", "BROWSER_IMAGE", "find_built_scene", "only_built_rendered", "set_image",
            "show_in_image_editor", "last_preview", "RGB_IMAGE", "OVERLAY_IMAGE"]
 
 RGB_IMAGE = "Amodal Preview RGB"
 OVERLAY_IMAGE = "Amodal Preview Masks"
+BROWSER_IMAGE = "Amodal Dataset Browser"
 
 
 @dataclass
@@ -60,12 +61,12 @@ def forget() -> None:
 
 
 def built_collection(scene):
-    """The pipeline's collection if it is linked into ``scene``, else None."""
-    name = pipeline("blender.scene").COLLECTION
-    coll = bpy.data.collections.get(name)
-    if coll is None or coll not in scene.collection.children_recursive:
+    """The pipeline's collection (tagged as made by it) if ``scene`` holds one, else None."""
+    if scene is None:
         return None
-    return coll
+    scene_mod = pipeline("blender.scene")
+    return next((c for c in scene.collection.children if c.get(scene_mod.MADE_TAG)
+                 and c.name.startswith(scene_mod.COLLECTION)), None)
 
 
 def find_built_scene(scene):
@@ -117,6 +118,7 @@ def set_image(name: str, rgb: np.ndarray):
         img = None
     if img is None:
         img = bpy.data.images.new(name, w, h, alpha=False)
+        img[pipeline("blender.scene").MADE_TAG] = 1  # Remove Built Scene deletes it
     rgba = np.ones((h, w, 4), np.float32)
     rgba[..., :3] = rgb[::-1].astype(np.float32) / 255.0  # Blender's rows run bottom to top
     img.pixels.foreach_set(rgba.ravel())

@@ -36,6 +36,39 @@ INT_MAX = 2**31 - 1
 SOURCE = "Amodal Studio panel"
 _UNITS = (("_kg_m3", "kg/m³"), ("_m_s", "m/s"), ("_rad_s", "rad/s"), ("_mm", "mm"), ("_deg", "°"),
           ("_px", "px"), ("_m", "m"), ("_w", "W"), ("_k", "K"))
+_WORDS = {"xy": "XY", "hdri": "HDRI", "hdris": "HDRIs"}
+# Where the key alone reads badly: (section, key) -> label, unit included.
+_LABELS = {
+    ("objects", "count"): "Objects per bin",
+    ("objects", "mesh_dir"): "Mesh folder",
+    ("objects", "min_visible_px"): "Min visible area (px)",
+    ("objects", "val_fraction"): "Val share of user meshes",
+    ("physics", "fps"): "Frame rate (fps)",
+    ("physics", "substeps"): "Substeps per frame",
+    ("physics", "solver_iterations"): "Solver iterations per substep",
+    ("physics", "max_frames"): "Frame limit (frames)",
+    ("physics", "settle_frames"): "Settle window (frames)",
+    ("physics", "linear_damping"): "Linear damping (per s)",
+    ("physics", "angular_damping"): "Angular damping (per s)",
+    ("lighting", "area_lights"): "Area lights per image",
+    ("render", "samples"): "Samples per pixel",
+    ("render", "threads"): "Threads (0 = all cores)",
+    ("render", "adaptive_threshold"): "Adaptive threshold (0 = off)",
+    ("output", "num_train"): "Train images",
+    ("output", "num_val"): "Val images",
+    ("output", "depth_scale_mm"): "Depth PNG unit (mm)",
+}
+
+
+def _words(text: str) -> str:
+    words = [_WORDS.get(w, w) for w in text.split("_")]
+    first = words[0] if words[0] in _WORDS.values() else words[0].capitalize()
+    return " ".join([first, *words[1:]])
+
+
+def tooltip(doc: str) -> str:
+    """A field's doc as a Blender tooltip: starts with a capital letter."""
+    return doc[:1].upper() + doc[1:]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,10 +89,13 @@ class Field:
 
     @property
     def label(self) -> str:
+        """What the panel shows: readable words, the unit in brackets."""
+        if (self.section, self.key) in _LABELS:
+            return _LABELS[(self.section, self.key)]
         for suffix, unit in _UNITS:
             if self.key.endswith(suffix):
-                return f"{self.key[:-len(suffix)].replace('_', ' ').capitalize()} ({unit})"
-        return self.key.replace("_", " ").capitalize()
+                return f"{_words(self.key[:-len(suffix)])} ({unit})"
+        return _words(self.key)
 
     @property
     def store(self) -> str:
@@ -127,7 +163,7 @@ def _ordered(pg, f: Field) -> tuple:
 
 
 def _property(f: Field):
-    common = {"name": f.label, "description": f.doc}
+    common = {"name": f.label, "description": tooltip(f.doc)}
     if f.kind == "float":
         def getter(self):
             return float(self.get(f.store, f.default))
@@ -153,11 +189,11 @@ def _property(f: Field):
     if f.kind == "bool":
         return BoolProperty(**common, default=f.default)
     if f.kind == "choice":
-        return EnumProperty(**common, items=[(c, _title(c), f.doc) for c in f.choices], default=f.default)
+        return EnumProperty(**common, items=[(c, _title(c), tooltip(f.doc)) for c in f.choices], default=f.default)
     if f.kind == "path":
         return StringProperty(**common, default=f.default, subtype="DIR_PATH")
     if f.kind == "set":
-        items = [(c, _title(c), f"{f.doc}: {c}", 1 << i) for i, c in enumerate(f.choices)]
+        items = [(c, _title(c), f"{tooltip(f.doc)}: {c}", 1 << i) for i, c in enumerate(f.choices)]
 
         def getter(self):
             return sum(1 << f.choices.index(c) for c in _ordered(self, f))
@@ -257,6 +293,13 @@ def _preset_items(self, context):
     return _PRESET_ITEMS
 
 
+def _browser_changed(self, context):
+    from . import operators
+
+    if operators.browsed() is not None:
+        operators.show_browser_image(context)
+
+
 class AMODAL_PG_session(bpy.types.PropertyGroup):
     """Panel state that is not part of a preset: which preset, which image, where to write"""
 
@@ -266,9 +309,19 @@ class AMODAL_PG_session(bpy.types.PropertyGroup):
                                description="Which image of the dataset Build Scene makes: ids 1..num_train are "
                                            "the train images, the next num_val the val images, as in the batch "
                                            "output")
-    output_dir: StringProperty(name="Output", subtype="DIR_PATH", default="",
+    output_dir: StringProperty(name="Output folder", subtype="DIR_PATH", default="",
                                description="Dataset folder Generate Dataset creates or resumes (the --out of "
                                            "the batch command)")
+    browse_dir: StringProperty(name="Dataset folder", subtype="DIR_PATH", default="",
+                               description="Exported dataset folder the browser shows")
+    browse_index: IntProperty(name="Image", min=1, default=1, update=_browser_changed,
+                              description="Which image of the open dataset the browser shows (train, then val)")
+    browse_layers: EnumProperty(name="Show", options={"ENUM_FLAG"}, update=_browser_changed,
+                                default={"visible", "occluded", "amodal"},
+                                items=[("visible", "Visible", "Tint each object's visible pixels", 1),
+                                       ("occluded", "Occluded", "Hatch each object's hidden part, drawn over "
+                                                                "what hides it", 2),
+                                       ("amodal", "Amodal", "Outline each object's whole (amodal) shape", 4)])
 
 
 class AMODAL_PG_job(bpy.types.PropertyGroup):

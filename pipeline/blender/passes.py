@@ -24,7 +24,7 @@ from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_cam
 from .materials import make_amodal_material
 
 __all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device",
-           "denoiser_available"]
+           "denoiser_available", "settings_snapshot", "restore_settings", "settings_preserved"]
 
 
 @dataclass
@@ -50,15 +50,43 @@ _DEVICE_CACHE = {}
 _WARNED = {}
 
 
+def _cycles_preferences():
+    try:
+        return bpy.context.preferences.addons["cycles"].preferences
+    except KeyError:
+        return None
+
+
+def _device_state(prefs) -> tuple:
+    return prefs.compute_device_type, {(d.id, d.type): d.use for d in prefs.devices}
+
+
+def _set_device_state(prefs, state) -> None:
+    backend, uses = state
+    try:
+        prefs.compute_device_type = backend
+    except TypeError:
+        pass
+    for d in prefs.devices:
+        if (d.id, d.type) in uses:
+            d.use = uses[(d.id, d.type)]
+
+
 def pick_device(preference: str) -> str:
-    """'GPU' when asked for or found ('auto'), else 'CPU'; enables every GPU Cycles sees."""
+    """'GPU' when asked for or found ('auto'), else 'CPU'; enables every GPU Cycles sees.
+
+    The preferences (compute device type, device toggles) are written only when a GPU is
+    found, and then ``settings_preserved`` puts them back afterwards; finding none leaves
+    them exactly as they were.
+    """
     if preference == "cpu":
         return "CPU"
     if preference in _DEVICE_CACHE:
         return _DEVICE_CACHE[preference]
     found = "CPU"
-    try:
-        prefs = bpy.context.preferences.addons["cycles"].preferences
+    prefs = _cycles_preferences()
+    if prefs is not None:
+        original = _device_state(prefs)
         for backend in ("OPTIX", "CUDA", "HIP", "METAL", "ONEAPI"):
             try:
                 prefs.compute_device_type = backend
@@ -71,12 +99,81 @@ def pick_device(preference: str) -> str:
                     d.use = d.type != "CPU"
                 found = "GPU"
                 break
-    except KeyError:
-        pass
+        if found == "CPU":
+            _set_device_state(prefs, original)
     if preference == "gpu" and found != "GPU":
         raise RuntimeError("render.device = 'gpu' but Blender finds no GPU (OptiX, CUDA, HIP, Metal, oneAPI)")
     _DEVICE_CACHE[preference] = found
     return found
+
+
+def _struct_values(struct) -> dict:
+    """Every writable plain (not pointer, not collection) property of an RNA struct."""
+    out = {}
+    for p in struct.bl_rna.properties:
+        if p.is_readonly or p.type in ("POINTER", "COLLECTION") or p.identifier == "rna_type":
+            continue
+        v = getattr(struct, p.identifier)
+        out[p.identifier] = tuple(v) if getattr(p, "is_array", False) or p.type == "ENUM" and p.is_enum_flag \
+            else v
+    return out
+
+
+def _restore_values(struct, values: dict) -> None:
+    for k, v in values.items():
+        try:
+            if getattr(struct, k) != v:
+                setattr(struct, k, set(v) if isinstance(v, tuple) and isinstance(getattr(struct, k), set) else v)
+        except (AttributeError, TypeError, ValueError):
+            pass  # context-dependent or read-only in this state: nothing the pipeline writes
+
+
+def settings_snapshot(scene) -> dict:
+    """What the pipeline's renders write on ``scene`` and in the preferences, to put back later."""
+    structs = {"render": scene.render, "image_settings": scene.render.image_settings, "cycles": scene.cycles}
+    snap = {"structs": {k: _struct_values(v) for k, v in structs.items()},
+            "view_layers": {vl.name: _struct_values(vl) for vl in scene.view_layers},
+            "aovs": {vl.name: len(vl.aovs) for vl in scene.view_layers},
+            "pointers": {"world": scene.world, "camera": scene.camera}, "frame": scene.frame_current}
+    prefs = _cycles_preferences()
+    snap["prefs"] = _device_state(prefs) if prefs is not None else None
+    return snap
+
+
+def restore_settings(scene, snap: dict) -> None:
+    """Put back what ``settings_snapshot`` saw; a GPU choice cached meanwhile is forgotten with it."""
+    structs = {"render": scene.render, "image_settings": scene.render.image_settings, "cycles": scene.cycles}
+    for k, values in snap["structs"].items():
+        _restore_values(structs[k], values)
+    for vl in scene.view_layers:
+        if vl.name in snap["view_layers"]:
+            _restore_values(vl, snap["view_layers"][vl.name])
+            while len(vl.aovs) > snap["aovs"][vl.name]:
+                vl.aovs.remove(vl.aovs[-1])
+    scene.world, scene.camera = snap["pointers"]["world"], snap["pointers"]["camera"]
+    if scene.frame_current != snap["frame"]:
+        scene.frame_set(snap["frame"])
+    prefs = _cycles_preferences()
+    if prefs is not None and snap["prefs"] is not None and _device_state(prefs) != snap["prefs"]:
+        _set_device_state(prefs, snap["prefs"])
+        _DEVICE_CACHE.clear()
+
+
+class settings_preserved:
+    """``with settings_preserved(scene): render_photoreal(...)`` leaves the scene's render, Cycles,
+    view-layer and Cycles-preference settings as they were before (for renders in a
+    scene the artist owns; the batch command's throw-away scene does not need it)."""
+
+    def __init__(self, scene):
+        self.scene = scene
+
+    def __enter__(self):
+        self.snap = settings_snapshot(self.scene)
+        return self
+
+    def __exit__(self, *exc):
+        restore_settings(self.scene, self.snap)
+        return False
 
 
 def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True) -> None:
@@ -202,6 +299,7 @@ class _AnnotationRender:
         self.saved_world = scene.world
         lights = [ob for ob in self.built.collection.all_objects if ob.type == "LIGHT"]
         self.hidden = [(ob, ob.hide_render) for ob in (*self.built.statics, *lights)]
+        self.snap = settings_snapshot(scene)  # configure_cycles below changes samples, denoising, ...
         configure_cycles(scene, self.cfg, samples=1, denoise=False, adaptive=False)
         for k in self._BOUNCES:
             setattr(c, k, 0)
@@ -223,6 +321,7 @@ class _AnnotationRender:
         for k, v in self.saved_render.items():
             setattr(scene.render, k, v)
         scene.world = self.saved_world
+        restore_settings(scene, self.snap)
         for ob, h in self.hidden:
             ob.hide_render = h
         return False

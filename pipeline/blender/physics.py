@@ -44,7 +44,8 @@ def simulate_drop(built, spec, physics) -> SettleResult:
         physics: PhysicsConfig (fps, substeps, thresholds, frame limit).
     """
     scene = built.scene
-    if scene.rigidbody_world is None:
+    added = scene.rigidbody_world is None
+    if added:
         with bpy.context.temp_override(scene=scene):
             bpy.ops.rigidbody.world_add()
     world = scene.rigidbody_world
@@ -98,8 +99,12 @@ def simulate_drop(built, spec, physics) -> SettleResult:
             break
 
     final = {ob.pass_index: np.array(ob.matrix_world) for ob in movers}
-    with bpy.context.temp_override(scene=scene):
-        bpy.ops.rigidbody.world_remove()
+    if added:  # a world the scene had before stays (clear_scene removes the objects from it)
+        group = world.collection
+        with bpy.context.temp_override(scene=scene):
+            bpy.ops.rigidbody.world_remove()
+        if group is not None and group.users == 0:
+            bpy.data.collections.remove(group)  # the world's object group, orphaned by world_remove
     scene.frame_set(1)
     for ob in movers:
         ob.matrix_world = Matrix(final[ob.pass_index].tolist())

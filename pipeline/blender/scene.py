@@ -1,7 +1,10 @@
 """Build a core SceneSpec in Blender: bin, ground, objects, camera, lights and world.
 
 Everything lives in one collection so the same code serves a throw-away batch scene and
-the artist's open file (``clear_scene`` removes only what ``build_scene`` made).
+the add-on's own scene in the artist's open file. Every data-block ``build_scene`` creates
+(objects, meshes, materials, node groups, the world, a newly loaded HDRI, ...) is tagged
+with the ID property ``MADE_TAG``; ``clear_scene`` removes exactly the tagged ones and the
+rigid-body world only when the pipeline added it, so nothing of the artist's is purged.
 """
 
 from __future__ import annotations
@@ -16,10 +19,38 @@ from mathutils import Matrix
 from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
 from .materials import make_material
 
-__all__ = ["BuiltScene", "COLLECTION", "build_scene", "clear_scene", "bin_mesh_parts", "studio_light_path",
-           "object_poses"]
+__all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts",
+           "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids"]
 
 COLLECTION = "Amodal Studio"
+MADE_TAG = "amodal_studio_made"  # ID property on every data-block the pipeline created
+_RBW_TAG = "amodal_studio_rigidbody_world"  # scene property: the pipeline added its rigid-body world
+
+
+def _id_collections():
+    for prop in bpy.types.BlendData.bl_rna.properties:
+        if prop.type == "COLLECTION" and prop.identifier not in ("window_managers", "screens", "workspaces",
+                                                                  "libraries"):
+            yield getattr(bpy.data, prop.identifier)
+
+
+def id_pointers() -> set:
+    """Memory addresses of every local data-block in the file (to tell new ones apart)."""
+    return {ident.as_pointer() for coll in _id_collections() for ident in coll if ident.library is None}
+
+
+def tag_new_ids(before: set) -> list:
+    """Tag every data-block not in ``before`` (an ``id_pointers()`` result) as made by the pipeline."""
+    new = [ident for coll in _id_collections() for ident in coll
+           if ident.library is None and ident.as_pointer() not in before]
+    for ident in new:
+        ident[MADE_TAG] = 1
+    return new
+
+
+def made_ids() -> list:
+    """Every data-block tagged as made by the pipeline."""
+    return [ident for coll in _id_collections() for ident in coll if ident.get(MADE_TAG)]
 
 
 @dataclass
@@ -142,6 +173,9 @@ def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
     """
     scene = scene or bpy.context.scene
     clear_scene(scene)
+    before = id_pointers()
+    if scene.rigidbody_world is None:
+        scene[_RBW_TAG] = 1  # the drop adds one: clear_scene may remove it
     coll = bpy.data.collections.new(COLLECTION)
     scene.collection.children.link(coll)
     built = BuiltScene(scene=scene, collection=coll)
@@ -179,20 +213,34 @@ def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
         data.color = light.color
         ob = _link(built, f"Area light {i}", data)
         ob.location = light.position  # an area light faces -z, straight down, unrotated
+    tag_new_ids(before)
     return built
 
 
 def clear_scene(scene: bpy.types.Scene) -> None:
-    """Remove what build_scene made in ``scene`` and the data nothing uses any more."""
-    coll = bpy.data.collections.get(COLLECTION)
-    if coll is not None:
-        for ob in list(coll.all_objects):
-            bpy.data.objects.remove(ob, do_unlink=True)
-        bpy.data.collections.remove(coll)
-    if scene.rigidbody_world is not None:
-        with bpy.context.temp_override(scene=scene):
-            bpy.ops.rigidbody.world_remove()
-    bpy.data.orphans_purge(do_local_ids=True, do_linked_ids=True, do_recursive=True)
+    """Remove what build_scene made (the data-blocks tagged ``MADE_TAG``) and nothing else.
+
+    The rigid-body world goes only if the pipeline added it to ``scene``; data the artist
+    made, orphans included, stays as it is.
+    """
+    made = made_ids()
+    objects = [ident for ident in made if isinstance(ident, bpy.types.Object)]
+    for ob in objects:
+        bpy.data.objects.remove(ob, do_unlink=True)
+    if scene.get(_RBW_TAG):
+        rbw = scene.rigidbody_world
+        if rbw is not None:
+            group = rbw.collection
+            with bpy.context.temp_override(scene=scene):
+                bpy.ops.rigidbody.world_remove()
+            if group is not None and group.users == 0:
+                bpy.data.collections.remove(group)
+        del scene[_RBW_TAG]
+    rest = [ident for ident in made_ids() if not isinstance(ident, bpy.types.Scene)]
+    if scene.world is not None and scene.world.get(MADE_TAG):
+        scene.world = None
+    if rest:
+        bpy.data.batch_remove(rest)
 
 
 def object_poses(built) -> dict:

@@ -13,7 +13,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from .checks import OCCLUSION_BINS, DatasetView, decode_checked
 
-__all__ = ["instance_colour", "overlay_image", "contact_sheet", "occlusion_histogram", "write_pictures"]
+__all__ = ["LAYERS", "instance_colour", "overlay_pixels", "overlay_image", "outline", "contact_sheet", "occlusion_histogram", "write_pictures"]
 
 OCCLUDED_HATCH_PERIOD = 4  # px of the drawn picture between hatch lines
 BIN_COLOURS = {"low": (214, 238, 214), "medium": (250, 236, 204), "high": (246, 214, 214)}
@@ -29,7 +29,7 @@ def _upscale(a: np.ndarray, s: int) -> np.ndarray:
     return a if s == 1 else np.repeat(np.repeat(a, s, axis=0), s, axis=1)
 
 
-def _outline(mask: np.ndarray) -> np.ndarray:
+def outline(mask: np.ndarray) -> np.ndarray:
     """(H, W) bool, the mask's pixels with a 4-neighbour outside it (image border counts as outside)."""
     p = np.pad(mask, 1)
     inner = p[:-2, 1:-1] & p[2:, 1:-1] & p[1:-1, :-2] & p[1:-1, 2:]
@@ -46,44 +46,92 @@ def _text(draw: ImageDraw.ImageDraw, xy, text: str, fill=(255, 255, 255)) -> Non
     draw.text((x, y), text, fill=fill, font=font)
 
 
-def overlay_image(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.ndarray]],
-                  min_width: int = 384, title: str = "") -> Image.Image:
-    """One image with its masks drawn over it.
+LAYERS = ("visible", "occluded", "amodal")
 
-    Visible pixels are tinted in the instance's colour; the occluded part (amodal and not
-    visible) is hatched with diagonal lines in that colour over a darkened image; the amodal
-    outline is drawn in the colour, and the instance id is written at the visible mask's centre.
+
+def _hatch(h: int, w: int, period: int, flip: bool) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w]
+    return ((xx - yy if flip else xx + yy) % period) == 0
+
+
+def overlay_pixels(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.ndarray]], scale: int = 1,
+                   layers=LAYERS) -> np.ndarray:
+    """The masks painted over the image, as an (H * scale, W * scale, 3) uint8 array.
+
+    The one overlay painter of the project (``pipeline.check``'s pictures, the add-on's
+    Render Preview and dataset browser). Layers, each drawn over everything before it:
+
+    - ``visible``: each instance's visible pixels tinted in its colour;
+    - ``occluded``: the hidden part (amodal and not visible) hatched in the instance's
+      colour with a dark line beside every stroke, drawn *over* whatever hides it (the
+      occluder's tint included), so hidden parts stay visible; neighbouring instances
+      hatch in opposite directions;
+    - ``amodal``: the amodal outline in the colour, on top.
+
+    Args:
+        rgb: (H, W, 3) uint8 photo.
+        instances: (id, amodal (H, W) bool, visible (H, W) bool) per instance; the k-th gets
+            ``instance_colour(k)``.
+        scale: whole enlargement factor (nearest neighbour), so thin hatching stays legible.
+        layers: which of ``LAYERS`` to draw.
+    """
+    unknown = set(layers) - set(LAYERS)
+    if unknown:
+        raise ValueError(f"unknown overlay layers {sorted(unknown)}; choose from {LAYERS}")
+    h, w = rgb.shape[:2]
+    s = max(1, int(scale))
+    base = _upscale(rgb[..., :3].astype(np.float32), s)
+    out = base * 0.75
+    masks = [(np.array(instance_colour(k), np.float32), _upscale(a, s), _upscale(v, s))
+             for k, (_id, a, v) in enumerate(instances)]
+    period = max(OCCLUDED_HATCH_PERIOD, 2 * s + 2)
+    if "visible" in layers:
+        for colour, _a, v in masks:
+            out[v] = 0.45 * base[v] + 0.55 * colour
+    if "occluded" in layers:
+        for k, (colour, a, v) in enumerate(masks):
+            occluded = a & ~v
+            if not occluded.any():
+                continue
+            flip = k % 2 == 1
+            line = _hatch(h * s, w * s, period, flip)
+            stroke = line.copy()
+            for d in range(1, s // 2 + 1):  # strokes about s/2 + 1 px wide at scale s
+                stroke |= np.roll(line, d, axis=1)
+            shadow = np.roll(stroke, -1 if flip else 1, axis=0) & ~stroke
+            out[occluded & shadow] = 0.0
+            out[occluded & stroke] = colour
+    if "amodal" in layers:
+        for colour, a, _v in masks:
+            out[outline(a)] = colour
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def overlay_image(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.ndarray]],
+                  min_width: int = 384, title: str = "", layers=LAYERS) -> Image.Image:
+    """One image with its masks drawn over it (see ``overlay_pixels``), ids written at the visible centres.
 
     Args:
         rgb: (H, W, 3) uint8 photo.
         instances: (annotation id, amodal (H, W) bool, visible (H, W) bool) per instance.
         min_width: the picture is enlarged by a whole factor until it is at least this wide, px.
         title: caption written in a bar above the picture.
+        layers: which of ``LAYERS`` to draw.
 
     Returns:
         RGB image of size (W * s, H * s + bar).
     """
     h, w = rgb.shape[:2]
     s = max(1, -(-min_width // w))
-    base = _upscale(rgb[..., :3].astype(np.float32), s)
-    out = base * 0.75
-    yy, xx = np.mgrid[0:h * s, 0:w * s]
-    hatch = ((xx + yy) % OCCLUDED_HATCH_PERIOD) == 0
+    out = overlay_pixels(rgb, instances, s, layers)
     labels = []
-    for k, (ann_id, amodal, visible) in enumerate(instances):
-        colour = np.array(instance_colour(k), np.float32)
-        a, v = _upscale(amodal, s), _upscale(visible, s)
-        occluded = a & ~v
-        out[v] = 0.45 * base[v] + 0.55 * colour
-        out[occluded & ~hatch] *= 0.6
-        out[occluded & hatch] = colour
-        out[_outline(a)] = colour
+    for ann_id, amodal, visible in instances:
         ys, xs = np.nonzero(visible if visible.any() else amodal)
         if len(xs):
             labels.append((str(ann_id), ((xs.mean() + 0.5) * s, (ys.mean() + 0.5) * s)))
     bar = 14 if title else 0
     img = Image.new("RGB", (w * s, h * s + bar), (32, 32, 32))
-    img.paste(Image.fromarray(np.clip(out, 0, 255).astype(np.uint8)), (0, bar))
+    img.paste(Image.fromarray(out), (0, bar))
     draw = ImageDraw.Draw(img)
     if title:
         draw.text((3, 1), title, fill=(230, 230, 230), font=ImageFont.load_default())
