@@ -35,10 +35,27 @@ def test_every_preset_key_is_one_property(addon, bpy_module):
     settings = bpy_module.context.scene.amodal_settings
     for (section, key), (doc, *_rest) in config.field_docs().items():
         prop = getattr(settings, section).bl_rna.properties[key]
-        assert prop.description == doc
+        assert prop.description == doc[0].upper() + doc[1:]  # the doc, as a capitalised tooltip
     for section in addon.props.SECTIONS:
         names = {p.identifier for p in getattr(settings, section).bl_rna.properties} - {"rna_type", "name"}
         assert names == {k for s, k in config.field_docs() if s == section}
+
+
+def test_labels_are_readable_and_carry_units(addon):
+    fields = {(f.section, f.key): f for f in addon.props.FIELDS}
+    labels = {k: f.label for k, f in fields.items()}
+    assert labels[("physics", "fps")] == "Frame rate (fps)"
+    assert labels[("lighting", "hdris")] == "HDRIs"
+    assert labels[("output", "num_train")] == "Train images"
+    assert labels[("camera", "xy_jitter_m")] == "XY jitter (m)"
+    assert labels[("physics", "density_kg_m3")] == "Density (kg/m³)"
+    assert len(set(labels.values())) == len(labels)  # no two fields look the same
+    for (section, key), f in fields.items():
+        label = labels[(section, key)]
+        assert label[0].isupper() and "_" not in label, label
+        unit = next((u for suffix, u in addon.props._UNITS if key.endswith(suffix)), None)
+        if unit:  # a key with a unit suffix shows the unit
+            assert label.endswith(f"({unit})"), (key, label)
 
 
 def _random_config(rng, mesh_dir):
