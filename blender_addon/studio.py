@@ -47,9 +47,25 @@ def ensure_studio(source):
         studio = bpy.data.scenes.new(SCENE_NAME)
         studio[SCENE_TAG] = 1
         tag(studio)
+        _factory_defaults(studio)
     if source is not studio:
         studio[RETURN_TAG] = source.name
     return studio
+
+
+def _factory_defaults(scene) -> None:
+    """Settings where a new scene differs from the factory start-up scene the batch command renders in
+    (Blender 4.3-5.0), so Build Scene + Render Preview give the batch command's pixels."""
+    if hasattr(scene, "cycles") and hasattr(scene.cycles, "sampling_pattern"):
+        try:
+            scene.cycles.sampling_pattern = "TABULATED_SOBOL"
+        except TypeError:
+            pass
+    vs = scene.view_settings
+    if hasattr(vs, "white_balance_temperature"):
+        vs.white_balance_temperature, vs.white_balance_tint = 6500.0, 10.0
+    r = scene.render
+    r.simplify_subdivision_render, r.simplify_child_particles_render = 6, 1.0
 
 
 def _return_scene(studio):

@@ -41,6 +41,9 @@ def _real_blender_ready() -> str:
 def real_blender():
     """argv prefix that runs a real Blender program, or a skip naming what is missing."""
     why = _real_blender_ready()
+    if why and os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"real Blender unavailable on CI: {why}; CI runs every real-Blender test "
+                    "(.ci/run sets it up)", pytrace=False)
     if why:
         pytest.skip(f"real Blender unavailable: {why}")
     return [REAL_BLENDER]

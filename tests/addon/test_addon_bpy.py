@@ -184,9 +184,10 @@ def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_modu
     assert not bpy.data.objects["Cube"].hide_render  # restored after the preview
 
     overlay_img = bpy.data.images[addon.preview.OVERLAY_IMAGE]
-    assert tuple(overlay_img.size) == (64, 48)
-    pixels = np.array(overlay_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3]
-    np.testing.assert_allclose(pixels * 255, addon.overlay.compose_overlay(result.rgb, result.masks), atol=0.51)
+    assert tuple(overlay_img.size) == (512, 384)  # enlarged 8x, so the hatching stays legible
+    pixels = np.array(overlay_img.pixels[:]).reshape(384, 512, 4)[::-1, :, :3]
+    expected = addon.overlay.compose_overlay(result.rgb, result.masks, ids=result.pass_indices)
+    np.testing.assert_allclose(pixels * 255, expected, atol=0.51)
     rgb_img = bpy.data.images[addon.preview.RGB_IMAGE]
     np.testing.assert_allclose(np.array(rgb_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3] * 255, result.rgb,
                                atol=0.51)
