@@ -1,4 +1,4 @@
-"""Build and validate the Amodal Studio extension zip::
+"""Build and validate the Amodal Studio extension zips, one per platform::
 
     python -m blender_addon.build [--out-dir dist] [--wheel-cache build/wheels] [--blender BLENDER]
 
@@ -8,8 +8,10 @@ holds: the add-on (this package, without this file) as the zip's root, ``pipelin
 from the cache is fetched from PyPI with ``pip download`` for the Python and platform its
 file name names; nothing else is downloaded. Blender's own extension tool
 (``blender_ext.py`` from the ``bpy`` wheel, run as plain Python) then builds the zip and
-validates it. ``--blender`` also validates it with a Blender program
-(``blender --command extension validate``).
+validates it. The build is split by platform (``--split-platforms``): each of the
+manifest's ``platforms`` gets a zip ``<id>-<version>-<platform>.zip`` with only its wheels,
+and each must stay within ``MAX_ZIP_MB``. ``--blender`` also validates the zips with a
+Blender program (``blender --command extension validate``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ADDON = os.path.join(ROOT, "blender_addon")
 MANIFEST = os.path.join(ROOT, "blender_manifest.toml")
 NOT_SHIPPED = {"build.py"}  # this tool stays in the repository
+MAX_ZIP_MB = 40.0  # per platform
 
 
 def find_blender_ext() -> str:
@@ -127,28 +130,40 @@ def _run(cmd: list, cwd: str | None = None) -> str:
     return output
 
 
-def build(out_dir: str, wheel_cache: str, blender_ext: str | None = None, blender: str | None = None) -> str:
-    """Stage, build and validate; returns the zip's path."""
+def build(out_dir: str, wheel_cache: str, blender_ext: str | None = None, blender: str | None = None) -> list:
+    """Stage, build one zip per platform and validate each; returns the zips' paths."""
     blender_ext = blender_ext or find_blender_ext()
     stage_dir = os.path.join(ROOT, "build", "extension", "amodal_studio")
     manifest = stage(stage_dir, wheel_cache)
+    out_dir = os.path.abspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
-    zip_path = os.path.join(os.path.abspath(out_dir), f"{manifest['id']}-{manifest['version']}.zip")
-    if os.path.exists(zip_path):
-        os.unlink(zip_path)
-    _run([sys.executable, blender_ext, "build", "--source-dir", stage_dir, "--output-filepath", zip_path])
-    _run([sys.executable, blender_ext, "validate", zip_path])
-    if blender:
-        # A real Blender may run in a sandbox that sees only the current folder: pass a relative path.
-        here = os.path.dirname(zip_path)
-        _run([*shlex.split(blender), "--command", "extension", "validate", os.path.basename(zip_path)], cwd=here)
-    print(f"built {zip_path} ({os.path.getsize(zip_path) / 1e6:.1f} MB)", flush=True)
-    return zip_path
+    prefix = f"{manifest['id']}-{manifest['version']}"
+    for old in glob.glob(os.path.join(out_dir, f"{prefix}*.zip")):
+        os.unlink(old)
+    _run([sys.executable, blender_ext, "build", "--source-dir", stage_dir, "--output-dir", out_dir,
+          "--split-platforms"])
+    zips = sorted(glob.glob(os.path.join(out_dir, f"{prefix}-*.zip")))
+    if len(zips) != len(manifest["platforms"]):
+        raise SystemExit(f"error: expected one zip per platform {manifest['platforms']}, got {zips}")
+    too_big = []
+    for zip_path in zips:
+        _run([sys.executable, blender_ext, "validate", zip_path])
+        if blender:
+            # A real Blender may run in a sandbox that sees only the current folder: pass a relative path.
+            _run([*shlex.split(blender), "--command", "extension", "validate", os.path.basename(zip_path)],
+                 cwd=out_dir)
+        mb = os.path.getsize(zip_path) / 1e6
+        print(f"built {zip_path} ({mb:.1f} MB)", flush=True)
+        if mb > MAX_ZIP_MB:
+            too_big.append(f"{os.path.basename(zip_path)} ({mb:.1f} MB)")
+    if too_big:
+        raise SystemExit(f"error: over the {MAX_ZIP_MB:.0f} MB limit: {', '.join(too_big)}")
+    return zips
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m blender_addon.build", description=__doc__.split("\n\n")[0])
-    p.add_argument("--out-dir", default=os.path.join(ROOT, "dist"), help="where the zip goes (default: dist/)")
+    p.add_argument("--out-dir", default=os.path.join(ROOT, "dist"), help="where the zips go (default: dist/)")
     p.add_argument("--wheel-cache", default=os.environ.get("AMODAL_WHEEL_CACHE", os.path.join(ROOT, "build", "wheels")),
                    help="folder of downloaded wheels (default: build/wheels, or $AMODAL_WHEEL_CACHE)")
     p.add_argument("--blender-ext", help="path of Blender's blender_ext.py (default: the one in the bpy wheel)")

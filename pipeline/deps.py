@@ -2,7 +2,7 @@
 
 ``blender -b --python pipeline/render.py`` runs inside Blender's Python (3.11 for
 official 4.2-5.0 builds, the system's Python for distribution builds), which bundles
-numpy but not trimesh, scipy, pycocotools or Pillow. This asks the Blender
+numpy but not trimesh, pycocotools or Pillow. This asks the Blender
 program for its Python version and installs matching binary wheels into
 ``.blender-deps/py<major><minor>``, where ``pipeline/render.py`` looks first::
 
@@ -19,8 +19,26 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# Not OpenEXR: its wheel crashes a Blender that links its own OpenEXR (pipeline/core/exr.py reads passes).
-PACKAGES = ("trimesh==5.2.4", "scipy", "pycocotools==2.0.11", "Pillow")
+MANIFEST = os.path.join(ROOT, "blender_manifest.toml")
+
+
+def pinned_packages(manifest: str = MANIFEST) -> tuple:
+    """``name==version`` of every wheel the extension manifest lists: the one place versions are pinned.
+
+    Not OpenEXR (its wheel crashes a Blender that links its own OpenEXR) and not scipy (the
+    pipeline's hulls are plain numpy): the manifest lists neither.
+    """
+    import tomllib
+
+    with open(manifest, "rb") as fh:
+        wheels = tomllib.load(fh).get("wheels", [])
+    pins = {}
+    for w in wheels:
+        dist, version = os.path.basename(w).split("-")[:2]
+        pins.setdefault(dist.lower(), version)
+        if pins[dist.lower()] != version:
+            raise ValueError(f"{manifest}: {dist} is pinned twice ({pins[dist.lower()]} and {version})")
+    return tuple(f"{d}=={v}" for d, v in sorted(pins.items()))
 
 
 def blender_python_version(blender: list[str]) -> tuple[int, int, str]:
@@ -36,8 +54,7 @@ def blender_python_version(blender: list[str]) -> tuple[int, int, str]:
 
 def vendor(major: int, minor: int, numpy_version: str, target: str | None = None) -> str:
     target = target or os.path.join(ROOT, ".blender-deps", f"py{major}{minor}")
-    scipy = "scipy<1.15" if numpy_version.startswith("1.") else "scipy"
-    pkgs = [scipy if p == "scipy" else p for p in PACKAGES]
+    pkgs = list(pinned_packages())
     cmd = [sys.executable, "-m", "pip", "install", "-q", "--upgrade", "--no-deps", "--only-binary=:all:",
            "--python-version", f"{major}.{minor}", "--implementation", "cp", "--target", target, *pkgs]
     print("+", " ".join(shlex.quote(c) for c in cmd), flush=True)

@@ -16,7 +16,7 @@ def _find_dependencies() -> None:
     """Put the repository and any vendored packages for this Python on sys.path.
 
     A Blender program runs its own Python (3.11 for official 4.2-5.0 builds, the system's
-    elsewhere), which may lack trimesh, scipy, pycocotools or Pillow: ``make blender-deps``
+    elsewhere), which may lack trimesh, pycocotools or Pillow: ``make blender-deps``
     installs them into ``.blender-deps/py<major><minor>``.
     """
     sys.path.insert(0, _ROOT)
@@ -24,7 +24,7 @@ def _find_dependencies() -> None:
     if os.path.isdir(vendored):
         sys.path.insert(1, vendored)
     missing = []
-    for module in ("numpy", "scipy", "trimesh", "pycocotools", "PIL"):
+    for module in ("numpy", "trimesh", "pycocotools", "PIL"):
         try:
             __import__(module)
         except ImportError:

@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 
 from .config import FAMILIES, ObjectsConfig
+from .hull import convex_hull, hull_volume
 from .user_meshes import load_user_meshes, split_user_meshes
 
 __all__ = ["Asset", "build_library", "GENERATORS", "CONCAVE_FAMILIES", "SPLITS",
@@ -165,7 +166,7 @@ def make_box(rng: np.random.Generator) -> trimesh.Trimesh:
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
         inset = np.array([[bevel, bevel, 0.0], [bevel, 0.0, bevel], [0.0, bevel, bevel]])
         pts = np.concatenate([signs * (half - d) for d in inset])
-        mesh = trimesh.convex.convex_hull(pts)
+        mesh = trimesh.Trimesh(*convex_hull(pts))  # plain numpy: no scipy in the Blender extension
     return _finish(mesh, {"print": (-half[2], half[2])})
 
 
@@ -287,7 +288,7 @@ def is_concave(mesh: trimesh.Trimesh) -> bool:
     """True when a watertight mesh fills less than ``CONCAVE_FILL_RATIO`` of its convex hull."""
     if not mesh.is_watertight or mesh.volume <= 0:
         return False
-    return bool(mesh.volume < CONCAVE_FILL_RATIO * mesh.convex_hull.volume)
+    return bool(mesh.volume < CONCAVE_FILL_RATIO * hull_volume(mesh.vertices))
 
 
 def _user_name(path: str, stems: dict) -> str:

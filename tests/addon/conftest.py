@@ -32,21 +32,30 @@ def scratch():
 
 
 @pytest.fixture(scope="session")
-def extension_zip(bpy_module):
-    """The extension zip, built once per session by ``python -m blender_addon.build``.
+def extension_zips(bpy_module):
+    """{platform: zip path}, built once per session by ``python -m blender_addon.build`` (one zip per platform).
 
-    $AMODAL_TEST_EXTENSION_ZIP tests a zip built elsewhere instead (it must lie under the repository).
+    $AMODAL_TEST_EXTENSION_DIR tests zips built elsewhere instead (it must lie under the repository).
     """
-    given = os.environ.get("AMODAL_TEST_EXTENSION_ZIP")
-    if given:
-        return os.path.abspath(given)
-    out = os.path.join(SCRATCH, "dist")
-    proc = subprocess.run([os.sys.executable, "-m", "blender_addon.build", "--out-dir", out],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    zips = [f for f in os.listdir(out) if f.endswith(".zip")]
-    assert len(zips) == 1, zips
-    return os.path.join(out, zips[0])
+    out = os.environ.get("AMODAL_TEST_EXTENSION_DIR")
+    if not out:
+        out = os.path.join(SCRATCH, "dist")
+        proc = subprocess.run([os.sys.executable, "-m", "blender_addon.build", "--out-dir", out],
+                              cwd=ROOT, capture_output=True, text=True, timeout=900)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    zips = {}
+    for f in sorted(os.listdir(out)):
+        if f.endswith(".zip"):
+            platform = f[:-4].rsplit("-", 1)[1].replace("_", "-")
+            zips[platform] = os.path.join(os.path.abspath(out), f)
+    return zips
+
+
+@pytest.fixture(scope="session")
+def extension_zip(extension_zips):
+    """The linux-x64 zip: the one this machine's real Blender installs."""
+    assert "linux-x64" in extension_zips, extension_zips
+    return extension_zips["linux-x64"]
 
 
 @pytest.fixture(scope="session")
