@@ -64,26 +64,42 @@ def test_installed_extension_generates_a_dataset_in_blender_b(real_blender, inst
         "the batch command uninstalled the extension's wheels"
 
 
+GUI_TIMEOUT_S = int(os.environ.get("AMODAL_GUI_TIMEOUT_S", "1500"))  # generous: the machine may be busy
+
+
 @pytest.fixture(scope="module")
 def gui_session(real_blender, install_extension):
-    """One GUI session under Xvfb running gui_session.py; returns what it recorded and its files."""
+    """One GUI session under Xvfb running gui_session.py; returns what it recorded and its files.
+
+    The screenshot is taken when the session writes its ready file (every step done), not
+    after a fixed time; only a session that is still not done after GUI_TIMEOUT_S fails.
+    """
     scratch = os.path.join(ROOT, "build", "tests-addon", "gui-" + uuid.uuid4().hex[:8])
     os.makedirs(scratch)
     env = install_extension(os.path.join(scratch, "user"))
-    blend = os.path.join(scratch, "start.blend")  # opening a file skips the splash screen
+    blend = os.path.join(scratch, "start.blend")  # the factory start-up file; opening a file skips the splash
     subprocess.run([*real_blender, "-b", "--factory-startup", "--python-expr",
                     f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={blend!r})"],
-                   cwd=ROOT, env=env, check=True, capture_output=True, timeout=120)
-    marker, dataset, shot = (os.path.join(scratch, n) for n in ("marker.json", "dataset", "panel.png"))
-    env.update(AMODAL_GUI_MARKER=marker, AMODAL_GUI_DATASET=dataset, AMODAL_GUI_PREVIEW="1")
-    proc = subprocess.run([*real_blender, "--gui-shot", os.path.relpath(shot, ROOT), "40", "--enable-event-simulate",
-                           os.path.relpath(blend, ROOT), "--python", os.path.join(HERE, "gui_session.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+                   cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
+    marker, dataset, shot, scene_shot, ready = (os.path.join(scratch, n) for n in (
+        "marker.json", "dataset", "browser.png", "scene.png", "ready"))
+    env.update(AMODAL_GUI_MARKER=marker, AMODAL_GUI_DATASET=dataset, AMODAL_GUI_READY=ready,
+               AMODAL_GUI_SHOT_SCENE=scene_shot)
+    proc = subprocess.run([*real_blender, "--gui-shot-when", os.path.relpath(ready, ROOT), os.path.relpath(shot, ROOT),
+                           str(GUI_TIMEOUT_S), "--enable-event-simulate", os.path.relpath(blend, ROOT),
+                           "--python", os.path.join(HERE, "gui_session.py")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=GUI_TIMEOUT_S + 120)
     assert os.path.isfile(marker), proc.stdout[-3000:] + proc.stderr[-3000:]
     with open(marker) as fh:
         seen = json.load(fh)
-    yield {"seen": seen, "dataset": dataset, "shot": shot}
+    assert proc.returncode == 0, (proc.stdout[-3000:] + proc.stderr[-3000:], seen["steps"], seen["errors"])
+    yield {"seen": seen, "dataset": dataset, "shot": shot, "scene_shot": scene_shot}
     shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _keep(path, name):
+    """Copy a screenshot to build/tests-addon/ (docs/ takes them from there)."""
+    shutil.copy(path, os.path.join(ROOT, "build", "tests-addon", name))
 
 
 @pytest.mark.slow
@@ -91,20 +107,61 @@ def test_panel_is_registered_and_drawn_in_the_gui(gui_session):
     seen = gui_session["seen"]
     assert not seen["errors"], seen["errors"]
     assert seen["panel"] == "VIEW3D_PT_amodal_studio" and seen["category"] == "Amodal" and seen["draws"] >= 1
-    assert seen["built_objects"] >= 6  # Build Scene ran in the GUI
-    assert {"setup", "arrange", "build", "generate"} <= set(seen["steps"])
+    assert {"setup", "arrange", "build", "preview", "generate", "browse", "ready"} <= set(seen["steps"])
 
     from PIL import Image
 
-    with Image.open(gui_session["shot"]) as im:
-        pixels = np.asarray(im.convert("RGB"))
-    assert pixels.shape == (900, 1600, 3) and pixels.std() > 20  # a drawn screen, not a blank one
-    shutil.copy(gui_session["shot"], os.path.join(ROOT, "build", "tests-addon", "panel.png"))  # for docs/panel.png
+    for path in (gui_session["shot"], gui_session["scene_shot"]):
+        with Image.open(path) as im:
+            pixels = np.asarray(im.convert("RGB"))
+        assert pixels.shape == (900, 1600, 3) and pixels.std() > 20  # a drawn screen, not a blank one
+    _keep(gui_session["scene_shot"], "scene.png")
+    _keep(gui_session["shot"], "browser.png")
+
+
+@pytest.mark.slow
+def test_build_scene_shows_the_bin_in_its_own_scene(gui_session):
+    """Factory start-up file: the bin is built in the add-on's scene, seen through its camera; the
+    artist's cube, light and camera stay in their scene; the camera is drawn at the bin's scale."""
+    seen = gui_session["seen"]
+    built = seen["built"]
+    assert built["scene"].startswith("Amodal Studio") and built["scene"] != seen["user_scene"]
+    assert built["objects"] >= 4 and built["view"] == "CAMERA"
+    assert built["user_objects_after"] == seen["user_objects"] == ["Camera", "Cube", "Light"]
+    assert built["camera_display_size"] < built["bin_size"]
+
+
+@pytest.mark.slow
+def test_render_preview_runs_in_the_background(gui_session):
+    """The UI timer kept ticking while the preview rendered, progress showed, and the overlay reached
+    the Image Editor."""
+    seen = gui_session["seen"]
+    assert seen["preview_started"] == ["RUNNING_MODAL"]
+    ticks = seen["ticks_at_preview_end"] - seen["ticks_at_preview_start"]
+    assert ticks >= 10, f"the UI event loop ran only {ticks} timer ticks during the preview"
+    assert any(s.startswith("Rendering the") for s in seen["preview_statuses"]), seen["preview_statuses"]
+    assert seen["image_editor_shows"] == "Amodal Preview Masks" and seen["image_size"][0] >= 512
 
 
 @pytest.mark.slow
 def test_generate_dataset_runs_from_the_gui(gui_session):
     """The modal operator: progress from the background process, then the finished dataset."""
     statuses = gui_session["seen"]["statuses"]
-    assert "Rendering image 1 of 1" in statuses and statuses[-1] == "Done: 1 train + 0 val images", statuses
+    assert "Rendering image 1 of 2" in statuses and statuses[-1] == "Done: 2 train + 0 val images", statuses
     check_dataset(gui_session["dataset"], size=(128, 96))
+
+
+@pytest.mark.slow
+def test_dataset_browser_steps_through_the_generated_dataset(gui_session):
+    browser = gui_session["seen"]["browser"]
+    from pycocotools.coco import COCO
+
+    coco = COCO(os.path.join(gui_session["dataset"], "annotations", "train.json"))
+    second = sorted(coco.getImgIds())[1]
+    assert browser["images"] == 2 and browser["index"] == 2
+    assert browser["title"].startswith(f"train image {second}:")
+    assert browser["editor_image"] == "Amodal Dataset Browser"
+    anns = coco.loadAnns(coco.getAnnIds(imgIds=[second]))
+    expected = sorted([a["id"], coco.cats[a["category_id"]]["name"], a["occlude_rate"], a["occluded_by"]]
+                      for a in anns)
+    assert sorted(browser["instances"]) == expected
