@@ -26,12 +26,13 @@ test-fast: setup
 	$(BIN)/python -m pytest tests -q -m "not slow"
 
 # Vendor the pipeline's packages for a Blender program whose Python lacks them
-# (e.g. `blender -b --python pipeline/render.py`); numpy comes with Blender.
+# (e.g. `blender -b --python pipeline/render.py`); numpy comes with Blender. The versions
+# are the extension's, read from blender_manifest.toml.
 blender-deps: setup
 	$(BIN)/python -m pipeline.deps --blender "$(BLENDER)"
 
-# The Blender extension zip (add-on + pipeline + presets + wheels), built and validated
-# with Blender's own extension tool: dist/amodal_studio-<version>.zip
+# The Blender extension zips (add-on + pipeline + presets + wheels), one per platform, built
+# and validated with Blender's own extension tool: dist/amodal_studio-<version>-<platform>.zip
 extension: setup
 	$(BIN)/python -m blender_addon.build
 

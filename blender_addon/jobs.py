@@ -163,7 +163,11 @@ class PreviewJob(DatasetJob):
 
     def status_line(self) -> str:
         if self.state == "running":
-            return f"{self.step} ({self.done + 1} of {self.total})" if self.total else "Starting Blender"
+            if not self.total:
+                return "Starting Blender"
+            if self.done >= self.total:
+                return "Reading the result"
+            return f"{self.step} (step {self.done + 1} of {self.total})"
         if self.state == "done":
             return "Preview rendered"
         if self.state == "cancelled":
