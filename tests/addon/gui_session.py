@@ -5,9 +5,8 @@ $BLENDER_USER_RESOURCES; FILE.blend is the factory start-up file (cube, light, c
 the window is up it enables the extension, loads presets/quick.toml, builds the scene (the
 add-on's own scene, seen through the studio camera), starts Render Preview as a background
 job while a 0.1 s timer counts UI ticks, waits for the overlay to reach the Image Editor,
-takes a screenshot ($AMODAL_GUI_SHOT_SCENE), then (when $AMODAL_GUI_DATASET is set) runs
-Generate Dataset into that folder, opens the result in the dataset browser and steps to its
-second image. Every step rewrites $AMODAL_GUI_MARKER (JSON); when all is done it writes
+then (when $AMODAL_GUI_DATASET is set) runs Generate Dataset into that folder, opens the
+result in the dataset browser and steps to its second image. Every step rewrites $AMODAL_GUI_MARKER (JSON); when all is done it writes
 $AMODAL_GUI_READY, and real-blender --gui-shot-when takes the final screenshot. Nothing waits a
 fixed time: each step polls for the state it needs.
 """
@@ -24,7 +23,6 @@ MODULE = "bl_ext.user_default.amodal_studio"
 MARKER = os.environ["AMODAL_GUI_MARKER"]
 READY = os.environ.get("AMODAL_GUI_READY", "")
 DATASET = os.environ.get("AMODAL_GUI_DATASET", "")
-SHOT_SCENE = os.environ.get("AMODAL_GUI_SHOT_SCENE", "")
 seen = {"draws": 0, "statuses": [], "preview_statuses": [], "steps": [], "errors": [], "ticks": 0}
 
 
@@ -162,21 +160,18 @@ def after_preview():
     if editor:
         with bpy.context.temp_override(window=win(), area=editor, region=region_of(editor)):
             bpy.ops.image.view_all(fit_view=True)
-    bpy.app.timers.register(shoot_scene, first_interval=1.0)
-
-
-def shoot_scene():
-    if SHOT_SCENE:
-        with bpy.context.temp_override(window=win()):
-            bpy.ops.screen.screenshot(filepath=SHOT_SCENE)
-    seen["steps"].append("scene shot")
-    write_marker()
     if DATASET:
         step("generate", generate)
-        poll(lambda: not bpy.context.window_manager.amodal_job.running, after_generate, name="generate")
+        poll(generate_done, after_generate, name="generate")
     else:
         finish()
-    return None
+
+
+def generate_done():
+    st = bpy.context.window_manager.amodal_job
+    if st.status and st.status not in seen["statuses"]:
+        seen["statuses"].append(st.status)
+    return not st.running
 
 
 def generate():

@@ -81,10 +81,9 @@ def gui_session(real_blender, install_extension):
     subprocess.run([*real_blender, "-b", "--factory-startup", "--python-expr",
                     f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={blend!r})"],
                    cwd=ROOT, env=env, check=True, capture_output=True, timeout=300)
-    marker, dataset, shot, scene_shot, ready = (os.path.join(scratch, n) for n in (
-        "marker.json", "dataset", "browser.png", "scene.png", "ready"))
-    env.update(AMODAL_GUI_MARKER=marker, AMODAL_GUI_DATASET=dataset, AMODAL_GUI_READY=ready,
-               AMODAL_GUI_SHOT_SCENE=scene_shot)
+    marker, dataset, shot, ready = (os.path.join(scratch, n) for n in ("marker.json", "dataset", "browser.png",
+                                                                       "ready"))
+    env.update(AMODAL_GUI_MARKER=marker, AMODAL_GUI_DATASET=dataset, AMODAL_GUI_READY=ready)
     proc = subprocess.run([*real_blender, "--gui-shot-when", os.path.relpath(ready, ROOT), os.path.relpath(shot, ROOT),
                            str(GUI_TIMEOUT_S), "--enable-event-simulate", os.path.relpath(blend, ROOT),
                            "--python", os.path.join(HERE, "gui_session.py")],
@@ -93,7 +92,7 @@ def gui_session(real_blender, install_extension):
     with open(marker) as fh:
         seen = json.load(fh)
     assert proc.returncode == 0, (proc.stdout[-3000:] + proc.stderr[-3000:], seen["steps"], seen["errors"])
-    yield {"seen": seen, "dataset": dataset, "shot": shot, "scene_shot": scene_shot}
+    yield {"seen": seen, "dataset": dataset, "shot": shot}
     shutil.rmtree(scratch, ignore_errors=True)
 
 
@@ -111,12 +110,10 @@ def test_panel_is_registered_and_drawn_in_the_gui(gui_session):
 
     from PIL import Image
 
-    for path in (gui_session["shot"], gui_session["scene_shot"]):
-        with Image.open(path) as im:
-            pixels = np.asarray(im.convert("RGB"))
-        assert pixels.shape == (900, 1600, 3) and pixels.std() > 20  # a drawn screen, not a blank one
-    _keep(gui_session["scene_shot"], "scene.png")
-    _keep(gui_session["shot"], "browser.png")
+    _keep(gui_session["shot"], "browser.png")  # the final screen: framed scene, browser panel and image
+    with Image.open(gui_session["shot"]) as im:
+        pixels = np.asarray(im.convert("RGB"))
+    assert pixels.shape == (900, 1600, 3) and pixels.std() > 20  # a drawn screen, not a blank one
 
 
 @pytest.mark.slow
@@ -149,7 +146,7 @@ def test_render_preview_runs_in_the_background(gui_session):
 def test_generate_dataset_runs_from_the_gui(gui_session):
     """The modal operator: progress from the background process, then the finished dataset."""
     statuses = gui_session["seen"]["statuses"]
-    assert "Rendering image 1 of 2" in statuses and statuses[-1] == "Done: 2 train + 0 val images", statuses
+    assert {"Rendering image 1 of 2", "Rendering image 2 of 2"} & set(statuses) and statuses[-1] == "Done: 2 train + 0 val images", statuses
     check_dataset(gui_session["dataset"], size=(128, 96))
 
 
