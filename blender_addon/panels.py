@@ -84,14 +84,14 @@ class VIEW3D_PT_amodal_browser(_Sidebar, Panel):
         index = min(max(session.browse_index, 1), len(ds)) - 1
         layout.label(text=ds.title(index), icon="IMAGE_DATA")
         box = layout.box()
-        grid = box.grid_flow(columns=4, even_columns=False, align=True)
-        for head in ("Id", "Category", "Occluded", "Occluders"):
-            grid.label(text=head)
-        for inst in ds.instances(index):
-            grid.label(text=str(inst.id))
-            grid.label(text=inst.category)
-            grid.label(text="-" if inst.occlusion_rate != inst.occlusion_rate else f"{100 * inst.occlusion_rate:.0f} %")
-            grid.label(text=", ".join(str(i) for i in inst.occluders) or "none")
+        col = box.column(align=True)
+        for cells in [("Id", "Category", "Occluded", "Occluders")] + [
+                (str(i.id), i.category,
+                 "-" if i.occlusion_rate != i.occlusion_rate else f"{100 * i.occlusion_rate:.0f} %",
+                 ", ".join(str(o) for o in i.occluders) or "none") for i in ds.instances(index)]:
+            row = col.row(align=True)
+            for text in cells:
+                row.label(text=text)
 
 
 def draw_section(layout, pg, section: str) -> None:
@@ -105,14 +105,19 @@ def draw_section(layout, pg, section: str) -> None:
             for choice in f.choices:
                 grid.prop_enum(pg, f.key, choice)
             continue
+        if f.kind in ("range", "int_range"):
+            # Full width, with the bounds named outside the fields (a narrow field drops its own text).
+            col = layout.column(align=True)
+            col.label(text=f.label)
+            row = col.row(align=True)
+            row.label(text="Min")
+            row.prop(pg, f.key, index=0, text="")
+            row.label(text="Max")
+            row.prop(pg, f.key, index=1, text="")
+            continue
         split = layout.split(factor=0.5)
         split.label(text=f.label)
-        if f.kind in ("range", "int_range"):
-            row = split.row(align=True)
-            row.prop(pg, f.key, index=0, text="Min")
-            row.prop(pg, f.key, index=1, text="Max")
-        else:
-            split.prop(pg, f.key, text="")
+        split.prop(pg, f.key, text="")
 
 
 class VIEW3D_PT_amodal_preset(_Sidebar, Panel):

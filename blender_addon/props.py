@@ -42,7 +42,7 @@ _LABELS = {
     ("objects", "count"): "Objects per bin",
     ("objects", "mesh_dir"): "Mesh folder",
     ("objects", "min_visible_px"): "Min visible area (px)",
-    ("objects", "val_fraction"): "Val share of user meshes",
+    ("objects", "val_fraction"): "Val mesh share",
     ("physics", "fps"): "Frame rate (fps)",
     ("physics", "substeps"): "Substeps per frame",
     ("physics", "solver_iterations"): "Solver iterations per substep",

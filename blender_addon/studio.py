@@ -135,10 +135,22 @@ def frame_built_scene(context, built) -> int:
             r3d = space.region_3d
             r3d.view_perspective = "CAMERA"
             space.lock_camera = False
-            region = next((r for r in area.regions if r.type == "WINDOW"), None)
-            if region is not None and not bpy.app.background:
-                with context.temp_override(window=win, area=area, region=region):
-                    bpy.ops.view3d.view_center_camera()
             area.tag_redraw()
             framed += 1
+    if framed and not bpy.app.background:
+        # Fit the camera frame once the window shows the new scene (after this operator returns).
+        bpy.app.timers.register(_fit_camera_views, first_interval=0.05)
     return framed
+
+
+def _fit_camera_views():
+    for win in bpy.context.window_manager.windows:
+        for area in win.screen.areas:
+            if area.type != "VIEW_3D" or area.spaces.active.region_3d.view_perspective != "CAMERA":
+                continue
+            region = next((r for r in area.regions if r.type == "WINDOW"), None)
+            if region is not None and win.scene.get(SCENE_TAG):
+                with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region,
+                                               scene=win.scene):
+                    bpy.ops.view3d.view_center_camera()
+    return None
