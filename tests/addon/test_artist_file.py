@@ -134,10 +134,17 @@ def _artist_file(bpy, path):
     bpy.data.worlds.new("OrphanWorld")
 
 
+@pytest.fixture
+def artist_file(addon, bpy_module, tmp_path):
+    """The artist's file, open; afterwards an empty factory file again (later tests expect one)."""
+    _artist_file(bpy_module, str(tmp_path / "artist.blend"))
+    yield
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+
+
 @pytest.mark.slow
-def test_build_preview_generate_remove_leave_the_artist_file_unchanged(addon, bpy_module, tmp_path):
+def test_build_preview_generate_remove_leave_the_artist_file_unchanged(artist_file, bpy_module, tmp_path):
     bpy = bpy_module
-    _artist_file(bpy, str(tmp_path / "artist.blend"))
     user_scene = bpy.context.scene
     before = snapshot()
     assert ("meshes", "OrphanMesh") in before and before[("meshes", "OrphanMesh")][0] == 0
@@ -176,9 +183,12 @@ def test_pick_device_leaves_preferences_when_no_gpu(bpy_module):
     from pipeline.blender import passes
 
     prefs = bpy_module.context.preferences.addons["cycles"].preferences
-    before = (prefs.compute_device_type, [(d.id, d.use) for d in prefs.devices])
+    before = (prefs.compute_device_type, {d.id: d.use for d in prefs.devices})
     passes._DEVICE_CACHE.clear()
     device = passes.pick_device("auto")
     if device == "GPU":
         pytest.skip("this machine has a GPU; the no-GPU path cannot be checked here")
-    assert (prefs.compute_device_type, [(d.id, d.use) for d in prefs.devices]) == before
+    after = {d.id: d.use for d in prefs.devices}
+    assert prefs.compute_device_type == before[0]
+    # Devices Cycles lists when asked (a refresh) are no setting; none may have been switched on.
+    assert {k: after[k] for k in before[1]} == before[1] and not any(v for k, v in after.items() if k not in before[1])
