@@ -12,6 +12,8 @@ from pathlib import Path
 
 import torch
 
+from .errors import InputError
+
 FORMAT_VERSION = 1
 
 
@@ -78,7 +80,7 @@ def load_checkpoint(path: str | Path) -> dict:
 
     Raises:
         FileNotFoundError: naming the path.
-        ValueError: naming the path when the file is not a readable trainer checkpoint
+        InputError: naming the path when the file is not a readable trainer checkpoint
             (random bytes, truncated, a pickle that would run code, another program's file).
     """
     path = Path(path)
@@ -88,14 +90,14 @@ def load_checkpoint(path: str | Path) -> dict:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for bad files
         first = (str(exc).strip().splitlines() or [""])[0][:200]
-        raise ValueError(f"{path}: not a readable trainer checkpoint ({type(exc).__name__}: {first})") from None
+        raise InputError(f"{path}: not a readable trainer checkpoint ({type(exc).__name__}: {first})") from None
     if not isinstance(ckpt, dict):
-        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (holds a {type(ckpt).__name__})")
+        raise InputError(f"{path}: not a ViTA-Seg trainer checkpoint (holds a {type(ckpt).__name__})")
     missing = [k for k in ("model", "config") if k not in ckpt]
     if missing:
-        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (missing {missing})")
+        raise InputError(f"{path}: not a ViTA-Seg trainer checkpoint (missing {missing})")
     if not isinstance(ckpt["model"], dict) or not isinstance(ckpt["config"], dict):
-        raise ValueError(f"{path}: not a ViTA-Seg trainer checkpoint (model or config is not a table)")
+        raise InputError(f"{path}: not a ViTA-Seg trainer checkpoint (model or config is not a table)")
     return ckpt
 
 
@@ -103,7 +105,7 @@ def load_model_weights(model, state: dict, path: str | Path) -> None:
     """``model.load_state_dict(state)`` with a one-line error naming the checkpoint.
 
     Raises:
-        ValueError: the weights are another model's (missing / unexpected keys, other shapes),
+        InputError: the weights are another model's (missing / unexpected keys, other shapes),
             summarised instead of torch's list of every key.
     """
     own = model.state_dict()
@@ -115,9 +117,9 @@ def load_model_weights(model, state: dict, path: str | Path) -> None:
         for label, keys in (("missing", missing), ("unexpected", unexpected), ("with other shapes", shapes)):
             if keys:
                 parts.append(f"{len(keys)} keys {label} (e.g. {keys[0]})")
-        raise ValueError(f"{path}: its weights are not this model's ({type(model).__name__}): {'; '.join(parts)}")
+        raise InputError(f"{path}: its weights are not this model's ({type(model).__name__}): {'; '.join(parts)}")
     try:
         model.load_state_dict(state)
     except (RuntimeError, TypeError) as exc:
         first = (str(exc).strip().splitlines() or [""])[0][:200]
-        raise ValueError(f"{path}: its weights do not load ({first})") from None
+        raise InputError(f"{path}: its weights do not load ({first})") from None
