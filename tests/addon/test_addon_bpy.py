@@ -35,10 +35,27 @@ def test_every_preset_key_is_one_property(addon, bpy_module):
     settings = bpy_module.context.scene.amodal_settings
     for (section, key), (doc, *_rest) in config.field_docs().items():
         prop = getattr(settings, section).bl_rna.properties[key]
-        assert prop.description == doc
+        assert prop.description == doc[0].upper() + doc[1:]  # the doc, as a capitalised tooltip
     for section in addon.props.SECTIONS:
         names = {p.identifier for p in getattr(settings, section).bl_rna.properties} - {"rna_type", "name"}
         assert names == {k for s, k in config.field_docs() if s == section}
+
+
+def test_labels_are_readable_and_carry_units(addon):
+    fields = {(f.section, f.key): f for f in addon.props.FIELDS}
+    labels = {k: f.label for k, f in fields.items()}
+    assert labels[("physics", "fps")] == "Frame rate (fps)"
+    assert labels[("lighting", "hdris")] == "HDRIs"
+    assert labels[("output", "num_train")] == "Train images"
+    assert labels[("camera", "xy_jitter_m")] == "XY jitter (m)"
+    assert labels[("physics", "density_kg_m3")] == "Density (kg/m³)"
+    assert len(set(labels.values())) == len(labels)  # no two fields look the same
+    for (section, key), f in fields.items():
+        label = labels[(section, key)]
+        assert label[0].isupper() and "_" not in label, label
+        unit = next((u for suffix, u in addon.props._UNITS if key.endswith(suffix)), None)
+        if unit:  # a key with a unit suffix shows the unit
+            assert label.endswith(f"({unit})"), (key, label)
 
 
 def _random_config(rng, mesh_dir):
@@ -167,9 +184,10 @@ def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_modu
     assert not bpy.data.objects["Cube"].hide_render  # restored after the preview
 
     overlay_img = bpy.data.images[addon.preview.OVERLAY_IMAGE]
-    assert tuple(overlay_img.size) == (64, 48)
-    pixels = np.array(overlay_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3]
-    np.testing.assert_allclose(pixels * 255, addon.overlay.compose_overlay(result.rgb, result.masks), atol=0.51)
+    assert tuple(overlay_img.size) == (512, 384)  # enlarged 8x, so the hatching stays legible
+    pixels = np.array(overlay_img.pixels[:]).reshape(384, 512, 4)[::-1, :, :3]
+    expected = addon.overlay.compose_overlay(result.rgb, result.masks, ids=result.pass_indices)
+    np.testing.assert_allclose(pixels * 255, expected, atol=0.51)
     rgb_img = bpy.data.images[addon.preview.RGB_IMAGE]
     np.testing.assert_allclose(np.array(rgb_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3] * 255, result.rgb,
                                atol=0.51)
