@@ -57,7 +57,7 @@ def test_blender_b_bad_preset_exits_2(real_blender, scratch):
            "--set", "objects.count=[9,3]"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 2, proc.stdout[-1000:] + proc.stderr[-1000:]
-    assert "[objects] count: min 9 > max 3" in proc.stdout + proc.stderr
+    assert "objects.count: min 9 > max 3" in proc.stdout + proc.stderr
     assert not os.path.exists(scratch)
 
 

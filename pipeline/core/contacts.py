@@ -13,7 +13,8 @@ vertices plus evenly spread surface samples:
   generalised winding number; its depth is the exact distance to that object's surface.
 
 trimesh's own ``contains`` and ``signed_distance`` need rtree or embree, which these
-environments do not have; this uses numpy and scipy's KD-tree only.
+environments do not have; this uses numpy and scipy's KD-tree (a chunked numpy search where
+scipy is absent, as inside the Blender extension, which ships without it).
 """
 
 from __future__ import annotations
@@ -22,7 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
+
+try:
+    from scipy.spatial import cKDTree
+except ImportError:  # the Blender extension ships without scipy
+    cKDTree = None
 
 __all__ = ["Penetration", "bin_boxes", "find_penetrations", "winding_number", "MeshProbe"]
 
@@ -33,6 +38,37 @@ _SAMPLES = 600
 # settle the verdict: the check needs "deeper than the tolerance", not the whole profile.
 _MAX_REFINE, _ENOUGH = 200, 8
 _PAIR_VERTICES = 1500
+
+
+class _BruteTree:
+    """The two cKDTree queries used here, by chunked brute force over the points (numpy only)."""
+
+    def __init__(self, points: np.ndarray, chunk: int = 4_000_000):
+        self.points = np.asarray(points, np.float64)
+        self.chunk = chunk
+
+    def query(self, p: np.ndarray, k: int):
+        p = np.atleast_2d(np.asarray(p, np.float64))
+        dist = np.empty((len(p), k))
+        idx = np.empty((len(p), k), np.int64)
+        step = max(1, self.chunk // max(len(self.points), 1))
+        for s in range(0, len(p), step):
+            d2 = ((p[s:s + step, None, :] - self.points[None]) ** 2).sum(-1)
+            part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < d2.shape[1] else \
+                np.broadcast_to(np.arange(d2.shape[1]), d2.shape).copy()
+            rows = np.arange(len(d2))[:, None]
+            order = np.argsort(d2[rows, part], axis=1)
+            idx[s:s + step] = part[rows, order]
+            dist[s:s + step] = np.sqrt(d2[rows, idx[s:s + step]])
+        return dist, idx
+
+    def query_ball_point(self, x: np.ndarray, r: float):
+        d2 = ((self.points - np.asarray(x, np.float64)) ** 2).sum(-1)
+        return np.flatnonzero(d2 <= r * r)
+
+
+def _tree(points: np.ndarray):
+    return cKDTree(points) if cKDTree is not None else _BruteTree(points)
 
 
 @dataclass(frozen=True)
@@ -96,7 +132,7 @@ class MeshProbe:
         normals = np.cross(self.triangles[:, 1] - self.triangles[:, 0], self.triangles[:, 2] - self.triangles[:, 0])
         length = np.linalg.norm(normals, axis=1)
         self.normals = normals / np.maximum(length, 1e-300)[:, None]
-        self.tree = cKDTree(self.triangles.mean(1))
+        self.tree = _tree(self.triangles.mean(1))
         self.bounds = np.array([self.vertices.min(0), self.vertices.max(0)])
         pts = trimesh.sample.sample_surface(mesh, samples, seed=0)[0] if samples else np.zeros((0, 3))
         self.points = np.concatenate([self.vertices, np.asarray(pts, np.float64)])

@@ -6,6 +6,7 @@ import sys
 import tomllib
 import zipfile
 
+import numpy as np
 import pytest
 
 from blender_addon import build
@@ -46,15 +47,32 @@ def test_the_pipeline_needs_no_scipy(tmp_path):
             "lib = assets.build_library(config.ObjectsConfig(), 3, 'train')\n"
             "import numpy as np\n"
             "pts = np.random.default_rng(0).normal(size=(3000, 3))\n"
-            "print(len(lib), sum(a.concave for a in lib), round(hull.hull_volume(pts), 9))\n")
+            "print(len(lib), sum(a.concave for a in lib), round(hull.hull_volume(pts), 9))\n"
+            + _PROBE)
     proc = subprocess.run([sys.executable, "-c", code], cwd=build.ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    n, concave, volume = proc.stdout.split()
+    n, concave, volume, *depths = proc.stdout.split()
     assert int(n) > 0 and int(concave) > 0
     from scipy.spatial import ConvexHull  # the oracle, in this process
 
     pts = __import__("numpy").random.default_rng(0).normal(size=(3000, 3))
     assert float(volume) == pytest.approx(ConvexHull(pts).volume, rel=1e-9)
+    # The contact check's numpy search agrees with the KD-tree one (scipy is here).
+    import trimesh
+    from pipeline.core.contacts import MeshProbe
+
+    q = np.random.default_rng(1).uniform(-0.05, 0.05, size=(400, 3))
+    expected = MeshProbe(trimesh.creation.annulus(0.02, 0.05, 0.04), samples=200).depths(q, 0.0005)
+    assert np.allclose([float(d) for d in depths], expected, atol=1e-12)
+    assert expected.max() > 0.001  # some probe points do lie inside
+
+
+# Probe points inside and outside a concave mesh: depths from pipeline.core.contacts.
+_PROBE = ("import trimesh\n"
+          "from pipeline.core.contacts import MeshProbe\n"
+          "m = trimesh.creation.annulus(0.02, 0.05, 0.04)\n"
+          "q = np.random.default_rng(1).uniform(-0.05, 0.05, size=(400, 3))\n"
+          "print(*[repr(float(x)) for x in MeshProbe(m, samples=200).depths(q, 0.0005)])\n")
 
 
 def test_every_platform_zip_builds_validates_and_fits(extension_zips):
