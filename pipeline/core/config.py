@@ -88,6 +88,9 @@ class ObjectsConfig:
                                                "is drawn from this range, m", 0.005, 2.0)
     scale_jitter: float = _f(0.0, "each user-mesh instance is scaled by a factor drawn from "
                                   "[1 - scale_jitter, 1 + scale_jitter]; 0 keeps the exact size", 0.0, 0.5)
+    family_scale: Range = _f(Range(1.0, 1.0), "each procedural-family instance is scaled by a factor drawn "
+                                              "from this range (object-size spread); 1 keeps the models' size",
+                             0.1, 10.0)
     looks: str = _f("own", "user mesh looks: own (the file's texture, PBR material or vertex colours; "
                            "random where it has none), random, or mix", choices=("own", "random", "mix"))
     own_look_share: float = _f(0.5, "with looks = mix: share of user-mesh instances that keep their own look",
@@ -131,6 +134,10 @@ class PhysicsConfig:
     density_kg_m3: Range = _f(Range(300.0, 1200.0), "density of user meshes with their own non-metal look "
                                                     "(material unknown), kg/m^3; other objects use their "
                                                     "material's density", 1.0, 30000.0)
+    drop_order: str = _f("random", "drop pattern: random, or largest_first (the objects with the largest "
+                                   "footprint are spawned in the lowest layer and land first, smaller ones "
+                                   "fall on top of them)",
+                         choices=("random", "largest_first"))
     spawn_spread: float = _f(1.0, "drop pattern: objects are dropped over this fraction of the bin opening "
                                   "(each axis); smaller piles them up in the middle", 0.05, 1.0)
     max_penetration_m: float = _f(0.002, "after settling no object may lie deeper than this inside the "
