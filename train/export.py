@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
 import json
 import logging
 import os
@@ -31,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+
+from pipeline.core.dataset import sha256_file
 
 from .cli import run_cli
 from .data.crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec
@@ -137,14 +138,6 @@ def read_contract(path: str | Path) -> dict:
     if c.get("version", 0) > CONTRACT_VERSION:
         raise ValueError(f"{path}: contract version {c['version']} is newer than this code ({CONTRACT_VERSION})")
     return c
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _atomic_target(out: Path) -> Path:
@@ -273,7 +266,7 @@ def main(argv=None) -> Path:
     out = Path(a.out)
     if out.is_dir():
         raise ValueError(f"--out {out} is a folder; give a file name such as {out / 'model.onnx'}")
-    source = {"checkpoint": str(ckpt_path), "sha256": _sha256(ckpt_path), "step": info["step"]}
+    source = {"checkpoint": str(ckpt_path), "sha256": sha256_file(str(ckpt_path)), "step": info["step"]}
     meta = flat_metadata(contract(info["model_name"], model, info["crop"], info["crop_on"], source))
     print(f"exporting {info['model_name']} ({model.head} head, {info['crop'].size}x{info['crop'].size} crops) "
           f"from {ckpt_path}", file=sys.stderr, flush=True)
