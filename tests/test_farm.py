@@ -134,10 +134,12 @@ def _alive(pid: int) -> bool:
         return False
 
 
-_SLEEPER = ("import os, subprocess, sys, time\n"
-            "child = subprocess.Popen(['sleep', '120'])\n"
+# A renderer that starts a child and runs until killed: neither ends on its own, so only the
+# kill under test can end them, however slow the machine.
+_SLEEPER = ("import os, signal, subprocess, sys\n"
+            "child = subprocess.Popen(['sleep', 'infinity'])\n"
             "open(sys.argv[1], 'w').write(f'{os.getpid()} {child.pid}')\n"
-            "time.sleep(120)\n")
+            "signal.pause()\n")
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")

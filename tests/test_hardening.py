@@ -248,8 +248,9 @@ def test_a_damaged_config_toml_is_named_not_a_traceback(tmp_path):
 
 # ---------------------------------------------------------------- one process per folder
 
-HOLD = ("import sys, time; from pipeline.core.dataset import hold_folder\n"
-        "with hold_folder(sys.argv[1]):\n    print('held', flush=True); time.sleep(600)\n")
+# Holds the lock until the test kills it: no time limit that a slow machine could outlast.
+HOLD = ("import signal, sys; from pipeline.core.dataset import hold_folder\n"
+        "with hold_folder(sys.argv[1]):\n    print('held', flush=True); signal.pause()\n")
 
 
 @pytest.mark.blender
