@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from pipeline.core.dataset import sha256_file
+from pipeline.core.writer import atomic_write
 
 from .cli import run_cli
 from .data.crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec
@@ -140,16 +141,12 @@ def read_contract(path: str | Path) -> dict:
     return c
 
 
-def _atomic_target(out: Path) -> Path:
-    """A fresh temporary file next to ``out`` (same file system, so ``os.replace`` is atomic),
-    with the permissions a plainly created file would get."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    return Path(tmp)
+def _save(proto, out: Path, metadata: dict[str, str]) -> None:
+    """Write ``proto`` to ``out`` atomically (``pipeline.core.writer``), its metadata replaced by ``metadata``."""
+    del proto.metadata_props[:]
+    for k, v in metadata.items():
+        proto.metadata_props.add(key=k, value=v)
+    atomic_write(str(out), proto.SerializeToString())
 
 
 @contextlib.contextmanager
@@ -178,26 +175,17 @@ def export_onnx(model: VitaSeg, out: str | Path, metadata: dict[str, str], opset
     wrapper = ProbabilityHead(model).eval()
     example = (torch.zeros(2, 4, size, size),)
     batch = torch.export.Dim("batch", min=1, max=4096)
-    tmp = _atomic_target(out)
-    try:
-        with _quiet():
-            program = torch.onnx.export(
-                wrapper, example, input_names=["input"], output_names=output_names(model),
-                dynamic_shapes={"x": {0: batch}}, opset_version=opset, dynamo=True, verbose=False,
-            )
-        proto = program.model_proto
-        for name in ["input", *output_names(model)]:
-            vi = next(v for v in [*proto.graph.input, *proto.graph.output] if v.name == name)
-            vi.type.tensor_type.shape.dim[0].dim_param = "N"
-        del proto.metadata_props[:]
-        for k, v in metadata.items():
-            proto.metadata_props.add(key=k, value=v)
-        proto.doc_string = "ViTA-Seg amodal mask predictor exported by Amodal Studio (train.export)"
-        onnx.save_model(proto, str(tmp))
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with _quiet():
+        program = torch.onnx.export(
+            wrapper, example, input_names=["input"], output_names=output_names(model),
+            dynamic_shapes={"x": {0: batch}}, opset_version=opset, dynamo=True, verbose=False,
+        )
+    proto = program.model_proto
+    for name in ["input", *output_names(model)]:
+        vi = next(v for v in [*proto.graph.input, *proto.graph.output] if v.name == name)
+        vi.type.tensor_type.shape.dim[0].dim_param = "N"
+    proto.doc_string = "ViTA-Seg amodal mask predictor exported by Amodal Studio (train.export)"
+    _save(proto, out, metadata)
     return out
 
 
@@ -233,21 +221,14 @@ def quantize_int8(src: str | Path, dst: str | Path) -> Path:
 
     src, dst = Path(src), Path(dst)
     c = read_contract(src)
-    tmp = _atomic_target(dst)
-    try:
+    with tempfile.TemporaryDirectory() as tmp:
+        quantized = os.path.join(tmp, "int8.onnx")
         with _quiet():
-            quantize_dynamic(str(src), str(tmp), weight_type=QuantType.QInt8, per_channel=True,
+            quantize_dynamic(str(src), quantized, weight_type=QuantType.QInt8, per_channel=True,
                              op_types_to_quantize=["MatMul", "Gemm"])
-        proto = onnx.load(str(tmp))
-        c = {**c, "precision": "int8 dynamic (MatMul/Gemm weights per channel, activations per batch)"}
-        del proto.metadata_props[:]
-        for k, v in flat_metadata(c).items():
-            proto.metadata_props.add(key=k, value=v)
-        onnx.save_model(proto, str(tmp))
-        os.replace(tmp, dst)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        proto = onnx.load(quantized)
+    c = {**c, "precision": "int8 dynamic (MatMul/Gemm weights per channel, activations per batch)"}
+    _save(proto, dst, flat_metadata(c))
     return dst
 
 
@@ -273,8 +254,10 @@ def main(argv=None) -> Path:
     if a.no_verify:
         export_onnx(model, out, meta, a.opset)
     else:
-        staging = _atomic_target(out.with_name(out.name + ".verify"))
-        try:
+        # Verified before it takes the name: a temporary folder beside ``out``, so the rename is atomic.
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=f".{out.name}.", dir=out.parent) as tmp:
+            staging = Path(tmp) / out.name
             export_onnx(model, staging, meta, a.opset)
             diff = verify(model, staging, test_batch(info["crop"].size))
             if not diff < VERIFY_TOLERANCE:
@@ -282,9 +265,6 @@ def main(argv=None) -> Path:
                       f"test batch; {out} not written", file=sys.stderr)
                 raise SystemExit(1)
             os.replace(staging, out)
-        finally:
-            if staging.exists():
-                staging.unlink()
         print(f"verified: max |p_onnxruntime - p_torch| = {diff:.2e} on a test batch", file=sys.stderr)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     if a.int8:
