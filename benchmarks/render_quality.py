@@ -52,7 +52,8 @@ TARGET_SPEEDUP, TARGET_PSNR_DROP = 2.0, 0.5
 # The settings the pipeline rendered with before issue 13 (Cycles' own defaults for the rest).
 TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
          "denoise_passes": "albedo_normal", "denoise_prefilter": "accurate", "denoise_quality": "high",
-         "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True}
+         "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True,
+         "filter_glossy": 1.0, "path_guiding": False}
 
 # Today's physics, where the preset changed it (the drop is timed with both).
 TODAY_PHYSICS = {"substeps": 10}
@@ -72,6 +73,9 @@ LEVERS = [
     ("max bounces 2", {"max_bounces": 2}),
     ("clamp indirect 2", {"clamp_indirect": 2.0}),
     ("caustics off", {"caustics": False}),
+    ("filter glossy 2", {"filter_glossy": 2.0}),
+    ("path guiding", {"path_guiding": True}),
+    ("samples 32, path guiding", {"samples": 32, "path_guiding": True}),
 ]
 
 
@@ -208,6 +212,7 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                                               "adaptive_threshold": ref_threshold, "adaptive_min_samples": 64,
                                               "denoise": denoised, "clamp_indirect": 0.0, "caustics": True,
                                               "light_tree": True, "max_bounces": max(cfg.render.max_bounces, 16),
+                                              "filter_glossy": 1.0, "path_guiding": False,
                                               "fallback_samples": ref_samples,
                                               "fallback_adaptive_threshold": ref_threshold})
             t = time.perf_counter()

@@ -242,6 +242,9 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     c.use_light_tree = render_cfg.light_tree
     c.sample_clamp_indirect = render_cfg.clamp_indirect
     c.caustics_reflective = c.caustics_refractive = render_cfg.caustics
+    c.blur_glossy = render_cfg.filter_glossy
+    if hasattr(c, "use_guiding"):  # 3.4+, CPU only (Cycles ignores it on a GPU)
+        c.use_guiding = render_cfg.path_guiding
     c.seed = 0
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:

@@ -310,10 +310,16 @@ def make_canister(rng: np.random.Generator) -> trimesh.Trimesh:
     return make_can(rng, radius=(0.035, 0.042), height=(0.18, 0.26))
 
 
+def make_slim_box(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A slender box (cling-film, foil or spaghetti box), 20-33 cm long and 12-22 % as wide."""
+    return make_box(rng, length=(0.20, 0.33), width=(0.12, 0.22), depth=(0.10, 0.18))
+
+
 # Appended families keep the earlier ones' seeds (FAMILIES.index is part of each model's seed).
 GENERATORS = {"can": make_can, "bottle": make_bottle, "box": make_box, "jar": make_jar,
               "mug": make_mug, "cup": make_cup, "tube": make_tube, "pouch": make_pouch,
-              "carton": make_carton, "tall_bottle": make_tall_bottle, "canister": make_canister}
+              "carton": make_carton, "tall_bottle": make_tall_bottle, "canister": make_canister,
+              "slim_box": make_slim_box}
 assert tuple(GENERATORS) == FAMILIES
 
 

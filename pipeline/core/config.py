@@ -27,8 +27,9 @@ __all__ = [
 
 # Procedural object families (see pipeline/core/assets.py) and the studio-light HDRIs
 # that ship inside every Blender build and bpy wheel.
-FAMILIES = ("can", "bottle", "box", "jar", "mug", "cup", "tube", "pouch", "carton", "tall_bottle", "canister")
-# The long families (carton, tall_bottle, canister) are opt-in: presets/vita_simdata.toml uses them.
+FAMILIES = ("can", "bottle", "box", "jar", "mug", "cup", "tube", "pouch", "carton", "tall_bottle", "canister",
+            "slim_box")
+# The long families (carton, tall_bottle, canister, slim_box) are opt-in: presets/vita_simdata.toml uses them.
 DEFAULT_FAMILIES = FAMILIES[:8]
 HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
 MATERIAL_KINDS = ("plastic", "metal", "cardboard", "wood", "rubber")
@@ -207,6 +208,11 @@ class RenderConfig:
                                      "darker); 0 = none", 0.0, 1e6)
     caustics: bool = _f(True, "reflective and refractive caustics (light paths from glossy surfaces onto "
                               "diffuse ones)")
+    filter_glossy: float = _f(1.0, "blur of sharp glossy reflections seen after a bounce (fewer fireflies, "
+                                   "slightly softer indirect highlights; 1 is Cycles' default); 0 = none",
+                              0.0, 10.0)
+    path_guiding: bool = _f(False, "Cycles' path guiding on the CPU: learns where indirect light comes from "
+                                   "(less noise per sample in a bin lit through its opening, more time per sample)")
     device: str = _f("auto", "auto (GPU where Blender finds one), cpu or gpu",
                      choices=("auto", "cpu", "gpu"))
     threads: int = _f(0, "CPU render threads; 0 = all cores", 0, 1024)

@@ -214,7 +214,7 @@ def _user(asset, rng) -> MaterialSpec:
 
 _SAMPLERS = {"can": _can, "bottle": _bottle, "box": _box, "jar": _jar, "mug": _ceramic,
              "cup": _ceramic, "tube": _tube, "pouch": _pouch, "carton": _box, "tall_bottle": _bottle,
-             "canister": _can, "user": _user}
+             "canister": _can, "slim_box": _box, "user": _user}
 
 
 def own_look(look) -> MaterialSpec:

@@ -23,7 +23,7 @@ def test_every_family_gives_a_sensible_mesh(family):
         mesh = GENERATORS[family](np.random.default_rng(s))
         assert np.all(np.isfinite(mesh.vertices))
         assert 0 < len(mesh.faces) < 3000
-        longest = (0.15, 0.33) if family in ("carton", "tall_bottle", "canister") else (0.04, 0.185)
+        longest = (0.15, 0.33) if family in ("carton", "tall_bottle", "canister", "slim_box") else (0.04, 0.185)
         assert longest[0] <= mesh.extents.max() <= longest[1], mesh.extents
         assert mesh.extents.min() >= 0.005
         assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
