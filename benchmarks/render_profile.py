@@ -1,0 +1,125 @@
+"""Where a photoreal render's time goes: samples against everything else a setting could cut.
+
+Builds and drops one scene of the preset, then renders it undenoised without adaptive
+sampling (so every pixel gets every sample) at several sample counts, and at one sample
+count with one part of the scene changed at a time: every object's material swapped for a
+plain diffuse one, the world removed, the area lights hidden, fewer transmission, glossy
+or diffuse bounces, persistent data. Prints render CPU seconds (all threads) and wall
+seconds per row; CPU seconds hold better on a shared machine.
+
+    python benchmarks/render_profile.py                                   # default preset, 640x480
+    python benchmarks/render_profile.py --set camera.width_px=320 --set camera.height_px=240
+    real-blender -b --python benchmarks/render_profile.py -- --samples 1,16,64
+
+It answers "is the time in the samples, or in something a setting could switch off?"
+(docs/scale.md, "Where the render time goes").
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+if __name__ == "__main__":
+    from pipeline.render import _find_dependencies
+
+    _find_dependencies()  # inside a Blender program: the packages `make blender-deps` vendored
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of sample counts") from None
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: sample counts must be at least 1")
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="presets/default.toml")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a preset value (e.g. camera.width_px=320)")
+    p.add_argument("--samples", type=_counts, default=[1, 4, 16, 64],
+                   help="sample counts of the scaling rows (default 1,4,16,64)")
+    p.add_argument("--change-samples", type=int, default=16,
+                   help="sample count of the one-change-at-a-time rows (default 16)")
+    if argv is None and "--" in sys.argv:  # inside Blender: our arguments follow "--"
+        argv = sys.argv[sys.argv.index("--") + 1:]
+    args = p.parse_args(argv)
+
+    import bpy
+
+    from benchmarks.render_cost import load_config
+    from pipeline.blender.passes import configure_cycles
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.plan import plan_images
+    from pipeline.core.sampling import sample_scene
+    from pipeline.generate import load_libraries
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    try:
+        cfg = load_config(args.preset, args.set, None)
+    except Exception as exc:
+        raise SystemExit(f"error: {exc}")
+    job = plan_images(cfg.replace(output={"num_train": 1, "num_val": 0}))[0]
+    spec = sample_scene(cfg, load_libraries(cfg)[job.split], job.image_id, job.split, job.seed)
+    built = build_scene(spec, bpy.context.scene)
+    simulate_drop(built, spec, cfg.physics)
+    scene = built.scene
+    print(f"Blender {bpy.app.version_string}; one scene of {args.preset}, {cfg.camera.width_px}x"
+          f"{cfg.camera.height_px}, {len(spec.objects)} objects; undenoised, no adaptive sampling", flush=True)
+    print("| render | samples | CPU s | wall s |\n|---|---|---|---|", flush=True)
+
+    def render(name: str, samples: int, change=None) -> float:
+        configure_cycles(scene, cfg.render, samples=samples, denoise=False, adaptive=False)
+        if change is not None:
+            change(scene)
+        w, c = time.perf_counter(), time.process_time()
+        bpy.ops.render.render(write_still=False)
+        cpu = time.process_time() - c
+        print(f"| {name} | {samples} | {cpu:.2f} | {time.perf_counter() - w:.2f} |", flush=True)
+        return cpu
+
+    render("warm-up (not counted)", 1)
+    for n in args.samples:
+        render("as built", n)
+    n = args.change_samples
+    base = render("as built", n)
+
+    def bounces(kind, value):
+        return lambda s: setattr(s.cycles, f"{kind}_bounces", value)
+
+    for name, change in [(f"transmission bounces 2 (of {scene.cycles.transmission_bounces})",
+                          bounces("transmission", 2)),
+                         (f"glossy bounces 1 (of {scene.cycles.glossy_bounces})", bounces("glossy", 1)),
+                         (f"diffuse bounces 1 (of {scene.cycles.diffuse_bounces})", bounces("diffuse", 1)),
+                         ("persistent data", lambda s: setattr(s.render, "use_persistent_data", True))]:
+        render(name, n, change)
+    scene.render.use_persistent_data = False
+    lights = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
+    for o in lights:
+        o.hide_render = True
+    render(f"{len(lights)} area lights hidden", n)
+    for o in lights:
+        o.hide_render = False
+    world, scene.world = scene.world, None
+    render("no world", n)
+    scene.world = world
+    plain = bpy.data.materials.new("render_profile_plain")
+    for o in scene.objects:
+        if o.type == "MESH":
+            for slot in o.material_slots:
+                slot.material = plain
+    cpu = render("every material plain diffuse", n)
+    print(f"plain materials: {cpu / base:.2f}x the CPU seconds of the scene as built", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
