@@ -208,3 +208,20 @@ def test_cycles_gets_the_preset_sampling_or_the_measured_fallback_without_a_deno
         assert abs(c.adaptive_threshold - 0.01) < 1e-6
     finally:
         bpy_module.data.scenes.remove(scene)
+
+
+def test_cycles_gets_the_preset_glossy_filter_and_path_guiding(bpy_module):
+    """render.filter_glossy defaults to Cycles' own 1.0 (what the pipeline always rendered
+    with) and, like render.path_guiding, reaches the scene as the preset says."""
+    from pipeline.blender import passes
+    from pipeline.core.config import SceneConfig
+
+    scene = bpy_module.data.scenes.new("glossy_probe")
+    try:
+        passes.configure_cycles(scene, SceneConfig().render)
+        assert scene.cycles.blur_glossy == pytest.approx(1.0) and not scene.cycles.use_guiding
+        render = SceneConfig().replace(render={"filter_glossy": 0.0, "path_guiding": True}).render
+        passes.configure_cycles(scene, render)
+        assert scene.cycles.blur_glossy == 0.0 and scene.cycles.use_guiding
+    finally:
+        bpy_module.data.scenes.remove(scene)
