@@ -311,8 +311,8 @@ def make_canister(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def make_slim_box(rng: np.random.Generator) -> trimesh.Trimesh:
-    """A slender box (cling-film, foil or spaghetti box), 20-33 cm long and 12-22 % as wide."""
-    return make_box(rng, length=(0.20, 0.33), width=(0.12, 0.22), depth=(0.10, 0.18))
+    """A slender box (cling-film, foil or spaghetti box), 20-33 cm long, 12-22 % as wide and 14-22 % as deep."""
+    return make_box(rng, length=(0.20, 0.33), width=(0.12, 0.22), depth=(0.14, 0.22))
 
 
 # Appended families keep the earlier ones' seeds (FAMILIES.index is part of each model's seed).
