@@ -44,6 +44,15 @@ def test_only_mugs_and_cups_are_concave(family):
             assert fill > 0.8 and not is_concave(mesh)
 
 
+def test_slim_boxes_are_slender():
+    """The vita_simdata preset's clutter rests on these proportions (docs/objects.md): 20-33 cm
+    long, 12-22 % as wide and 14-22 % as deep, so a box lying across another covers a strip."""
+    for s in range(20):
+        length, a, b = sorted(GENERATORS["slim_box"](np.random.default_rng(s)).extents)[::-1]
+        assert 0.20 <= length <= 0.33
+        assert 0.12 * length - 1e-9 <= b <= a <= 0.22 * length + 1e-9
+
+
 def test_mug_has_a_handle_sticking_out_on_plus_x():
     mesh = GENERATORS["mug"](np.random.default_rng(0))
     (x0, y0, _), (x1, y1, _) = mesh.bounds
