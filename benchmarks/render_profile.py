@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     import bpy
 
     from benchmarks.render_cost import load_config
-    from pipeline.blender.passes import configure_cycles
+    from pipeline.blender.passes import configure_photoreal
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
     from pipeline.core.plan import plan_images
@@ -73,16 +73,24 @@ def main(argv=None) -> int:
     simulate_drop(built, spec, cfg.physics)
     scene = built.scene
     print(f"Blender {bpy.app.version_string}; one scene of {args.preset}, {cfg.camera.width_px}x"
-          f"{cfg.camera.height_px}, {len(spec.objects)} objects; undenoised, no adaptive sampling", flush=True)
+          f"{cfg.camera.height_px}, {len(spec.objects)} objects; the photoreal settings, undenoised, "
+          f"no adaptive sampling", flush=True)
     print("| render | samples | CPU s | wall s |\n|---|---|---|---|", flush=True)
 
-    def render(name: str, samples: int, change=None) -> float:
-        configure_cycles(scene, cfg.render, samples=samples, denoise=False, adaptive=False)
-        if change is not None:
-            change(scene)
-        w, c = time.perf_counter(), time.process_time()
-        bpy.ops.render.render(write_still=False)
-        cpu = time.process_time() - c
+    def render(name: str, samples: int, changes=()) -> float:
+        """One render with the photoreal settings and ``changes`` ((owner, attribute, value)
+        triples) applied on top, each put back afterwards: one change per row, not a sum."""
+        configure_photoreal(scene, cfg.render, samples=samples, denoise=False, adaptive=False)
+        saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in changes]
+        for owner, attr, value in changes:
+            setattr(owner, attr, value)
+        try:
+            w, c = time.perf_counter(), time.process_time()
+            bpy.ops.render.render(write_still=False)
+            cpu = time.process_time() - c
+        finally:
+            for owner, attr, value in reversed(saved):
+                setattr(owner, attr, value)
         print(f"| {name} | {samples} | {cpu:.2f} | {time.perf_counter() - w:.2f} |", flush=True)
         return cpu
 
@@ -91,33 +99,23 @@ def main(argv=None) -> int:
         render("as built", n)
     n = args.change_samples
     base = render("as built", n)
-
-    def bounces(kind, value):
-        return lambda s: setattr(s.cycles, f"{kind}_bounces", value)
-
-    for name, change in [(f"transmission bounces 2 (of {scene.cycles.transmission_bounces})",
-                          bounces("transmission", 2)),
-                         (f"glossy bounces 1 (of {scene.cycles.glossy_bounces})", bounces("glossy", 1)),
-                         (f"diffuse bounces 1 (of {scene.cycles.diffuse_bounces})", bounces("diffuse", 1)),
-                         ("persistent data", lambda s: setattr(s.render, "use_persistent_data", True))]:
-        render(name, n, change)
-    scene.render.use_persistent_data = False
+    configure_photoreal(scene, cfg.render, samples=n, denoise=False, adaptive=False)  # the values the rows name
+    c = scene.cycles
     lights = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
-    for o in lights:
-        o.hide_render = True
-    render(f"{len(lights)} area lights hidden", n)
-    for o in lights:
-        o.hide_render = False
-    world, scene.world = scene.world, None
-    render("no world", n)
-    scene.world = world
     plain = bpy.data.materials.new("render_profile_plain")
-    for o in scene.objects:
-        if o.type == "MESH":
-            for slot in o.material_slots:
-                slot.material = plain
-    cpu = render("every material plain diffuse", n)
-    print(f"plain materials: {cpu / base:.2f}x the CPU seconds of the scene as built", flush=True)
+    slots = [slot for o in scene.objects if o.type == "MESH" for slot in o.material_slots]
+    rows = [(f"transmission bounces 2 (of {c.transmission_bounces}, max {c.max_bounces})",
+             [(c, "transmission_bounces", 2)]),
+            (f"glossy bounces 1 (of {c.glossy_bounces})", [(c, "glossy_bounces", 1)]),
+            (f"diffuse bounces 1 (of {c.diffuse_bounces})", [(c, "diffuse_bounces", 1)]),
+            ("persistent data", [(scene.render, "use_persistent_data", True)]),
+            (f"{len(lights)} area lights hidden", [(o, "hide_render", True) for o in lights]),
+            ("no world", [(scene, "world", None)]),
+            ("every material plain diffuse", [(slot, "material", plain) for slot in slots])]
+    cpu = {name: render(name, n, changes) for name, changes in rows}
+    fastest = min(cpu, key=cpu.get)
+    print(f"fastest change: {fastest}, {cpu[fastest] / base:.2f}x the CPU seconds of the scene as built",
+          flush=True)
     return 0
 
 

@@ -23,8 +23,8 @@ from ..core.exr import read_exr
 from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_camera
 from .materials import make_amodal_material
 
-__all__ = ["RenderPasses", "configure_cycles", "render_photoreal", "render_amodal", "pick_device",
-           "denoiser_available", "photoreal_sampling", "settings_snapshot", "restore_settings",
+__all__ = ["RenderPasses", "configure_cycles", "configure_photoreal", "render_photoreal", "render_amodal",
+           "pick_device", "denoiser_available", "photoreal_sampling", "settings_snapshot", "restore_settings",
            "settings_preserved"]
 
 
@@ -312,10 +312,10 @@ def _render(scene, tmpdir: str, tag: str, png: bool = False, half: bool = False)
     return channels, rgb
 
 
-def render_photoreal(built, render_cfg, tmpdir: str | None = None):
-    """Render RGB, depth and Object Index. Returns (rgb, instance_ids, depth)."""
-    scene = built.scene
-    configure_cycles(scene, render_cfg)
+def configure_photoreal(scene, render_cfg, **overrides) -> None:
+    """The photoreal image's settings: ``configure_cycles`` (``overrides`` go to it) plus the
+    bounces, film and passes (depth, Object Index) it renders with."""
+    configure_cycles(scene, render_cfg, **overrides)
     c = scene.cycles
     c.max_bounces = render_cfg.max_bounces
     c.transparent_max_bounces = max(8, render_cfg.max_bounces)
@@ -324,6 +324,12 @@ def render_photoreal(built, render_cfg, tmpdir: str | None = None):
     vl = scene.view_layers[0]
     vl.use_pass_z = True
     vl.use_pass_object_index = True
+
+
+def render_photoreal(built, render_cfg, tmpdir: str | None = None):
+    """Render RGB, depth and Object Index. Returns (rgb, instance_ids, depth)."""
+    scene = built.scene
+    configure_photoreal(scene, render_cfg)
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
         ch, rgb = _render(scene, tmp, "photoreal", png=True)
     ids = np.rint(ch["Object Index.X"]).astype(np.int32)
