@@ -53,7 +53,7 @@ TARGET_SPEEDUP, TARGET_PSNR_DROP = 2.0, 0.5
 TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
          "denoise_passes": "albedo_normal", "denoise_prefilter": "accurate", "denoise_quality": "high",
          "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True,
-         "filter_glossy": 1.0, "path_guiding": False}
+         "filter_glossy": 1.0, "path_guiding": False, "world_map_px": 512}
 
 # Today's physics, where the preset changed it (the drop is timed with both).
 TODAY_PHYSICS = {"substeps": 10}
@@ -75,6 +75,7 @@ LEVERS = [
     ("caustics off", {"caustics": False}),
     ("filter glossy 2", {"filter_glossy": 2.0}),
     ("path guiding", {"path_guiding": True}),
+    ("world importance map 2048", {"world_map_px": 2048}),
     ("samples 32, path guiding", {"samples": 32, "path_guiding": True}),
 ]
 
@@ -213,6 +214,7 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                                               "denoise": denoised, "clamp_indirect": 0.0, "caustics": True,
                                               "light_tree": True, "max_bounces": max(cfg.render.max_bounces, 16),
                                               "filter_glossy": 1.0, "path_guiding": False,
+                                              "world_map_px": max(cfg.render.world_map_px, 4096),
                                               "fallback_samples": ref_samples,
                                               "fallback_adaptive_threshold": ref_threshold})
             t = time.perf_counter()

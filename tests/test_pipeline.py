@@ -225,3 +225,28 @@ def test_cycles_gets_the_preset_glossy_filter_and_path_guiding(bpy_module):
         assert scene.cycles.blur_glossy == 0.0 and scene.cycles.use_guiding
     finally:
         bpy_module.data.scenes.remove(scene)
+
+
+def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world_does_not(bpy_module):
+    """render.world_map_px sizes the importance map of the HDRI world build_scene made; a
+    world the pipeline did not make (an artist's) keeps its own."""
+    from pipeline.blender import passes
+    from pipeline.blender.scene import MADE_TAG
+    from pipeline.core.config import SceneConfig
+
+    scene = bpy_module.data.scenes.new("world_map_probe")
+    world = bpy_module.data.worlds.new("world_map_probe")
+    try:
+        scene.world = world
+        world.cycles.sample_map_resolution = 300
+        render = SceneConfig().replace(render={"world_map_px": 2048}).render
+        passes.configure_photoreal(scene, render)
+        assert world.cycles.sample_map_resolution == 300
+        world[MADE_TAG] = 1
+        passes.configure_photoreal(scene, render)
+        assert world.cycles.sample_map_resolution == 2048
+        passes.configure_photoreal(scene, SceneConfig().render)
+        assert world.cycles.sample_map_resolution == SceneConfig().render.world_map_px
+    finally:
+        bpy_module.data.scenes.remove(scene)
+        bpy_module.data.worlds.remove(world)

@@ -22,6 +22,7 @@ import numpy as np
 from ..core.exr import read_exr
 from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_camera
 from .materials import make_amodal_material
+from .scene import MADE_TAG
 
 __all__ = ["RenderPasses", "configure_cycles", "configure_photoreal", "render_photoreal", "render_amodal",
            "pick_device", "denoiser_available", "photoreal_sampling", "settings_snapshot", "restore_settings",
@@ -321,6 +322,9 @@ def configure_photoreal(scene, render_cfg, **overrides) -> None:
     c.transparent_max_bounces = max(8, render_cfg.max_bounces)
     scene.render.film_transparent = False
     scene.render.filter_size = 1.5
+    world = scene.world
+    if world is not None and world.get(MADE_TAG):  # the pipeline's own HDRI world, never an artist's
+        world.cycles.sample_map_resolution = render_cfg.world_map_px
     vl = scene.view_layers[0]
     vl.use_pass_z = True
     vl.use_pass_object_index = True

@@ -132,7 +132,8 @@ def _world(scene, lighting) -> None:
     world = bpy.data.worlds.new("amodal_world")
     scene.world = world
     # Cycles' automatic importance map is rebuilt at the HDRI's full size on every render
-    # (about 1.5 s each); a 512 map samples these small studio lights as well.
+    # (about 1.5 s each); a manual one has the size render.world_map_px gives it
+    # (configure_photoreal sets it before each photoreal render).
     world.cycles.sampling_method = "MANUAL"
     world.cycles.sample_map_resolution = 512
     if bpy.app.version < (5, 0, 0):

@@ -213,6 +213,9 @@ class RenderConfig:
                               0.0, 10.0)
     path_guiding: bool = _f(False, "Cycles' path guiding on the CPU: learns where indirect light comes from "
                                    "(less noise per sample in a bin lit through its opening, more time per sample)")
+    world_map_px: int = _f(512, "width of the importance map Cycles samples the HDRI world by (its height is "
+                                "half): a larger map finds a small bright light in the HDRI, less noise per "
+                                "sample for a little sync time", 64, 16384)
     device: str = _f("auto", "auto (GPU where Blender finds one), cpu or gpu",
                      choices=("auto", "cpu", "gpu"))
     threads: int = _f(0, "CPU render threads; 0 = all cores", 0, 1024)
