@@ -239,12 +239,12 @@ def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world
     try:
         scene.world = world
         world.cycles.sample_map_resolution = 300
-        render = SceneConfig().replace(render={"world_map_px": 2048}).render
+        render = SceneConfig().replace(render={"world_map_px": 1024}).render
         passes.configure_photoreal(scene, render)
         assert world.cycles.sample_map_resolution == 300
         world[MADE_TAG] = 1
         passes.configure_photoreal(scene, render)
-        assert world.cycles.sample_map_resolution == 2048
+        assert world.cycles.sample_map_resolution == 1024
         passes.configure_photoreal(scene, SceneConfig().render)
         assert world.cycles.sample_map_resolution == SceneConfig().render.world_map_px
     finally:

@@ -187,9 +187,9 @@ class LightingConfig:
 class RenderConfig:
     samples: int = _f(64, "Cycles samples per pixel for the photoreal image (the most, with adaptive sampling)",
                       1, 100000)
-    adaptive_threshold: float = _f(0.02, "Cycles adaptive-sampling noise threshold; 0 disables it",
+    adaptive_threshold: float = _f(0.1, "Cycles adaptive-sampling noise threshold; 0 disables it",
                                    0.0, 1.0)
-    adaptive_min_samples: int = _f(0, "samples every pixel gets before adaptive sampling may stop it; "
+    adaptive_min_samples: int = _f(16, "samples every pixel gets before adaptive sampling may stop it; "
                                       "0 = Cycles' automatic choice", 0, 100000)
     denoise: bool = _f(True, "run OpenImageDenoise on the photoreal image")
     denoise_passes: str = _f("albedo_normal", "guide passes the denoiser reads: albedo_normal, albedo or none",
@@ -204,7 +204,7 @@ class RenderConfig:
                                                   "has no OpenImageDenoise; 0 disables it", 0.0, 1.0)
     max_bounces: int = _f(8, "maximum light bounces for the photoreal image", 0, 1024)
     light_tree: bool = _f(True, "Cycles' light tree: sample the lights by their influence on each point")
-    clamp_indirect: float = _f(10.0, "clamp of indirect light per sample (fewer fireflies, a little "
+    clamp_indirect: float = _f(20.0, "clamp of indirect light per sample (fewer fireflies, a little "
                                      "darker); 0 = none", 0.0, 1e6)
     caustics: bool = _f(True, "reflective and refractive caustics (light paths from glossy surfaces onto "
                               "diffuse ones)")
@@ -213,7 +213,7 @@ class RenderConfig:
                               0.0, 10.0)
     path_guiding: bool = _f(False, "Cycles' path guiding on the CPU: learns where indirect light comes from "
                                    "(less noise per sample in a bin lit through its opening, more time per sample)")
-    world_map_px: int = _f(512, "width of the importance map Cycles samples the HDRI world by (its height is "
+    world_map_px: int = _f(2048, "width of the importance map Cycles samples the HDRI world by (its height is "
                                 "half): a larger map finds a small bright light in the HDRI, less noise per "
                                 "sample for a little sync time", 64, 16384)
     device: str = _f("auto", "auto (GPU where Blender finds one), cpu or gpu",
