@@ -4,11 +4,13 @@ Each scene of the preset is built and dropped once, then rendered by every candi
 setting (full frame, exactly as the pipeline renders it: ``render_photoreal``) and by a
 converged reference. The reference is affordable because it renders only a centred
 region of the frame (``render.use_border``; Cycles' samples depend on the pixel, not on
-the border, so the region's pixels are the ones a full-frame render would give), with
-many samples and a very low adaptive threshold. PSNR and SSIM of the display-referred RGB
-(the 8-bit image the dataset stores) are taken over that region, less a margin where a
-cropped denoise sees fewer neighbours; a denoised candidate is compared with the denoised
-reference, an undenoised one with the undenoised reference ("after the same denoiser").
+the border, so the region's pixels are the ones a full-frame render would give, up to
+Blender's dither of the 8-bit image; tests/test_render_quality.py checks it), with many
+samples and a very low adaptive threshold, under a Cycles seed of its own. PSNR and SSIM of
+the display-referred RGB (the 8-bit image the dataset stores) are taken over that region,
+less a margin where a cropped denoise sees fewer neighbours; a denoised candidate is
+compared with the denoised reference, an undenoised one with the undenoised reference
+("after the same denoiser").
 
 Candidates run one after another on the same scene, in an order rotated from scene to
 scene, so a shared machine's load falls on all of them alike; the table gives medians
@@ -48,6 +50,11 @@ if __name__ == "__main__":
 import numpy as np  # noqa: E402
 
 TARGET_SPEEDUP, TARGET_PSNR_DROP = 2.0, 0.5
+
+# The reference's Cycles seed. Candidates render with the pipeline's seed 0; with the same seed
+# a candidate's samples would be the reference's first ones, and the more samples a candidate
+# takes, the more its PSNR would read high.
+REFERENCE_SEED = 7
 
 # The settings the pipeline rendered with before issue 13 (Cycles' own defaults for the rest).
 TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
@@ -137,15 +144,16 @@ def centred_region(width: int, height: int, fraction: float) -> tuple:
     return x0, y0, x0 + w - 1, y0 + h - 1
 
 
-def render_region(built, render_cfg, box) -> np.ndarray:
-    """The photoreal RGB of pixel box ``box`` only (Cycles' render border, cropped)."""
+def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED) -> np.ndarray:
+    """The photoreal RGB of pixel box ``box`` only (Cycles' render border, cropped), sampled
+    with Cycles seed ``seed``."""
     from pipeline.blender.passes import _set_border, render_photoreal
 
     r = built.scene.render
     saved = (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y)
     _set_border(built.scene, box)
     try:
-        rgb, _, _ = render_photoreal(built, render_cfg)
+        rgb, _, _ = render_photoreal(built, render_cfg, seed=seed)
     finally:
         (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y,
          r.border_max_y) = saved

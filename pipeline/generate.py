@@ -99,7 +99,7 @@ def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None)
     from .blender.scene import build_scene
 
     spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
-    built = build_scene(spec, scene)
+    built = build_scene(spec, scene, world_map_px=cfg.render.world_map_px)
     return spec, built, simulate_drop(built, spec, cfg.physics)
 
 

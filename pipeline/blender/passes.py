@@ -205,7 +205,7 @@ def photoreal_sampling(render_cfg) -> tuple:
     return render_cfg.samples, render_cfg.adaptive_threshold, name
 
 
-def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True) -> None:
+def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True, seed=0) -> None:
     scene.render.engine = "CYCLES"
     c = scene.cycles
     c.device = pick_device(render_cfg.device)
@@ -246,7 +246,7 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     c.blur_glossy = render_cfg.filter_glossy
     if hasattr(c, "use_guiding"):  # 3.4+, CPU only (Cycles ignores it on a GPU)
         c.use_guiding = render_cfg.path_guiding
-    c.seed = 0
+    c.seed = seed  # every image samples with one noise pattern unless a caller asks otherwise
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:
         scene.render.threads = render_cfg.threads
@@ -330,10 +330,14 @@ def configure_photoreal(scene, render_cfg, **overrides) -> None:
     vl.use_pass_object_index = True
 
 
-def render_photoreal(built, render_cfg, tmpdir: str | None = None):
-    """Render RGB, depth and Object Index. Returns (rgb, instance_ids, depth)."""
+def render_photoreal(built, render_cfg, tmpdir: str | None = None, seed: int = 0):
+    """Render RGB, depth and Object Index. Returns (rgb, instance_ids, depth).
+
+    ``seed`` is Cycles' noise seed; the quality benchmark gives its reference another one, so
+    that a candidate's samples are not the reference's first samples.
+    """
     scene = built.scene
-    configure_photoreal(scene, render_cfg)
+    configure_photoreal(scene, render_cfg, seed=seed)
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
         ch, rgb = _render(scene, tmp, "photoreal", png=True)
     ids = np.rint(ch["Object Index.X"]).astype(np.int32)

@@ -16,8 +16,9 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
+from ..core.config import RenderConfig
 from ..core.contacts import bin_boxes
+from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
 from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts",
@@ -128,14 +129,15 @@ def studio_light_path(name: str) -> str:
     return path
 
 
-def _world(scene, lighting) -> None:
+def _world(scene, lighting, map_px: int) -> None:
     world = bpy.data.worlds.new("amodal_world")
     scene.world = world
     # Cycles' automatic importance map is rebuilt at the HDRI's full size on every render
-    # (about 1.5 s each); a manual one has the size render.world_map_px gives it
-    # (configure_photoreal sets it before each photoreal render).
+    # (about 1.5 s each); a manual one has the size render.world_map_px gives it. The world
+    # is built with it, so an F12 render of the built scene samples the world as the
+    # pipeline does (configure_photoreal sets it again before each photoreal render).
     world.cycles.sampling_method = "MANUAL"
-    world.cycles.sample_map_resolution = 512
+    world.cycles.sample_map_resolution = map_px
     if bpy.app.version < (5, 0, 0):
         world.use_nodes = True
     nodes, links = world.node_tree.nodes, world.node_tree.links
@@ -175,13 +177,17 @@ def _camera(built: BuiltScene, spec) -> None:
     r.pixel_aspect_x = r.pixel_aspect_y = 1.0
 
 
-def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
+def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | None = None) -> BuiltScene:
     """Create the scene's objects at their spawn poses (before physics).
 
     Args:
         spec: pipeline.core.sampling.SceneSpec.
         scene: target scene; the current one when None.
+        world_map_px: width of the HDRI world's importance map (``render.world_map_px``);
+            None: that field's default.
     """
+    if world_map_px is None:
+        world_map_px = RenderConfig().world_map_px
     scene = scene or bpy.context.scene
     clear_scene(scene)
     before = id_pointers()
@@ -217,7 +223,7 @@ def build_scene(spec, scene: bpy.types.Scene | None = None) -> BuiltScene:
         built.specs[o.pass_index] = o
 
     _camera(built, spec.camera)
-    _world(scene, spec.lighting)
+    _world(scene, spec.lighting, world_map_px)
     for i, light in enumerate(spec.lighting.area_lights):
         data = bpy.data.lights.new(f"area_{i}", "AREA")
         data.size = light.size_m

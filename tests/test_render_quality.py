@@ -1,0 +1,70 @@
+"""What the render-quality benchmark's figures rest on: its image measures, and a reference
+region that holds a full-frame render's pixels, sampled with a noise seed of its own."""
+
+import numpy as np
+import pytest
+
+from support import ROOT
+
+
+def test_psnr_and_ssim_score_equal_images_perfect_and_noise_lower():
+    from benchmarks.render_quality import psnr, ssim
+
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    assert psnr(a, a) == float("inf") and ssim(a, a) == pytest.approx(1.0)
+    b = np.clip(a.astype(int) + rng.integers(-8, 9, a.shape), 0, 255).astype(np.uint8)
+    c = np.clip(a.astype(int) + rng.integers(-32, 33, a.shape), 0, 255).astype(np.uint8)
+    assert 20 < psnr(a, c) < psnr(a, b) < 40
+    assert ssim(a, c) < ssim(a, b) < 1.0
+    one = a.astype(np.int16)
+    one[0, 0, 0] = 255 - one[0, 0, 0]  # one value off by d: MSE d^2 / size
+    d = abs(int(one[0, 0, 0]) - int(a[0, 0, 0]))
+    assert psnr(a, one.astype(np.uint8)) == pytest.approx(10 * np.log10(255.0 ** 2 * a.size / d ** 2))
+
+
+def test_candidates_are_parsed_as_toml_values_and_bad_ones_name_the_problem():
+    from benchmarks.render_quality import parse_candidate
+
+    assert parse_candidate("s32:samples=32,adaptive_threshold=0.05,denoise_prefilter=fast") == (
+        "s32", {"samples": 32, "adaptive_threshold": 0.05, "denoise_prefilter": "fast"})
+    with pytest.raises(SystemExit, match="expected NAME:KEY=VALUE"):
+        parse_candidate("samples=32")
+    with pytest.raises(SystemExit, match="'samples' is not KEY=VALUE"):
+        parse_candidate("s:samples")
+
+
+@pytest.mark.blender
+def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_the_noise(bpy_module):
+    """The benchmark renders its converged reference on a centred region only: that region must
+    hold the pixels a full-frame render gives (same seed), and the reference's own seed must
+    give other noise, so that a candidate's samples are not the reference's first ones."""
+    from benchmarks.render_quality import REFERENCE_SEED, centred_region, render_region
+    from pipeline.blender.passes import render_photoreal
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.config import load_preset
+    from pipeline.core.plan import plan_images
+    from pipeline.core.sampling import sample_scene
+    from pipeline.generate import load_libraries
+
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    cfg = load_preset(f"{ROOT}/presets/quick.toml").replace(
+        objects={"count": [6, 6]}, camera={"width_px": 96, "height_px": 72},
+        render={"samples": 4, "denoise": False, "adaptive_threshold": 0.0})
+    job = plan_images(cfg)[0]
+    spec = sample_scene(cfg, load_libraries(cfg)["train"], job.image_id, job.split, job.seed)
+    built = build_scene(spec, bpy_module.context.scene)
+    simulate_drop(built, spec, cfg.physics)
+    # Blender dithers the 8-bit image by a hash of the pixel's place in the buffer it saves,
+    # which a cropped region moves by up to 2 levels: compare the rendered pixels without it.
+    built.scene.render.dither_intensity = 0.0
+    full, _, _ = render_photoreal(built, cfg.render)
+    box = centred_region(96, 72, 0.5)
+    x0, y0, x1, y1 = box
+    crop = full[y0:y1 + 1, x0:x1 + 1]
+    np.testing.assert_array_equal(render_region(built, cfg.render, box, seed=0), crop)
+    other = render_region(built, cfg.render, box, seed=REFERENCE_SEED)
+    assert other.shape == crop.shape and REFERENCE_SEED != 0
+    assert np.abs(other.astype(int) - crop).max() > 8  # another noise pattern at 4 samples
+    assert not built.scene.render.use_border  # the border is put back
