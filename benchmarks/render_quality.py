@@ -118,6 +118,20 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
     return float(s.mean())
 
 
+def paired_psnr_change(rows: dict, today: str) -> dict:
+    """Per setting: (median, worst) over the scenes of its PSNR minus today's PSNR on the same
+    scene, dB. Scenes differ by several dB, so the difference of two rows' medians can hide a
+    loss on every scene but one: the target is judged on these paired differences."""
+    base = [r["psnr"] for r in rows[today]]
+    out = {}
+    for name, r in rows.items():
+        if len(r) != len(base):
+            raise ValueError(f"{name!r} has {len(r)} scenes, today's row {len(base)}")
+        d = [x["psnr"] - b for x, b in zip(r, base)]
+        out[name] = (statistics.median(d), min(d))
+    return out
+
+
 def parse_candidate(text: str) -> tuple[str, dict]:
     """'name:key=value,key=value' -> (name, {render field: value}), values read as TOML."""
     import tomllib
@@ -433,15 +447,16 @@ def main(argv=None) -> int:
     rows = out["rows"]
     med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
     today = med[candidates[0][0]]
+    change = paired_psnr_change(rows, candidates[0][0])
     print()
     print("| setting | render s (wall) | render CPU s | s/image (wall) | s/image, idle machine (from CPU s) | "
-          "images/hour, idle | vs today | PSNR dB | SSIM |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "images/hour, idle | vs today | PSNR dB | PSNR vs today, dB: median (worst scene) | SSIM |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, rc in candidates:
         m = med[name]
         print(f"| {name} | {m['wall']:.2f} | {m['cpu']:.1f} | {m['image']:.2f} | {m['idle']:.2f} | "
               f"{3600 / m['idle']:.0f} | {today['idle'] / m['idle']:.2f}x (wall {today['image'] / m['image']:.2f}x) | "
-              f"{m['psnr']:.2f} | {m['ssim']:.4f} |")
+              f"{m['psnr']:.2f} | {change[name][0]:+.2f} ({change[name][1]:+.2f}) | {m['ssim']:.4f} |")
     print(f"(medians of {args.scenes} scenes; s/image = render + physics and masks, median "
           f"{statistics.median(out['overhead']):.2f} s with the preset's physics, today's physics for today's "
           f"row; the machine may be shared: compare rows, and CPU s)")
@@ -451,17 +466,18 @@ def main(argv=None) -> int:
         print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in diff.items()))
     pre = med["preset"]
     speed = today["idle"] / pre["idle"]
-    drop = today["psnr"] - pre["psnr"]
-    ok = speed >= TARGET_SPEEDUP and drop <= TARGET_PSNR_DROP
+    gain, worst = change["preset"]
+    ok = speed >= TARGET_SPEEDUP and gain >= -TARGET_PSNR_DROP
     print(f"  {'met' if ok else 'MISSED'}: the preset renders {speed:.2f}x the images per hour of today's "
           f"settings on an idle machine, from CPU seconds ({today['image'] / pre['image']:.2f}x by wall time "
-          f"here; target >= {TARGET_SPEEDUP:g}x), at {drop:+.2f} dB PSNR below them (target <= {TARGET_PSNR_DROP:g} dB)")
+          f"here; target >= {TARGET_SPEEDUP:g}x), at a median PSNR change of {gain:+.2f} dB per scene "
+          f"(worst scene {worst:+.2f} dB; target >= -{TARGET_PSNR_DROP:g} dB)")
     fb = "preset, no OIDN (fallback)"
     if fb in med:
-        good = med[fb]["psnr"] >= today["psnr"] - TARGET_PSNR_DROP
+        good = change[fb][0] >= -TARGET_PSNR_DROP
         print(f"  {'met' if good else 'MISSED'}: without OpenImageDenoise the fallback reaches {med[fb]['psnr']:.2f} "
-              f"dB (today's denoised {today['psnr']:.2f} dB) at {med[fb]['idle'] / today['idle']:.2f}x today's "
-              f"time per image")
+              f"dB, {change[fb][0]:+.2f} dB per scene against today's denoised {today['psnr']:.2f} dB, at "
+              f"{med[fb]['idle'] / today['idle']:.2f}x today's time per image")
         ok &= good
     return 0 if ok else 1
 

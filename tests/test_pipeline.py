@@ -210,16 +210,19 @@ def test_cycles_gets_the_preset_sampling_or_the_measured_fallback_without_a_deno
         bpy_module.data.scenes.remove(scene)
 
 
-def test_cycles_gets_the_preset_glossy_filter_and_path_guiding(bpy_module):
+def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_the_factory_sampling_pattern(bpy_module):
     """render.filter_glossy defaults to Cycles' own 1.0 (what the pipeline always rendered
-    with) and, like render.path_guiding, reaches the scene as the preset says."""
+    with) and, like render.path_guiding, reaches the scene as the preset says; any scene
+    renders with the factory scene's sampling pattern."""
     from pipeline.blender import passes
     from pipeline.core.config import SceneConfig
 
     scene = bpy_module.data.scenes.new("glossy_probe")
     try:
+        assert scene.cycles.sampling_pattern == "AUTOMATIC"  # a new scene's, not the factory scene's
         passes.configure_cycles(scene, SceneConfig().render)
         assert scene.cycles.blur_glossy == pytest.approx(1.0) and not scene.cycles.use_guiding
+        assert scene.cycles.sampling_pattern == "TABULATED_SOBOL"  # what the batch command renders with
         render = SceneConfig().replace(render={"filter_glossy": 0.0, "path_guiding": True}).render
         passes.configure_cycles(scene, render)
         assert scene.cycles.blur_glossy == 0.0 and scene.cycles.use_guiding

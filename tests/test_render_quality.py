@@ -23,6 +23,20 @@ def test_psnr_and_ssim_score_equal_images_perfect_and_noise_lower():
     assert psnr(a, one.astype(np.uint8)) == pytest.approx(10 * np.log10(255.0 ** 2 * a.size / d ** 2))
 
 
+def test_the_psnr_target_is_judged_scene_by_scene_not_on_the_rows_medians():
+    """A setting 1 dB worse on every scene but one can have today's median PSNR; the paired
+    per-scene change shows the loss."""
+    from benchmarks.render_quality import paired_psnr_change
+
+    today = [{"psnr": p} for p in (34.0, 35.0, 41.0, 42.0)]
+    worse = [{"psnr": p} for p in (33.0, 40.0, 37.0, 41.0)]  # -1, +5, -4, -1: medians of rows 38.5 = 38.5
+    change = paired_psnr_change({"today": today, "worse": worse}, "today")
+    assert change["today"] == (0.0, 0.0)
+    assert change["worse"] == (pytest.approx(-1.0), pytest.approx(-4.0))
+    with pytest.raises(ValueError, match="'short' has 1 scenes, today's row 4"):
+        paired_psnr_change({"today": today, "short": worse[:1]}, "today")
+
+
 def test_candidates_are_parsed_as_toml_values_and_bad_ones_name_the_problem():
     from benchmarks.render_quality import parse_candidate
 

@@ -247,6 +247,14 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     if hasattr(c, "use_guiding"):  # 3.4+, CPU only (Cycles ignores it on a GPU)
         c.use_guiding = render_cfg.path_guiding
     c.seed = seed  # every image samples with one noise pattern unless a caller asks otherwise
+    if hasattr(c, "sampling_pattern"):
+        # The factory start-up scene's pattern, which the batch command renders in and every
+        # measurement in docs/scale.md used; a scene made with scenes.new() would get
+        # "AUTOMATIC" (blue noise), which measured no better on these bins.
+        try:
+            c.sampling_pattern = "TABULATED_SOBOL"
+        except TypeError:
+            pass
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:
         scene.render.threads = render_cfg.threads
