@@ -476,7 +476,7 @@ def main(argv=None) -> int:
     if fb in med:
         good = change[fb][0] >= -TARGET_PSNR_DROP
         print(f"  {'met' if good else 'MISSED'}: without OpenImageDenoise the fallback reaches {med[fb]['psnr']:.2f} "
-              f"dB, {change[fb][0]:+.2f} dB per scene against today's denoised {today['psnr']:.2f} dB, at "
+              f"dB, {change[fb][0]:+.2f} dB per scene against today's row ({today['psnr']:.2f} dB), at "
               f"{med[fb]['idle'] / today['idle']:.2f}x today's time per image")
         ok &= good
     return 0 if ok else 1
