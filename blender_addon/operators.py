@@ -200,16 +200,20 @@ _ACTIVE: dict = {}  # "job": the running DatasetJob, "tmp": its temporary preset
 _PREVIEW: dict = {}  # the same for Render Preview's PreviewJob
 
 
+def _running(slot: dict):
+    """The job in ``slot`` while it runs, else None."""
+    job = slot.get("job")
+    return job if job is not None and job.running else None
+
+
 def active_job():
     """The running DatasetJob, or None."""
-    job = _ACTIVE.get("job")
-    return job if job is not None and job.running else None
+    return _running(_ACTIVE)
 
 
 def active_preview():
     """The running PreviewJob, or None."""
-    job = _PREVIEW.get("job")
-    return job if job is not None and job.running else None
+    return _running(_PREVIEW)
 
 
 def preview_running(op_class) -> bool:
@@ -397,22 +401,30 @@ Editor"""
         return f"{result.summary()}{where}"
 
 
-class AMODAL_OT_cancel_preview(Operator):
-    """Stop the background preview render"""
+class _CancelJob:
+    """Stop the background job in ``slot``; the button is greyed out, saying ``idle``, when none runs."""
 
-    bl_idname = "amodal.cancel_preview"
-    bl_label = "Cancel Preview"
+    slot: dict
+    idle: str
 
     @classmethod
     def poll(cls, context):
-        if active_preview() is None:
-            cls.poll_message_set("No preview is being rendered")
+        if _running(cls.slot) is None:
+            cls.poll_message_set(cls.idle)
             return False
         return True
 
     def execute(self, context):
-        _PREVIEW["job"].cancel()
+        self.slot["job"].cancel()
         return {"FINISHED"}
+
+
+class AMODAL_OT_cancel_preview(_CancelJob, Operator):
+    """Stop the background preview render"""
+
+    bl_idname = "amodal.cancel_preview"
+    bl_label = "Cancel Preview"
+    slot, idle = _PREVIEW, "No preview is being rendered"
 
 
 class AMODAL_OT_generate_dataset(_BackgroundJob, Operator):
@@ -462,22 +474,12 @@ stays usable meanwhile, and finished images are kept if it stops"""
         return job.status_line()
 
 
-class AMODAL_OT_cancel_dataset(Operator):
+class AMODAL_OT_cancel_dataset(_CancelJob, Operator):
     """Stop the background dataset render; finished images are kept and Generate Dataset resumes"""
 
     bl_idname = "amodal.cancel_dataset"
     bl_label = "Cancel"
-
-    @classmethod
-    def poll(cls, context):
-        if active_job() is None:
-            cls.poll_message_set("No dataset is being rendered")
-            return False
-        return True
-
-    def execute(self, context):
-        _ACTIVE["job"].cancel()
-        return {"FINISHED"}
+    slot, idle = _ACTIVE, "No dataset is being rendered"
 
 
 _BROWSER: dict = {}  # "dataset": the open browser.Dataset

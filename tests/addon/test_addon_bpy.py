@@ -217,8 +217,9 @@ def test_dataset_job_reports_bad_input(addon, tmp_path):
 
 
 @pytest.mark.slow
-def test_dataset_job_cancels_and_parses_progress(addon, tmp_path):
-    jobs, where = addon.jobs, addon._pipeline
+def test_dataset_job_cancels_and_parses_progress(addon, bpy_module, tmp_path):
+    """A running dataset job reports its progress, and the panel's Cancel button stops it."""
+    jobs, where, ops = addon.jobs, addon._pipeline, addon.operators
     argv = jobs.dataset_command(where.render_script(), QUICK, str(tmp_path / "ds"),
                                 extra=("--num", "3", "--set", "camera.width_px=64", "--set", "camera.height_px=48"))
     job = jobs.DatasetJob(argv, cwd=where.ROOT)
@@ -226,7 +227,13 @@ def test_dataset_job_cancels_and_parses_progress(addon, tmp_path):
         job.wait(0.2)
     assert job.running, job.lines[-20:]
     assert (job.done, job.total) == (1, 3) and abs(job.fraction - 1 / 3) < 1e-9
-    job.cancel()
+    assert not bpy_module.ops.amodal.cancel_preview.poll()  # the other slot is idle
+    ops._ACTIVE["job"] = job
+    try:
+        assert bpy_module.ops.amodal.cancel_dataset.poll()
+        assert bpy_module.ops.amodal.cancel_dataset() == {"FINISHED"}
+    finally:
+        ops._ACTIVE.pop("job", None)
     job.wait(30)
     assert job.state == "cancelled"
     assert job.status_line().startswith("Cancelled")
