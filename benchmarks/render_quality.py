@@ -25,8 +25,9 @@ setting) to the render time.
     python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"   # from today's
 
 Target (issue 13): the preset's settings give at least 2x the images per hour of
-"today" (64 samples, threshold 0.02, OpenImageDenoise) at a PSNR at most 0.5 dB lower.
-Exit code 1 when it is missed.
+"today" (64 samples, threshold 0.02, OpenImageDenoise) at a PSNR at most 0.5 dB lower: the
+median over the scenes of each scene's PSNR change against today's on the same scene (the
+table also gives the worst scene's). Exit code 1 when it is missed.
 """
 
 from __future__ import annotations
