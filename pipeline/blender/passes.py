@@ -25,8 +25,8 @@ from .materials import make_amodal_material
 from .scene import MADE_TAG
 
 __all__ = ["RenderPasses", "configure_cycles", "configure_photoreal", "render_photoreal", "render_amodal",
-           "pick_device", "denoiser_available", "photoreal_sampling", "settings_snapshot", "restore_settings",
-           "settings_preserved"]
+           "use_factory_sampling_pattern", "pick_device", "denoiser_available", "photoreal_sampling",
+           "settings_snapshot", "restore_settings", "settings_preserved"]
 
 
 @dataclass
@@ -205,6 +205,22 @@ def photoreal_sampling(render_cfg) -> tuple:
     return render_cfg.samples, render_cfg.adaptive_threshold, name
 
 
+def use_factory_sampling_pattern(scene) -> None:
+    """Give ``scene`` the factory start-up scene's sampling pattern (tabulated Sobol).
+
+    The batch command renders in that scene, and every measurement in docs/scale.md used it;
+    a scene made with ``scenes.new()`` gets "AUTOMATIC" (blue noise), which measured no
+    better on these bins.
+    """
+    c = getattr(scene, "cycles", None)  # None where the Cycles add-on is off
+    if c is None or not hasattr(c, "sampling_pattern"):
+        return
+    try:
+        c.sampling_pattern = "TABULATED_SOBOL"
+    except TypeError:  # a Blender whose patterns have other names
+        pass
+
+
 def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True, seed=0) -> None:
     scene.render.engine = "CYCLES"
     c = scene.cycles
@@ -247,14 +263,7 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     if hasattr(c, "use_guiding"):  # 3.4+, CPU only (Cycles ignores it on a GPU)
         c.use_guiding = render_cfg.path_guiding
     c.seed = seed  # every image samples with one noise pattern unless a caller asks otherwise
-    if hasattr(c, "sampling_pattern"):
-        # The factory start-up scene's pattern, which the batch command renders in and every
-        # measurement in docs/scale.md used; a scene made with scenes.new() would get
-        # "AUTOMATIC" (blue noise), which measured no better on these bins.
-        try:
-            c.sampling_pattern = "TABULATED_SOBOL"
-        except TypeError:
-            pass
+    use_factory_sampling_pattern(scene)
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:
         scene.render.threads = render_cfg.threads
