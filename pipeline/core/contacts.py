@@ -37,6 +37,8 @@ _SAMPLES = 600
 # Probe points refined exactly per mesh pair, deepest first, and the confirmed ones that
 # settle the verdict: the check needs "deeper than the tolerance", not the whole profile.
 _MAX_REFINE, _ENOUGH = 200, 8
+# Probe points whose exact search is done together, deepest first.
+_REFINE_BATCH = 16
 _PAIR_VERTICES = 1500
 
 
@@ -160,20 +162,39 @@ class MeshProbe:
         sure = d <= cdist[:, -1] - self.radius if k < len(self.faces) else np.ones(len(p), bool)
         todo = [i for i in np.flatnonzero(d > tolerance)  # nearer points cannot be too deep
                 if not sure[i] or self._inside(p[i], near[i], dist[i], q[i])]
+        order = sorted(todo, key=lambda i: -d[i])[:_MAX_REFINE]
         confirmed = 0
-        for i in sorted(todo, key=lambda i: -d[i])[:_MAX_REFINE]:
-            if not sure[i]:
-                # A triangle left out of the k nearest centroids can only be nearer than d if
-                # its centroid lies within d + the largest circumradius: search all of those.
-                cand = np.asarray(self.tree.query_ball_point(p[i], d[i] + self.radius), np.int64)
-                di, qi = self._closest(p[i:i + 1], cand[None])
-                if di[0].min() <= tolerance or not self._inside(p[i], cand, di[0], qi[0]):
-                    continue
-                d[i] = di[0].min()
-            out[idx[i]] = d[i]
-            confirmed += 1
-            if confirmed >= _ENOUGH:
-                break
+        for start in range(0, len(order), _REFINE_BATCH):
+            batch = order[start:start + _REFINE_BATCH]
+            exact = self._exact(p, d, [i for i in batch if not sure[i]])
+            for i in batch:
+                if not sure[i]:
+                    cand, di, qi = exact[i]
+                    if di.min() <= tolerance or not self._inside(p[i], cand, di, qi):
+                        continue
+                    d[i] = di.min()
+                out[idx[i]] = d[i]
+                confirmed += 1
+                if confirmed >= _ENOUGH:
+                    return out
+        return out
+
+    def _exact(self, p: np.ndarray, d: np.ndarray, rows: list) -> dict:
+        """{row: (triangles, distances, nearest points)} against every triangle that can be
+        nearer to ``p[row]`` than ``d[row]``, for the rows whose k nearest centroids may have
+        missed one: such a triangle's centroid lies within d + the largest circumradius.
+        One closest-point call for all the rows (the per-call cost is most of a small one)."""
+        if not rows:
+            return {}
+        cands = [np.asarray(self.tree.query_ball_point(p[i], d[i] + self.radius), np.int64) for i in rows]
+        flat = np.concatenate(cands)
+        owner = np.repeat(np.asarray(rows), [len(c) for c in cands])
+        q = trimesh.triangles.closest_point(self.triangles[flat], p[owner])
+        dist = np.linalg.norm(q - p[owner], axis=1)
+        out, s = {}, 0
+        for i, c in zip(rows, cands):
+            out[i] = (c, dist[s:s + len(c)], q[s:s + len(c)])
+            s += len(c)
         return out
 
     @property
