@@ -95,20 +95,15 @@ def cost_table(cfg, scenes: int) -> list[dict]:
     import bpy
 
     from pipeline.blender.passes import render_amodal, render_photoreal
-    from pipeline.blender.physics import simulate_drop
-    from pipeline.blender.scene import build_scene
     from pipeline.core.masks import derive_masks
     from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
-    from pipeline.generate import load_libraries
+    from pipeline.generate import build_and_drop, load_libraries
 
     libraries = load_libraries(cfg)
     jobs = [j for j in plan_images(cfg.replace(output={"num_train": scenes, "num_val": 0}))]
     rows = []
     for job in jobs:
-        spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
-        built = build_scene(spec, bpy.context.scene)
-        simulate_drop(built, spec, cfg.physics)
+        spec, built, _ = build_and_drop(cfg, libraries, job, bpy.context.scene)
         t, c = time.perf_counter(), time.process_time()
         _, ids, _ = render_photoreal(built, cfg.render)
         photoreal, cpu = time.perf_counter() - t, {"photoreal": time.process_time() - c}

@@ -56,11 +56,8 @@ def main(argv=None) -> int:
 
     from benchmarks.render_cost import load_config
     from pipeline.blender.passes import configure_photoreal
-    from pipeline.blender.physics import simulate_drop
-    from pipeline.blender.scene import build_scene
     from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
-    from pipeline.generate import load_libraries
+    from pipeline.generate import build_and_drop, load_libraries
 
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     try:
@@ -68,9 +65,7 @@ def main(argv=None) -> int:
     except Exception as exc:
         raise SystemExit(f"error: {exc}")
     job = plan_images(cfg.replace(output={"num_train": 1, "num_val": 0}))[0]
-    spec = sample_scene(cfg, load_libraries(cfg)[job.split], job.image_id, job.split, job.seed)
-    built = build_scene(spec, bpy.context.scene)
-    simulate_drop(built, spec, cfg.physics)
+    spec, built, _ = build_and_drop(cfg, load_libraries(cfg), job, bpy.context.scene)
     scene = built.scene
     print(f"Blender {bpy.app.version_string}; one scene of {args.preset}, {cfg.camera.width_px}x"
           f"{cfg.camera.height_px}, {len(spec.objects)} objects; the photoreal settings, undenoised, "

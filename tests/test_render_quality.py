@@ -55,21 +55,15 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     give other noise, so that a candidate's samples are not the reference's first ones."""
     from benchmarks.render_quality import REFERENCE_SEED, centred_region, render_region
     from pipeline.blender.passes import render_photoreal
-    from pipeline.blender.physics import simulate_drop
-    from pipeline.blender.scene import build_scene
     from pipeline.core.config import load_preset
     from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
-    from pipeline.generate import load_libraries
+    from pipeline.generate import build_and_drop, load_libraries
 
     bpy_module.ops.wm.read_factory_settings(use_empty=True)
     cfg = load_preset(f"{ROOT}/presets/quick.toml").replace(
         objects={"count": [6, 6]}, camera={"width_px": 96, "height_px": 72},
         render={"samples": 4, "denoise": False, "adaptive_threshold": 0.0})
-    job = plan_images(cfg)[0]
-    spec = sample_scene(cfg, load_libraries(cfg)["train"], job.image_id, job.split, job.seed)
-    built = build_scene(spec, bpy_module.context.scene)
-    simulate_drop(built, spec, cfg.physics)
+    _, built, _ = build_and_drop(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy_module.context.scene)
     # Blender dithers the 8-bit image by a hash of the pixel's place in the buffer it saves,
     # which a cropped region moves by up to 2 levels: compare the rendered pixels without it.
     built.scene.render.dither_intensity = 0.0

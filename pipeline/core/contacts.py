@@ -180,17 +180,15 @@ class MeshProbe:
         return out
 
     def _exact(self, p: np.ndarray, d: np.ndarray, rows: list) -> dict:
-        """{row: (triangles, distances, nearest points)} against every triangle that can be
+        """{row: (triangle indices, distances, nearest points)} for every triangle that can be
         nearer to ``p[row]`` than ``d[row]``, for the rows whose k nearest centroids may have
         missed one: such a triangle's centroid lies within d + the largest circumradius.
         One closest-point call for all the rows (the per-call cost is most of a small one)."""
         if not rows:
             return {}
         cands = [np.asarray(self.tree.query_ball_point(p[i], d[i] + self.radius), np.int64) for i in rows]
-        flat = np.concatenate(cands)
         owner = np.repeat(np.asarray(rows), [len(c) for c in cands])
-        q = trimesh.triangles.closest_point(self.triangles[flat], p[owner])
-        dist = np.linalg.norm(q - p[owner], axis=1)
+        dist, q = self._nearest_on(np.concatenate(cands), p[owner])
         out, s = {}, 0
         for i, c in zip(rows, cands):
             out[i] = (c, dist[s:s + len(c)], q[s:s + len(c)])
@@ -208,9 +206,13 @@ class MeshProbe:
     def _closest(self, p: np.ndarray, near: np.ndarray):
         """Distances (n, k) and nearest points (n, k, 3) from each point to its listed triangles."""
         n, k = near.shape
-        tri = self.triangles[near].reshape(-1, 3, 3)
-        q = trimesh.triangles.closest_point(tri, np.repeat(p, k, axis=0)).reshape(n, k, 3)
-        return np.linalg.norm(q - p[:, None], axis=2), q
+        dist, q = self._nearest_on(near.ravel(), np.repeat(p, k, axis=0))
+        return dist.reshape(n, k), q.reshape(n, k, 3)
+
+    def _nearest_on(self, faces: np.ndarray, points: np.ndarray):
+        """Distances (m,) and nearest points (m, 3) from ``points[j]`` to triangle ``faces[j]``."""
+        q = trimesh.triangles.closest_point(self.triangles[faces], points)
+        return np.linalg.norm(q - points, axis=1), q
 
     def _inside(self, p, near, dist, q) -> bool:
         """Inside, judged by the normals of the triangles nearest to ``p`` (all tied ones).
