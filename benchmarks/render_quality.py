@@ -2,13 +2,15 @@
 
 Each scene of the preset is built and dropped once, then rendered by every candidate
 setting (full frame, exactly as the pipeline renders it: ``render_photoreal``) and by a
-converged reference. The reference is affordable because it renders only a centred
-region of the frame (``render.use_border``; Cycles' samples depend on the pixel, not on
-the border, so the region's pixels are the ones a full-frame render would give, up to
-Blender's dither of the 8-bit image; tests/test_render_quality.py checks it), with many
-samples and a very low adaptive threshold, under a Cycles seed of its own. PSNR and SSIM of
-the display-referred RGB (the 8-bit image the dataset stores) are taken over that region,
-less a margin where a cropped denoise sees fewer neighbours; a denoised candidate is
+converged reference. The reference is affordable because it renders only small regions
+of the frame, 3 x 3 of them on a regular grid (``--tiles``), so that the ground around the
+bin, its walls and the objects weigh as much as they do in the image (``render.use_border``;
+Cycles' samples depend on the pixel, not on the border, so a region's pixels are the ones a
+full-frame render would give, up to Blender's dither of the 8-bit image;
+tests/test_render_quality.py checks it), with many samples and a very low adaptive
+threshold, under a Cycles seed of its own. PSNR and SSIM of the display-referred RGB (the
+8-bit image the dataset stores) are taken over the regions' pixels together, each less a
+margin where a cropped denoise sees fewer neighbours; a denoised candidate is
 compared with the denoised reference, an undenoised one with the undenoised reference
 ("after the same denoiser").
 
@@ -159,6 +161,38 @@ def centred_region(width: int, height: int, fraction: float) -> tuple:
     return x0, y0, x0 + w - 1, y0 + h - 1
 
 
+def region_boxes(width: int, height: int, fraction: float, tiles: int = 1) -> list:
+    """The reference's inclusive pixel boxes (x0, y0, x1, y1), rows from the top: ``tiles`` x
+    ``tiles`` boxes of ``fraction`` of each side, centred on a regular grid over the frame (box
+    (i, j)'s centre at ((i + 0.5) / tiles, (j + 0.5) / tiles) of the frame), so the measure sees
+    the ground around the bin, its walls and the objects in the proportion the image has them;
+    one tile is the centred region (``centred_region``)."""
+    if tiles < 1 or not 0 < fraction * tiles <= 1:
+        raise ValueError(f"{tiles} x {tiles} tiles of {fraction:g} of the frame's side do not fit in it")
+    if tiles == 1:
+        return [centred_region(width, height, fraction)]
+    w, h = max(16, round(width * fraction)), max(16, round(height * fraction))
+    boxes = []
+    for j in range(tiles):
+        for i in range(tiles):
+            x0 = min(max(0, round((i + 0.5) * width / tiles - w / 2)), width - w)
+            y0 = min(max(0, round((j + 0.5) * height / tiles - h / 2)), height - h)
+            boxes.append((x0, y0, x0 + w - 1, y0 + h - 1))
+    return boxes
+
+
+def tiles_psnr_ssim(image: np.ndarray, refs: list, boxes: list, margin: int) -> tuple:
+    """PSNR over the pixels of every box (less ``margin``) together, and the mean of the boxes'
+    SSIM (equal-sized boxes: the mean over those pixels), of full-frame ``image`` against the
+    reference crops ``refs``."""
+    inner = (slice(margin, -margin or None), slice(margin, -margin or None))
+    crops = [image[y0:y1 + 1, x0:x1 + 1][inner] for x0, y0, x1, y1 in boxes]
+    refs = [r[inner] for r in refs]
+    flat = np.concatenate([c.reshape(-1, c.shape[-1]) for c in crops])
+    flat_ref = np.concatenate([r.reshape(-1, r.shape[-1]) for r in refs])
+    return psnr(flat, flat_ref), float(np.mean([ssim(c, r) for c, r in zip(crops, refs)]))
+
+
 def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED) -> np.ndarray:
     """The photoreal RGB of pixel box ``box`` only (Cycles' render border, cropped), sampled
     with Cycles seed ``seed``."""
@@ -187,7 +221,7 @@ def timed_render(built, render_cfg):
 
 
 def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_samples: int,
-        ref_threshold: float, save_dir: str | None, only: int | None = None) -> dict:
+        ref_threshold: float, save_dir: str | None, only: int | None = None, tiles: int = 1) -> dict:
     import bpy
 
     from pipeline.blender.passes import denoiser_available, photoreal_sampling, render_amodal
@@ -228,8 +262,8 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
         cores = os.cpu_count() or 1
         idle_over, idle_today = c_physics + c_masks, c_old + c_masks
         W, H = cfg.camera.width_px, cfg.camera.height_px
-        box = centred_region(W, H, fraction)
-        x0, y0, x1, y1 = box
+        boxes = region_boxes(W, H, fraction, tiles)
+        x0, y0, x1, y1 = boxes[0]
         refs = {}
         for denoised in sorted({rc.denoise and oidn for _, rc in candidates}):
             ref_cfg = cfg.render.__class__(**{**cfg.render.__dict__, "samples": ref_samples,
@@ -241,20 +275,16 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                                               "fallback_samples": ref_samples,
                                               "fallback_adaptive_threshold": ref_threshold})
             t = time.perf_counter()
-            refs[denoised] = render_region(built, ref_cfg, box)
+            refs[denoised] = [render_region(built, ref_cfg, box) for box in boxes]
             print(f"  scene {job.image_id}: reference {'denoised' if denoised else 'undenoised'} "
-                  f"({ref_samples} samples, threshold {ref_threshold:g}, {x1 - x0 + 1}x{y1 - y0 + 1} px region) "
-                  f"{time.perf_counter() - t:.1f} s", flush=True)
-        m = margin
+                  f"({ref_samples} samples, threshold {ref_threshold:g}, {len(boxes)} x {x1 - x0 + 1}x{y1 - y0 + 1} "
+                  f"px) {time.perf_counter() - t:.1f} s", flush=True)
         order = candidates[n % len(candidates):] + candidates[:n % len(candidates)]
         for name, rc in order:
             rgb, wall, cpu = timed_render(built, rc)
             s, _, d = photoreal_sampling(rc)
-            ref = refs[bool(d)]
-            crop = rgb[y0:y1 + 1, x0:x1 + 1]
-            inner = (slice(m, -m or None), slice(m, -m or None))
-            row = {"wall": wall, "cpu": cpu, "psnr": psnr(crop[inner], ref[inner]),
-                   "ssim": ssim(crop[inner], ref[inner]),
+            quality = tiles_psnr_ssim(rgb, refs[bool(d)], boxes, margin)
+            row = {"wall": wall, "cpu": cpu, "psnr": quality[0], "ssim": quality[1],
                    "image": wall + (today_overhead if name == candidates[0][0] else overhead[-1]),
                    "idle": cpu / cores + (idle_today if name == candidates[0][0] else idle_over)}
             results[name].append(row)
@@ -264,15 +294,22 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                 from PIL import Image
 
                 os.makedirs(save_dir, exist_ok=True)
-                Image.fromarray(crop).save(os.path.join(save_dir, f"{job.image_id}_{name.replace(' ', '_')}.png"))
+                crops = [rgb[b[1]:b[3] + 1, b[0]:b[2] + 1] for b in boxes]
+                Image.fromarray(_mosaic(crops, tiles)).save(
+                    os.path.join(save_dir, f"{job.image_id}_{name.replace(' ', '_')}.png"))
         if save_dir:
             from PIL import Image
 
             for d, ref in refs.items():
-                Image.fromarray(ref).save(os.path.join(save_dir, f"{job.image_id}_reference_{int(d)}.png"))
+                Image.fromarray(_mosaic(ref, tiles)).save(os.path.join(save_dir, f"{job.image_id}_reference_{int(d)}.png"))
         print(f"  scene {job.image_id}: {len(built.objects)} objects, physics {physics:.2f} s "
               f"({settle.frames} frames; today's physics {t_old:.2f} s), masks {masks:.2f} s", flush=True)
     return {"rows": results, "overhead": overhead}
+
+
+def _mosaic(crops: list, tiles: int) -> np.ndarray:
+    """The tiles' crops in one image, in their grid's rows."""
+    return np.concatenate([np.concatenate(crops[j * tiles:(j + 1) * tiles], axis=1) for j in range(tiles)], axis=0)
 
 
 def hull_penetration_mm(built) -> float:
@@ -377,8 +414,12 @@ def main(argv=None) -> int:
     p.add_argument("--levers", action="store_true", help="also each lever alone, changed from today's settings")
     p.add_argument("--no-fallback", action="store_true",
                    help="leave out the preset's no-OpenImageDenoise fallback (undenoised) candidate")
-    p.add_argument("--region", type=float, default=0.25,
-                   help="side of the reference's centred region as a fraction of the frame's (default 0.25)")
+    p.add_argument("--tiles", type=int, default=3,
+                   help="the reference renders TILES x TILES regions on a regular grid over the frame "
+                        "(default 3); 1: one centred region, what runs 1-6 of docs/scale.md measured on")
+    p.add_argument("--region", type=float, default=None,
+                   help="side of each reference region as a fraction of the frame's (default 0.1 with "
+                        "tiles, 0.25 for one centred region)")
     p.add_argument("--margin", type=int, default=6, help="pixels left out at the region's edges (default 6)")
     p.add_argument("--reference-samples", type=int, default=2048)
     p.add_argument("--reference-threshold", type=float, default=0.002)
@@ -393,6 +434,10 @@ def main(argv=None) -> int:
     if argv is None and "--" in sys.argv:  # inside Blender: our arguments follow "--"
         argv = sys.argv[sys.argv.index("--") + 1:]
     args = p.parse_args(argv)
+    if args.region is None:
+        args.region = 0.25 if args.tiles == 1 else 0.1
+    if args.tiles < 1 or not 0 < args.region * args.tiles <= 1:
+        p.error(f"--tiles {args.tiles} --region {args.region:g}: the regions do not fit in the frame")
 
     import bpy
 
@@ -434,13 +479,15 @@ def main(argv=None) -> int:
     print(f"Blender {bpy.app.version_string}, Python {platform.python_version()}, {os.cpu_count()} CPU cores "
           f"({platform.processor() or platform.machine()}); OpenImageDenoise {'yes' if oidn else 'NO'}", flush=True)
     print(f"{args.scenes} scenes of {args.preset}, {c.width_px}x{c.height_px}; reference: {args.reference_samples} "
-          f"samples, adaptive threshold {args.reference_threshold:g}, on the centred {args.region:g} x "
-          f"{args.region:g} region, PSNR/SSIM without a {args.margin} px margin", flush=True)
+          f"samples, adaptive threshold {args.reference_threshold:g}, on "
+          + (f"the centred {args.region:g} x {args.region:g} region" if args.tiles == 1 else
+             f"{args.tiles} x {args.tiles} regions of {args.region:g} x {args.region:g} the frame on a grid over it")
+          + f", PSNR/SSIM without a {args.margin} px margin", flush=True)
     if args.jobs > 1 and args.only_scene is None:
         out = _parallel(argv if argv is not None else sys.argv[1:], args)
     else:
         out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
-                  args.reference_threshold, args.save, args.only_scene)
+                  args.reference_threshold, args.save, args.only_scene, args.tiles)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh)

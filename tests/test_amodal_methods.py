@@ -13,7 +13,7 @@ def iou(a, b):
     return 1.0 if union == 0 else (a & b).sum() / union
 
 
-@pytest.mark.parametrize("count, seed", [((10, 12), 3), ((16, 18), 4)])
+@pytest.mark.parametrize("count, seed", [((10, 12), 6), ((16, 18), 4)])
 def test_single_pass_amodal_masks_match_one_render_per_object(bpy_module, count, seed):
     from pipeline.blender.passes import render_amodal
     from pipeline.blender.physics import simulate_drop

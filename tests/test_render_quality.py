@@ -37,6 +37,30 @@ def test_the_psnr_target_is_judged_scene_by_scene_not_on_the_rows_medians():
         paired_psnr_change({"today": today, "short": worse[:1]}, "today")
 
 
+def test_reference_tiles_spread_over_the_frame_and_are_scored_together():
+    from benchmarks.render_quality import centred_region, region_boxes, tiles_psnr_ssim, psnr, ssim
+
+    boxes = region_boxes(640, 480, 0.1, 3)
+    assert len(boxes) == 9 and len({(b[2] - b[0], b[3] - b[1]) for b in boxes}) == 1
+    assert boxes[0] == (75, 56, 138, 103) and boxes[4] == (288, 216, 351, 263)  # 64 x 48, centres at 1/6, 1/2
+    assert all(0 <= x0 <= x1 < 640 and 0 <= y0 <= y1 < 480 for x0, y0, x1, y1 in boxes)
+    assert region_boxes(640, 480, 0.25, 1) == [centred_region(640, 480, 0.25)]
+    with pytest.raises(ValueError, match="4 x 4 tiles of 0.3"):
+        region_boxes(640, 480, 0.3, 4)
+    # Scored together: the PSNR of all the tiles' inner pixels, the mean of their SSIMs.
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    boxes = region_boxes(64, 48, 0.25, 2)
+    refs = [image[y0:y1 + 1, x0:x1 + 1].copy() for x0, y0, x1, y1 in boxes]
+    assert tiles_psnr_ssim(image, refs, boxes, 2) == (float("inf"), pytest.approx(1.0))
+    refs[3][5, 5, 0] ^= 0x40  # one value off by 64, inside the margin-less part of the last tile
+    inner = [r[2:-2, 2:-2] for r in refs]
+    crops = [image[y0:y1 + 1, x0:x1 + 1][2:-2, 2:-2] for x0, y0, x1, y1 in boxes]
+    got = tiles_psnr_ssim(image, refs, boxes, 2)
+    assert got[0] == pytest.approx(psnr(np.concatenate(crops), np.concatenate(inner)))
+    assert got[1] == pytest.approx(np.mean([ssim(c, r) for c, r in zip(crops, inner)])) and got[1] < 1.0
+
+
 def test_candidates_are_parsed_as_toml_values_and_bad_ones_name_the_problem():
     from benchmarks.render_quality import parse_candidate
 
@@ -53,7 +77,7 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     """The benchmark renders its converged reference on a centred region only: that region must
     hold the pixels a full-frame render gives (same seed), and the reference's own seed must
     give other noise, so that a candidate's samples are not the reference's first ones."""
-    from benchmarks.render_quality import REFERENCE_SEED, centred_region, render_region
+    from benchmarks.render_quality import REFERENCE_SEED, centred_region, region_boxes, render_region
     from pipeline.blender.passes import render_photoreal
     from pipeline.core.config import load_preset
     from pipeline.core.plan import plan_images
@@ -68,6 +92,9 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     # which a cropped region moves by up to 2 levels: compare the rendered pixels without it.
     built.scene.render.dither_intensity = 0.0
     full, _, _ = render_photoreal(built, cfg.render)
+    corner = region_boxes(96, 72, 0.25, 3)[0]  # a tile of the grid the benchmark measures on
+    x0, y0, x1, y1 = corner
+    np.testing.assert_array_equal(render_region(built, cfg.render, corner, seed=0), full[y0:y1 + 1, x0:x1 + 1])
     box = centred_region(96, 72, 0.5)
     x0, y0, x1, y1 = box
     crop = full[y0:y1 + 1, x0:x1 + 1]

@@ -123,34 +123,84 @@ def test_categories_bop_ids_and_the_checker(objects_dataset):
     assert f"low {low:.2f} % (target 100.00, {low - 100:+.2f})" in check.stdout
 
 
-def test_heavy_object_dropped_on_a_thin_light_one_sinks_into_nothing(bpy_module):
-    from pipeline.blender.physics import simulate_drop
+def _heavy_box_over_plate(plate_m: float, plate_kg: float, heavy_kg: float, drop_z: float):
+    """A 22 x 20 x 12 cm box of ``heavy_kg`` spawned at height ``drop_z`` over a 14 x 12 cm plate
+    ``plate_m`` thick of ``plate_kg`` lying on the bin's floor: (spec, built scene)."""
     from pipeline.blender.scene import build_scene
     from pipeline.core.assets import Asset
-    from pipeline.core.config import PhysicsConfig, SceneConfig
+    from pipeline.core.config import SceneConfig
     from pipeline.core.materials import MaterialSpec
     from pipeline.core.sampling import sample_scene
 
     heavy = trimesh.creation.box((0.22, 0.2, 0.12))
-    thin = trimesh.creation.box((0.14, 0.12, 0.004))
+    plate = trimesh.creation.box((0.14, 0.12, plate_m))
     assets = [Asset("heavy", "user", "train", heavy, False, volume_m3=heavy.volume),
-              Asset("thin", "user", "train", thin, False, volume_m3=thin.volume)]
-    cfg = SceneConfig().replace(objects={"count": [2, 2], "families": ["box"]},
-                                lighting={"hdris": []})
+              Asset("plate", "user", "train", plate, False, volume_m3=plate.volume)]
+    cfg = SceneConfig().replace(objects={"count": [2, 2], "families": ["box"]}, lighting={"hdris": []})
     spec = sample_scene(cfg, assets, 1, "train", 5)
     look = MaterialSpec("plastic", (0.5, 0.5, 0.5))
-    objs = (dataclasses.replace(spec.objects[0], asset=assets[1], position=(0.0, 0.0, 0.01),
-                                quaternion=(1.0, 0.0, 0.0, 0.0), mass_kg=0.005, material=look),
-            dataclasses.replace(spec.objects[1], asset=assets[0], position=(0.01, 0.0, 0.35),
-                                quaternion=(1.0, 0.0, 0.0, 0.0), mass_kg=40.0, material=look))
+    objs = (dataclasses.replace(spec.objects[0], asset=assets[1], position=(0.0, 0.0, plate_m / 2 + 0.001),
+                                quaternion=(1.0, 0.0, 0.0, 0.0), mass_kg=plate_kg, material=look),
+            dataclasses.replace(spec.objects[1], asset=assets[0], position=(0.01, 0.0, drop_z),
+                                quaternion=(1.0, 0.0, 0.0, 0.0), mass_kg=heavy_kg, material=look))
     spec = dataclasses.replace(spec, objects=objs)
-    built = build_scene(spec)
+    return spec, build_scene(spec)
+
+
+def test_heavy_object_dropped_on_a_thin_light_one_sinks_into_nothing(bpy_module):
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.core.config import PhysicsConfig
+
+    spec, built = _heavy_box_over_plate(0.004, 0.005, 40.0, 0.35)
     result = simulate_drop(built, spec, PhysicsConfig())
     poses = {k: (built.specs[k].asset.mesh, np.array(ob.matrix_world)) for k, ob in built.objects.items()}
     assert find_penetrations(poses, spec.bin, 0.002) == []
     # Both either rest on top of each other, or the one that sank in was removed and counted.
     assert set(poses) | set(result.sunk) | set(result.removed) == {1, 2}
     assert 2 in poses and poses[2][1][2, 3] < 0.1, "the heavy box did not come to rest in the bin"
+
+
+def test_a_light_plate_hit_from_above_is_not_knocked_through_the_floor(bpy_module):
+    """A 5 kg box falling 60 cm onto a 20 g, 2 cm plate lying on the floor: the plate stays on
+    top of the floor. The drop collided with the bin's own triangle mesh before, and the plate
+    came out below its 12 mm floor, onto the ground, and was removed as sunk."""
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.core.config import PhysicsConfig
+
+    spec, built = _heavy_box_over_plate(0.02, 0.02, 5.0, 0.6)
+    objects_before = set(bpy_module.data.objects)
+    result = simulate_drop(built, spec, PhysicsConfig())
+    assert result.sunk == () and result.removed == ()
+    z = {k: float(np.array(ob.matrix_world)[2, 3]) for k, ob in built.objects.items()}
+    assert abs(z[1] - 0.01) < 0.002, f"the plate lies at z = {z[1]:.4f} m, not on the floor (0.01)"
+    assert z[2] > 0.06, "the heavy box did not land on the plate"
+    # The drop's collision boxes are gone with it, and the bin and ground got no rigid body.
+    assert set(bpy_module.data.objects) == objects_before
+    assert all(ob.rigid_body is None for ob in built.statics)
+
+
+def test_default_scenes_that_sank_objects_into_the_floor_now_keep_them(bpy_module):
+    """Four default-preset scenes in which objects landing on a cup or mug knocked it through
+    the bin's floor (6 objects in 12 scenes were removed so): they now keep every object in
+    the bin, none deeper than the tolerance anywhere."""
+    from pipeline.blender.physics import simulate_drop
+    from pipeline.blender.scene import build_scene
+    from pipeline.core.config import load_preset
+    from pipeline.core.plan import plan_images
+    from pipeline.core.sampling import sample_scene
+    from pipeline.generate import load_libraries
+
+    cfg = load_preset(os.path.join(ROOT, "presets", "default.toml"))
+    libraries = load_libraries(cfg)
+    jobs = plan_images(cfg.replace(output={"num_train": 10, "num_val": 0}))
+    for n in (1, 2, 4, 9):
+        job = jobs[n]
+        spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+        built = build_scene(spec)
+        result = simulate_drop(built, spec, cfg.physics)
+        assert result.sunk == (), f"scene {n}: objects {result.sunk} sank into something"
+        poses = {k: (built.specs[k].asset.mesh, np.array(ob.matrix_world)) for k, ob in built.objects.items()}
+        assert find_penetrations(poses, spec.bin, cfg.physics.max_penetration_m) == []
 
 
 def _two_plate_scene(waves, tall=False):

@@ -8,7 +8,8 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.contacts import MeshProbe, find_penetrations
+from ..core.contacts import MeshProbe, bin_boxes, find_penetrations, ground_box
+from .scene import boxes_mesh
 
 __all__ = ["SettleResult", "simulate_drop", "repair_penetrations"]
 
@@ -127,6 +128,50 @@ def repair_penetrations(built, spec, physics) -> list:
     return victims
 
 
+# The bin's floor collides as a slab this much deeper than the visible floor, down into the
+# ground slab: an object knocked into the floor by one landing on it is pushed back up, where
+# with the floor's true 1-2 cm it came out below it and lay on the ground.
+_FLOOR_DEPTH_M = 0.1
+
+
+def collider_boxes(b) -> list:
+    """The boxes (centre xyz, size xyz) the drop collides with in place of the bin and ground
+    meshes: the bin's walls exactly (``contacts.bin_boxes``, what the penetration check reads),
+    its floor with the same top face but ``_FLOOR_DEPTH_M`` deeper, and the ground slab."""
+    (cx, cy, _), (sx, sy, t) = bin_boxes(b)[0]
+    floor = ((cx, cy, -(t + _FLOOR_DEPTH_M) / 2), (sx, sy, t + _FLOOR_DEPTH_M))
+    return [floor, *bin_boxes(b)[1:], ground_box(b)]
+
+
+def _add_colliders(built, b) -> list:
+    """Temporary invisible passive boxes for one settle (``collider_boxes``).
+
+    Bullet pushes an object out of a convex box through the box's nearest face; out of the
+    bin's triangle mesh it pushed one knocked halfway into the thin floor out below it.
+    """
+    out = []
+    for i, (centre, size) in enumerate(collider_boxes(b)):
+        ob = bpy.data.objects.new(f"amodal_drop_collider_{i}", boxes_mesh(f"amodal_drop_collider_{i}", [((0, 0, 0), size)]))
+        ob.location = centre  # a BOX shape is centred on its object's origin
+        ob.hide_render = True
+        built.collection.objects.link(ob)
+        _add_rigid_body(built.scene, ob, "PASSIVE")
+        rb = ob.rigid_body
+        rb.collision_shape = "BOX"
+        rb.friction = 0.6
+        rb.use_margin = True
+        rb.collision_margin = 0.0005
+        out.append(ob)
+    return out
+
+
+def _remove_colliders(colliders) -> None:
+    for ob in colliders:
+        mesh = ob.data
+        bpy.data.objects.remove(ob, do_unlink=True)
+        bpy.data.meshes.remove(mesh)
+
+
 def _settle(built, spec, physics, only: set | None = None) -> SettleResult:
     """Run the simulation until every object rests or the frame limit, then bake the poses.
 
@@ -151,12 +196,16 @@ def _settle(built, spec, physics, only: set | None = None) -> SettleResult:
     world.point_cache.frame_start = 1
     world.point_cache.frame_end = physics.max_frames + 1
 
-    for ob in built.statics:
-        _add_rigid_body(scene, ob, "PASSIVE")
-        ob.rigid_body.collision_shape = "MESH"
-        ob.rigid_body.friction = 0.6
-        ob.rigid_body.use_margin = True
-        ob.rigid_body.collision_margin = 0.0005
+    colliders = _add_colliders(built, spec.bin)
+    try:
+        return _run_and_bake(built, spec, physics, only, added)
+    finally:
+        _remove_colliders(colliders)
+
+
+def _run_and_bake(built, spec, physics, only, added: bool) -> SettleResult:
+    """``_settle``'s simulation in the world it set up (``added``: it made the world)."""
+    scene, world = built.scene, built.scene.rigidbody_world
     movers = [built.objects[k] for k in sorted(built.objects) if only is None or k in only]
     for ob in movers:
         o = built.specs[ob.pass_index]

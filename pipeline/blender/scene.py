@@ -17,11 +17,11 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core.config import RenderConfig
-from ..core.contacts import bin_boxes
+from ..core.contacts import bin_boxes, ground_box
 from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
 from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
 
-__all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts",
+__all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts", "boxes_mesh",
            "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids"]
 
 COLLECTION = "Amodal Studio"
@@ -109,7 +109,8 @@ def bin_mesh_parts(spec) -> list:
     return bin_boxes(spec)
 
 
-def _boxes_mesh(name, parts) -> bpy.types.Mesh:
+def boxes_mesh(name, parts) -> bpy.types.Mesh:
+    """One mesh of the boxes ``parts`` [(centre xyz, size xyz)], in its object's coordinates."""
     corners = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
     quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
     tris = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
@@ -198,11 +199,10 @@ def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | 
     built = BuiltScene(scene=scene, collection=coll)
 
     b = spec.bin
-    bin_ob = _link(built, "Bin", _boxes_mesh("bin", bin_mesh_parts(b)))
+    bin_ob = _link(built, "Bin", boxes_mesh("bin", bin_mesh_parts(b)))
     bin_ob.data.materials.append(make_material(b.material, "bin"))
-    size = 6.0 * max(b.inner_length, b.inner_width) + 2.0
     # A thick slab, so nothing falling off the bin tunnels through the ground.
-    ground = _link(built, "Ground", _boxes_mesh("ground", [((0, 0, -b.wall_thickness - 0.05), (size, size, 0.1))]))
+    ground = _link(built, "Ground", boxes_mesh("ground", [ground_box(b)]))
     ground.data.materials.append(make_material(b.floor_material, "ground"))
     built.statics = [bin_ob, ground]
     for ob in built.statics:

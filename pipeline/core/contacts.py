@@ -100,6 +100,13 @@ def bin_boxes(spec) -> list:
             ((0, +(W + t) / 2, H / 2), (L, t, H)), ((0, -(W + t) / 2, H / 2), (L, t, H))]
 
 
+def ground_box(spec) -> tuple:
+    """The ground slab the bin stands on (centre xyz, size xyz), world metres: 10 cm thick, its
+    top face at the bottom of the bin's floor (z = -wall_thickness), reaching well past the bin."""
+    size = 6.0 * max(spec.inner_length, spec.inner_width) + 2.0
+    return (0.0, 0.0, -spec.wall_thickness - 0.05), (size, size, 0.1)
+
+
 def winding_number(triangles: np.ndarray, points: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
     """Generalised winding number of a triangle soup at each point (about 1 inside, 0 outside).
 
