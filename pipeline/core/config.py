@@ -189,9 +189,10 @@ class RenderConfig:
                       1, 100000)
     adaptive_threshold: float = _f(0.07, "Cycles adaptive-sampling noise threshold; 0 disables it",
                                    0.0, 1.0)
-    adaptive_min_samples: int = _f(14, "samples every pixel gets before adaptive sampling may stop it; "
+    adaptive_min_samples: int = _f(16, "samples every pixel gets before adaptive sampling may stop it; "
                                       "Cycles checks every 16 samples, first at the next multiple of 16 "
-                                      "above this (14: 16, 16: 32); 0 = Cycles' automatic choice", 0, 100000)
+                                      "above this (14: 16, 16: 32: a pixel stopped at 16 lets the denoiser "
+                                      "smear dark glossy floors); 0 = Cycles' automatic choice", 0, 100000)
     denoise: bool = _f(True, "run OpenImageDenoise on the photoreal image")
     denoise_passes: str = _f("albedo_normal", "guide passes the denoiser reads: albedo_normal, albedo or none",
                              choices=("albedo_normal", "albedo", "none"))
