@@ -150,18 +150,23 @@ def _add_colliders(built, b) -> list:
     bin's triangle mesh it pushed one knocked halfway into the thin floor out below it.
     """
     out = []
-    for i, (centre, size) in enumerate(collider_boxes(b)):
-        ob = bpy.data.objects.new(f"amodal_drop_collider_{i}", boxes_mesh(f"amodal_drop_collider_{i}", [((0, 0, 0), size)]))
-        ob.location = centre  # a BOX shape is centred on its object's origin
-        ob.hide_render = True
-        built.collection.objects.link(ob)
-        _add_rigid_body(built.scene, ob, "PASSIVE")
-        rb = ob.rigid_body
-        rb.collision_shape = "BOX"
-        rb.friction = 0.6
-        rb.use_margin = True
-        rb.collision_margin = 0.0005
-        out.append(ob)
+    try:
+        for i, (centre, size) in enumerate(collider_boxes(b)):
+            name = f"amodal_drop_collider_{i}"
+            ob = bpy.data.objects.new(name, boxes_mesh(name, [((0, 0, 0), size)]))
+            out.append(ob)
+            ob.location = centre  # a BOX shape is centred on its object's origin
+            ob.hide_render = True
+            built.collection.objects.link(ob)
+            _add_rigid_body(built.scene, ob, "PASSIVE")
+            rb = ob.rigid_body
+            rb.collision_shape = "BOX"
+            rb.friction = 0.6
+            rb.use_margin = True
+            rb.collision_margin = 0.0005
+    except BaseException:
+        _remove_colliders(out)  # nothing of a failed drop's set-up stays in the scene
+        raise
     return out
 
 
