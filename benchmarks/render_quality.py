@@ -161,14 +161,19 @@ def centred_region(width: int, height: int, fraction: float) -> tuple:
     return x0, y0, x0 + w - 1, y0 + h - 1
 
 
+def check_tiles(fraction: float, tiles: int) -> None:
+    """ValueError unless ``tiles`` x ``tiles`` regions of ``fraction`` of a side fit in the frame."""
+    if tiles < 1 or not 0 < fraction * tiles <= 1:
+        raise ValueError(f"{tiles} x {tiles} tiles of {fraction:g} of the frame's side do not fit in it")
+
+
 def region_boxes(width: int, height: int, fraction: float, tiles: int = 1) -> list:
     """The reference's inclusive pixel boxes (x0, y0, x1, y1), rows from the top: ``tiles`` x
     ``tiles`` boxes of ``fraction`` of each side, centred on a regular grid over the frame (box
     (i, j)'s centre at ((i + 0.5) / tiles, (j + 0.5) / tiles) of the frame), so the measure sees
     the ground around the bin, its walls and the objects in the proportion the image has them;
     one tile is the centred region (``centred_region``)."""
-    if tiles < 1 or not 0 < fraction * tiles <= 1:
-        raise ValueError(f"{tiles} x {tiles} tiles of {fraction:g} of the frame's side do not fit in it")
+    check_tiles(fraction, tiles)
     if tiles == 1:
         return [centred_region(width, height, fraction)]
     w, h = max(16, round(width * fraction)), max(16, round(height * fraction))
@@ -436,8 +441,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.region is None:
         args.region = 0.25 if args.tiles == 1 else 0.1
-    if args.tiles < 1 or not 0 < args.region * args.tiles <= 1:
-        p.error(f"--tiles {args.tiles} --region {args.region:g}: the regions do not fit in the frame")
+    try:
+        check_tiles(args.region, args.tiles)
+    except ValueError as exc:
+        p.error(f"--tiles {args.tiles} --region {args.region:g}: {exc}")
 
     import bpy
 

@@ -138,9 +138,9 @@ def collider_boxes(b) -> list:
     """The boxes (centre xyz, size xyz) the drop collides with in place of the bin and ground
     meshes: the bin's walls exactly (``contacts.bin_boxes``, what the penetration check reads),
     its floor with the same top face but ``_FLOOR_DEPTH_M`` deeper, and the ground slab."""
-    (cx, cy, _), (sx, sy, t) = bin_boxes(b)[0]
+    ((cx, cy, _), (sx, sy, t)), *walls = bin_boxes(b)
     floor = ((cx, cy, -(t + _FLOOR_DEPTH_M) / 2), (sx, sy, t + _FLOOR_DEPTH_M))
-    return [floor, *bin_boxes(b)[1:], ground_box(b)]
+    return [floor, *walls, ground_box(b)]
 
 
 def _add_colliders(built, b) -> list:
