@@ -63,7 +63,7 @@ REFERENCE_SEED = 7
 TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
          "denoise_passes": "albedo_normal", "denoise_prefilter": "accurate", "denoise_quality": "high",
          "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True,
-         "filter_glossy": 1.0, "path_guiding": False, "world_map_px": 512}
+         "filter_glossy": 1.0, "path_guiding": False, "world_map_px": 512, "sampling_pattern": "tabulated_sobol"}
 
 # Today's physics, where the preset changed it (the drop is timed with both).
 TODAY_PHYSICS = {"substeps": 10}
@@ -277,6 +277,7 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                                               "light_tree": True, "max_bounces": max(cfg.render.max_bounces, 16),
                                               "filter_glossy": 1.0, "path_guiding": False,
                                               "world_map_px": max(cfg.render.world_map_px, 4096),
+                                              "sampling_pattern": "tabulated_sobol",  # its seed decorrelates it
                                               "fallback_samples": ref_samples,
                                               "fallback_adaptive_threshold": ref_threshold})
             t = time.perf_counter()

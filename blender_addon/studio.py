@@ -55,8 +55,8 @@ def ensure_studio(source):
 
 def _factory_defaults(scene) -> None:
     """Settings where a new scene differs from the factory start-up scene the batch command renders in
-    (Blender 4.3-5.0), so Build Scene + Render Preview give the batch command's pixels."""
-    pipeline("blender.passes").use_factory_sampling_pattern(scene)  # also for F12 renders of the scene
+    (Blender 4.3-5.0), so Build Scene + Render Preview give the batch command's pixels (Build Scene
+    sets the preset's sampling pattern)."""
     vs = scene.view_settings
     if hasattr(vs, "white_balance_temperature"):
         vs.white_balance_temperature, vs.white_balance_tint = 6500.0, 10.0

@@ -210,25 +210,27 @@ def test_cycles_gets_the_preset_sampling_or_the_measured_fallback_without_a_deno
         bpy_module.data.scenes.remove(scene)
 
 
-def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_the_factory_sampling_pattern(bpy_module):
+def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_sampling_pattern(bpy_module):
     """render.filter_glossy defaults to Cycles' own 1.0 (what the pipeline always rendered
-    with) and, like render.path_guiding, reaches the scene as the preset says; any scene
-    renders with the factory scene's sampling pattern."""
+    with) and, like render.path_guiding and render.sampling_pattern, reaches the scene as the
+    preset says, whatever pattern the scene had (the factory start-up scene's is tabulated Sobol,
+    a new scene's "automatic")."""
     from pipeline.blender import passes
     from pipeline.core.config import SceneConfig
 
     scene = bpy_module.data.scenes.new("glossy_probe")
     try:
-        assert scene.cycles.sampling_pattern == "AUTOMATIC"  # a new scene's, not the factory scene's
+        scene.cycles.sampling_pattern = "TABULATED_SOBOL"
         passes.configure_cycles(scene, SceneConfig().render)
         assert scene.cycles.blur_glossy == pytest.approx(1.0) and not scene.cycles.use_guiding
-        assert scene.cycles.sampling_pattern == "TABULATED_SOBOL"  # what the batch command renders with
-        render = SceneConfig().replace(render={"filter_glossy": 0.0, "path_guiding": True}).render
+        assert scene.cycles.sampling_pattern == "BLUE_NOISE"  # the default preset's
+        render = SceneConfig().replace(render={"filter_glossy": 0.0, "path_guiding": True,
+                                               "sampling_pattern": "tabulated_sobol"}).render
         passes.configure_cycles(scene, render)
         assert scene.cycles.blur_glossy == 0.0 and scene.cycles.use_guiding
+        assert scene.cycles.sampling_pattern == "TABULATED_SOBOL"
     finally:
         bpy_module.data.scenes.remove(scene)
-
 
 def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world_does_not(bpy_module):
     """render.world_map_px sizes the importance map of the HDRI world build_scene made; a

@@ -25,7 +25,7 @@ from .materials import make_amodal_material
 from .scene import MADE_TAG
 
 __all__ = ["RenderPasses", "configure_cycles", "configure_photoreal", "render_photoreal", "render_amodal",
-           "use_factory_sampling_pattern", "pick_device", "denoiser_available", "photoreal_sampling",
+           "use_sampling_pattern", "pick_device", "denoiser_available", "photoreal_sampling",
            "settings_snapshot", "restore_settings", "settings_preserved"]
 
 
@@ -205,20 +205,31 @@ def photoreal_sampling(render_cfg) -> tuple:
     return render_cfg.samples, render_cfg.adaptive_threshold, name
 
 
-def use_factory_sampling_pattern(scene) -> None:
-    """Give ``scene`` the factory start-up scene's sampling pattern (tabulated Sobol).
+_PATTERNS = {"blue_noise": "BLUE_NOISE", "tabulated_sobol": "TABULATED_SOBOL"}
 
-    The batch command renders in that scene, and every measurement in docs/scale.md used it;
-    a scene made with ``scenes.new()`` gets "AUTOMATIC" (blue noise), which measured no
-    better on these bins.
+
+def use_sampling_pattern(scene, pattern: str) -> None:
+    """Give ``scene`` Cycles' sampling pattern ``pattern`` (``render.sampling_pattern``).
+
+    The pipeline set tabulated Sobol, the factory start-up scene's, until blue noise measured
+    better over the whole frame (docs/scale.md, run 8): the denoiser leaves no smears on a dark
+    glossy floor where pixels stop at 16 samples. A Blender without blue noise (before 4.2)
+    renders tabulated Sobol, and says so once.
     """
     c = getattr(scene, "cycles", None)  # None where the Cycles add-on is off
     if c is None or not hasattr(c, "sampling_pattern"):
         return
     try:
-        c.sampling_pattern = "TABULATED_SOBOL"
-    except TypeError:  # a Blender whose patterns have other names
-        pass
+        c.sampling_pattern = _PATTERNS[pattern]
+    except TypeError:  # this Blender has no such pattern
+        if not _WARNED.get("pattern"):
+            print(f"note: this Blender build has no {pattern} sampling pattern; rendering tabulated Sobol "
+                  f"(render.sampling_pattern)", flush=True)
+            _WARNED["pattern"] = True
+        try:
+            c.sampling_pattern = "TABULATED_SOBOL"
+        except TypeError:  # a Blender whose patterns have other names: its own
+            pass
 
 
 def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=True, seed=0) -> None:
@@ -263,7 +274,7 @@ def configure_cycles(scene, render_cfg, samples=None, denoise=None, adaptive=Tru
     if hasattr(c, "use_guiding"):  # 3.4+, CPU only (Cycles ignores it on a GPU)
         c.use_guiding = render_cfg.path_guiding
     c.seed = seed  # every image samples with one noise pattern unless a caller asks otherwise
-    use_factory_sampling_pattern(scene)
+    use_sampling_pattern(scene, render_cfg.sampling_pattern)
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:
         scene.render.threads = render_cfg.threads

@@ -215,6 +215,10 @@ class RenderConfig:
                               0.0, 10.0)
     path_guiding: bool = _f(False, "Cycles' path guiding on the CPU: learns where indirect light comes from "
                                    "(less noise per sample in a bin lit through its opening, more time per sample)")
+    sampling_pattern: str = _f("blue_noise", "Cycles' sampling pattern: blue_noise spreads each pixel's error "
+                                             "as fine-grained noise the denoiser removes best (Blender 4.2+); "
+                                             "tabulated_sobol is Blender's factory scene's (the pipeline's "
+                                             "before)", choices=("blue_noise", "tabulated_sobol"))
     world_map_px: int = _f(2048, "width of the importance map Cycles samples the HDRI world by (its height is "
                                 "half): a larger map finds a small bright light in the HDRI, less noise per "
                                 "sample for a little sync time", 64, 16384)

@@ -149,15 +149,15 @@ def _small_config():
 @pytest.mark.slow
 def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_module):
     """The operators' scene and masks equal what generate.render_scene (the batch path) makes,
-    and the built scene's world samples the HDRI by the preset's importance map, so that an F12
-    render of it samples the world as the pipeline does."""
+    and the built scene's world samples the HDRI by the preset's importance map, with the
+    preset's sampling pattern, so that an F12 render of it samples as the pipeline does."""
     bpy = bpy_module
     from pipeline import generate
     from pipeline.blender.scene import COLLECTION
     from pipeline.core.masks import derive_masks
     from pipeline.core.plan import plan_images
 
-    cfg = _small_config().replace(render={"world_map_px": 256})
+    cfg = _small_config().replace(render={"world_map_px": 256, "sampling_pattern": "tabulated_sobol"})
     job = plan_images(cfg)[1]  # the val image
     batch = generate.render_scene(cfg, generate.load_libraries(cfg), job, bpy.context.scene)
     batch_masks = derive_masks(batch.passes.instance_ids, batch.passes.amodal_masks, batch.passes.pass_indices)
@@ -175,6 +175,7 @@ def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_modu
         np.testing.assert_allclose(poses[k], pose, atol=1e-6)
     assert "Cube" in bpy.data.objects  # Build Scene replaced only its own collection
     assert addon.studio.find_studio().world.cycles.sample_map_resolution == 256
+    assert addon.studio.find_studio().cycles.sampling_pattern == "TABULATED_SOBOL"  # not a new scene's
 
     assert bpy.ops.amodal.render_preview() == {"FINISHED"}
     result = addon.preview.last_preview()
