@@ -8,7 +8,9 @@ bin, its walls and the objects weigh as much as they do in the image (``render.u
 Cycles' samples depend on the pixel, not on the border, so a region's pixels are the ones a
 full-frame render would give, up to Blender's dither of the 8-bit image;
 tests/test_render_quality.py checks it), with many samples and a very low adaptive
-threshold, under a Cycles seed of its own. PSNR and SSIM of the display-referred RGB (the
+threshold, under a Cycles seed of its own, and lit in two renders, one by the HDRI world
+alone and one by the lamps alone, summed in linear light (``reference_regions``: one render
+with both loses much of the world's light on glossy surfaces). PSNR and SSIM of the display-referred RGB (the
 8-bit image the dataset stores) are taken over the regions' pixels together, each less a
 margin where a cropped denoise sees fewer neighbours; a denoised candidate is
 compared with the denoised reference, an undenoised one with the undenoised reference
@@ -198,16 +200,23 @@ def tiles_psnr_ssim(image: np.ndarray, refs: list, boxes: list, margin: int) -> 
     return psnr(flat, flat_ref), float(np.mean([ssim(c, r) for c, r in zip(crops, refs)]))
 
 
-def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED) -> np.ndarray:
+def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED, linear: bool = False) -> np.ndarray:
     """The photoreal RGB of pixel box ``box`` only (Cycles' render border, cropped), sampled
-    with Cycles seed ``seed``."""
-    from pipeline.blender.passes import _set_border, render_photoreal
+    with Cycles seed ``seed``: the 8-bit display-referred image, or with ``linear`` the
+    scene-linear float one (before the view transform)."""
+    from pipeline.blender.passes import _render, _set_border, configure_photoreal, render_photoreal
 
     r = built.scene.render
     saved = (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y)
     _set_border(built.scene, box)
     try:
-        rgb, _, _ = render_photoreal(built, render_cfg, seed=seed)
+        if linear:
+            configure_photoreal(built.scene, render_cfg, seed=seed)
+            with tempfile.TemporaryDirectory() as tmp:
+                ch, _ = _render(built.scene, tmp, "reference")
+            rgb = np.stack([ch[f"Combined.{c}"] for c in "RGB"], axis=-1)
+        else:
+            rgb, _, _ = render_photoreal(built, render_cfg, seed=seed)
     finally:
         (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y,
          r.border_max_y) = saved
@@ -215,6 +224,58 @@ def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED) -> np.ndar
     if rgb.shape[:2] != (y1 - y0 + 1, x1 - x0 + 1):
         raise RuntimeError(f"reference region came back {rgb.shape[1]}x{rgb.shape[0]} px, expected {box}")
     return rgb
+
+
+def display_rgb(scene, linear: np.ndarray) -> np.ndarray:
+    """Scene-linear float RGB (H, W, 3) through ``scene``'s view transform, look, exposure and
+    dither to the 8-bit RGB a render's PNG holds (Blender's own colour management)."""
+    import bpy
+    from PIL import Image
+
+    from pipeline.blender.passes import _save_png
+
+    h, w, _ = linear.shape
+    img = bpy.data.images.new("amodal_display_rgb", w, h, alpha=True, float_buffer=True)
+    try:
+        rgba = np.concatenate([linear, np.ones((h, w, 1), linear.dtype)], axis=-1)[::-1]  # Blender: bottom row first
+        img.pixels.foreach_set(np.ascontiguousarray(rgba, np.float32).ravel())
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "display.png")
+            _save_png(scene, path, image=img)
+            with Image.open(path) as im:
+                return np.array(im.convert("RGB"))
+    finally:
+        bpy.data.images.remove(img)
+
+
+def reference_regions(built, render_cfg, boxes, seed: int = REFERENCE_SEED) -> list:
+    """The converged reference of each box in ``boxes``: the image lit by the world alone plus
+    the image lit by the lamps alone, summed in linear light, through the view transform.
+
+    Light adds up, so this is the image with every light. One render with both is not: with the
+    HDRI world and the area lights together, Cycles 5.0 loses much of the world's light that
+    glossy surfaces reflect (a metal bin's walls: 19 levels darker on a tile, the same at 1024
+    and 16384 samples, light tree on or off; docs/scale.md, run 8), while each light alone
+    renders the same with the light tree on and off.
+    """
+    scene = built.scene
+    lamps = [ob for ob in built.collection.all_objects if ob.type == "LIGHT" and not ob.hide_render]
+    if scene.world is None or not lamps:
+        return [render_region(built, render_cfg, box, seed) for box in boxes]
+    world = scene.world
+    try:
+        for ob in lamps:
+            ob.hide_render = True
+        lit = [render_region(built, render_cfg, box, seed, linear=True) for box in boxes]
+        for ob in lamps:
+            ob.hide_render = False
+        scene.world = None
+        lit = [a + render_region(built, render_cfg, box, seed, linear=True) for a, box in zip(lit, boxes)]
+    finally:
+        scene.world = world
+        for ob in lamps:
+            ob.hide_render = False
+    return [display_rgb(scene, a) for a in lit]
 
 
 def timed_render(built, render_cfg):
@@ -281,10 +342,10 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                                               "fallback_samples": ref_samples,
                                               "fallback_adaptive_threshold": ref_threshold})
             t = time.perf_counter()
-            refs[denoised] = [render_region(built, ref_cfg, box) for box in boxes]
+            refs[denoised] = reference_regions(built, ref_cfg, boxes)
             print(f"  scene {job.image_id}: reference {'denoised' if denoised else 'undenoised'} "
                   f"({ref_samples} samples, threshold {ref_threshold:g}, {len(boxes)} x {x1 - x0 + 1}x{y1 - y0 + 1} "
-                  f"px) {time.perf_counter() - t:.1f} s", flush=True)
+                  f"px, world and lamps apart) {time.perf_counter() - t:.1f} s", flush=True)
         order = candidates[n % len(candidates):] + candidates[:n % len(candidates)]
         for name, rc in order:
             rgb, wall, cpu = timed_render(built, rc)

@@ -103,3 +103,42 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     assert other.shape == crop.shape and REFERENCE_SEED != 0
     assert np.abs(other.astype(int) - crop).max() > 8  # another noise pattern at 4 samples
     assert not built.scene.render.use_border  # the border is put back
+
+
+def test_the_reference_sums_the_world_lit_and_the_lamp_lit_image_in_linear_light(bpy_module):
+    """The reference's light is the world's alone plus the lamps' alone, added in linear light
+    and then put through the view transform exactly as Blender writes a render's PNG; the
+    lamps and the world are back afterwards."""
+    from benchmarks.render_quality import centred_region, display_rgb, reference_regions, render_region
+    from pipeline.core.config import load_preset
+    from pipeline.core.plan import plan_images
+    from pipeline.generate import build_and_drop, load_libraries
+
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    cfg = load_preset(f"{ROOT}/presets/quick.toml").replace(
+        objects={"count": [4, 4]}, camera={"width_px": 64, "height_px": 48},
+        render={"samples": 4, "denoise": False, "adaptive_threshold": 0.0})
+    _, built, _ = build_and_drop(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy_module.context.scene)
+    scene = built.scene
+    scene.render.dither_intensity = 0.0  # compare colour management alone
+    box = centred_region(64, 48, 0.5)
+    linear = render_region(built, cfg.render, box, seed=0, linear=True)
+    assert linear.dtype == np.float32 and linear.max() > 1.0 / 255
+    np.testing.assert_array_equal(display_rgb(scene, linear), render_region(built, cfg.render, box, seed=0))
+
+    lamps = [ob for ob in built.collection.all_objects if ob.type == "LIGHT"]
+    world = scene.world
+    assert lamps and world is not None
+    for ob in lamps:
+        ob.hide_render = True
+    world_lit = render_region(built, cfg.render, box, seed=0, linear=True)
+    for ob in lamps:
+        ob.hide_render = False
+    scene.world = None
+    lamp_lit = render_region(built, cfg.render, box, seed=0, linear=True)
+    scene.world = world
+    assert world_lit.mean() > 1e-3 and lamp_lit.mean() > 1e-3  # both kinds of light reach the region
+
+    (ref,) = reference_regions(built, cfg.render, [box], seed=0)
+    np.testing.assert_array_equal(ref, display_rgb(scene, world_lit + lamp_lit))
+    assert scene.world is world and not any(ob.hide_render for ob in lamps)

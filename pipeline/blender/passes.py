@@ -290,7 +290,9 @@ def _save_exr(scene, path: str, half: bool = False) -> None:
     bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
 
 
-def _save_png(scene, path: str) -> None:
+def _save_png(scene, path: str, image=None) -> None:
+    """The Render Result (or ``image``) as the 8-bit PNG the dataset stores, through the scene's
+    view transform."""
     s = scene.render.image_settings
     if hasattr(s, "media_type"):
         s.media_type = "IMAGE"
@@ -298,7 +300,7 @@ def _save_png(scene, path: str) -> None:
     s.color_mode = "RGB"
     s.color_depth = "8"
     s.compression = 15
-    bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
+    (image or bpy.data.images["Render Result"]).save_render(filepath=path, scene=scene)
 
 
 # Blender 4.x names the Object Index pass "IndexOB" in files; 5.0 calls it "Object Index".
