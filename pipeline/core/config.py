@@ -189,10 +189,9 @@ class RenderConfig:
                       1, 100000)
     adaptive_threshold: float = _f(0.07, "Cycles adaptive-sampling noise threshold; 0 disables it",
                                    0.0, 1.0)
-    adaptive_min_samples: int = _f(16, "samples every pixel gets before adaptive sampling may stop it; "
+    adaptive_min_samples: int = _f(14, "samples every pixel gets before adaptive sampling may stop it; "
                                       "Cycles checks every 16 samples, first at the next multiple of 16 "
-                                      "above this (14: 16, 16: 32: a pixel stopped at 16 lets the denoiser "
-                                      "smear dark glossy floors); 0 = Cycles' automatic choice", 0, 100000)
+                                      "above this (14: 16, 16: 32); 0 = Cycles' automatic choice", 0, 100000)
     denoise: bool = _f(True, "run OpenImageDenoise on the photoreal image")
     denoise_passes: str = _f("albedo_normal", "guide passes the denoiser reads: albedo_normal, albedo or none",
                              choices=("albedo_normal", "albedo", "none"))
@@ -205,7 +204,9 @@ class RenderConfig:
     fallback_adaptive_threshold: float = _f(0.01, "adaptive-sampling threshold instead, where the build "
                                                   "has no OpenImageDenoise; 0 disables it", 0.0, 1.0)
     max_bounces: int = _f(8, "maximum light bounces for the photoreal image", 0, 1024)
-    light_tree: bool = _f(True, "Cycles' light tree: sample the lights by their influence on each point")
+    light_tree: bool = _f(False, "Cycles' light tree: sample the lights by their estimated influence on each "
+                                 "point; with an HDRI world and a few lamps it loses more of the world's light on "
+                                 "glossy surfaces, and pixels stopped at 16 samples smear dark glossy floors")
     clamp_indirect: float = _f(20.0, "clamp of indirect light per sample (fewer fireflies, a little "
                                      "darker); 0 = none", 0.0, 1e6)
     caustics: bool = _f(True, "reflective and refractive caustics (light paths from glossy surfaces onto "
