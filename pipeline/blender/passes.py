@@ -212,9 +212,9 @@ def use_sampling_pattern(scene, pattern: str) -> None:
     """Give ``scene`` Cycles' sampling pattern ``pattern`` (``render.sampling_pattern``).
 
     The pipeline set tabulated Sobol, the factory start-up scene's, until blue noise measured
-    better over the whole frame (docs/scale.md, run 8): the denoiser leaves no smears on a dark
-    glossy floor where pixels stop at 16 samples. A Blender without blue noise (before 4.2)
-    renders tabulated Sobol, and says so once.
+    better over the whole frame at the same cost (docs/scale.md, run 8): OpenImageDenoise
+    removes its fine-grained noise better than tabulated Sobol's clumps at few samples. A
+    Blender without blue noise (before 4.2) renders tabulated Sobol, and says so once.
     """
     c = getattr(scene, "cycles", None)  # None where the Cycles add-on is off
     if c is None or not hasattr(c, "sampling_pattern"):
