@@ -232,6 +232,7 @@ def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_sampling_pattern(
     finally:
         bpy_module.data.scenes.remove(scene)
 
+
 def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world_does_not(bpy_module):
     """render.world_map_px sizes the importance map of the HDRI world build_scene made; a
     world the pipeline did not make (an artist's) keeps its own."""

@@ -72,6 +72,22 @@ def test_candidates_are_parsed_as_toml_values_and_bad_ones_name_the_problem():
         parse_candidate("s:samples")
 
 
+def _quick_scene(bpy_module, objects: int, width: int, height: int):
+    """The quick preset's first image, ``objects`` objects at ``width`` x ``height``, built and
+    dropped in the factory scene, rendered at 4 samples, undenoised, without adaptive sampling:
+    (config, BuiltScene)."""
+    from pipeline.core.config import load_preset
+    from pipeline.core.plan import plan_images
+    from pipeline.generate import build_and_drop, load_libraries
+
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    cfg = load_preset(f"{ROOT}/presets/quick.toml").replace(
+        objects={"count": [objects, objects]}, camera={"width_px": width, "height_px": height},
+        render={"samples": 4, "denoise": False, "adaptive_threshold": 0.0})
+    _, built, _ = build_and_drop(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy_module.context.scene)
+    return cfg, built
+
+
 @pytest.mark.blender
 def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_the_noise(bpy_module):
     """The benchmark renders its converged reference on a centred region only: that region must
@@ -79,15 +95,8 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     give other noise, so that a candidate's samples are not the reference's first ones."""
     from benchmarks.render_quality import REFERENCE_SEED, centred_region, region_boxes, render_region
     from pipeline.blender.passes import render_photoreal
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
-    from pipeline.generate import build_and_drop, load_libraries
 
-    bpy_module.ops.wm.read_factory_settings(use_empty=True)
-    cfg = load_preset(f"{ROOT}/presets/quick.toml").replace(
-        objects={"count": [6, 6]}, camera={"width_px": 96, "height_px": 72},
-        render={"samples": 4, "denoise": False, "adaptive_threshold": 0.0})
-    _, built, _ = build_and_drop(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy_module.context.scene)
+    cfg, built = _quick_scene(bpy_module, 6, 96, 72)
     # Blender dithers the 8-bit image by a hash of the pixel's place in the buffer it saves,
     # which a cropped region moves by up to 2 levels: compare the rendered pixels without it.
     built.scene.render.dither_intensity = 0.0
@@ -105,20 +114,14 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     assert not built.scene.render.use_border  # the border is put back
 
 
+@pytest.mark.blender
 def test_the_reference_sums_the_world_lit_and_the_lamp_lit_image_in_linear_light(bpy_module):
     """The reference's light is the world's alone plus the lamps' alone, added in linear light
     and then put through the view transform exactly as Blender writes a render's PNG; the
     lamps and the world are back afterwards."""
     from benchmarks.render_quality import centred_region, display_rgb, reference_regions, render_region
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
-    from pipeline.generate import build_and_drop, load_libraries
 
-    bpy_module.ops.wm.read_factory_settings(use_empty=True)
-    cfg = load_preset(f"{ROOT}/presets/quick.toml").replace(
-        objects={"count": [4, 4]}, camera={"width_px": 64, "height_px": 48},
-        render={"samples": 4, "denoise": False, "adaptive_threshold": 0.0})
-    _, built, _ = build_and_drop(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy_module.context.scene)
+    cfg, built = _quick_scene(bpy_module, 4, 64, 48)
     scene = built.scene
     scene.render.dither_intensity = 0.0  # compare colour management alone
     box = centred_region(64, 48, 0.5)
