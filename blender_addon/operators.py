@@ -108,7 +108,7 @@ class AMODAL_OT_save_preset(Operator):
                                             f"Render it: python pipeline/render.py --preset {os.path.basename(path)} "
                                             "--out DIR")
         try:
-            pipeline("core.writer").atomic_write(path, text.encode("utf-8"))
+            pipeline("core.fileio").atomic_write(path, text.encode("utf-8"))
         except OSError as exc:
             self.report({"ERROR"}, f"cannot write {path}: {exc}")
             return {"CANCELLED"}

@@ -26,9 +26,10 @@ import time
 
 from .cli import resolve_config
 from .core.config import ConfigError
+from .core.dataset import prepare_output
+from .core.layout import SPLITS, record_ids
+from .core.lock import hold_folder
 from .core.plan import plan_images, shard_jobs
-from .core.writer import SPLITS
-from .core.dataset import record_ids
 from .merge import run_merge
 
 __all__ = ["build_parser", "shard_command", "main"]
@@ -147,8 +148,6 @@ def main(argv=None) -> int:
               "(or run render.py --shard K/N yourself and merge with python -m pipeline.merge)", file=sys.stderr)
         return 2
     try:
-        from .core.dataset import hold_folder, prepare_output
-
         with hold_folder(args.out):  # refuses a folder another run holds, or of another dataset, before any work
             prepare_output(cfg, args.out)
     except ConfigError as exc:

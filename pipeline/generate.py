@@ -14,17 +14,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import dataset, writer
+from .core import writer
 from .core.annotations import ObjectFacts, build_annotations, build_image_record
 from .core.assets import build_library
 from .core.config import ConfigError, SceneConfig
-from .core.dataset import prepare_output  # noqa: F401  (the folder policy; importers of generate keep it)
+from .core.dataset import prepare_output
+from .core.fileio import atomic_write, write_json
+from .core.layout import SPLITS, image_paths, record_path
+from .core.lock import hold_folder
 from .core.geometry import intrinsics, project, world_to_camera
 from .core.masks import derive_masks
 from .core.plan import ImageJob, plan_images
 from .core.sampling import sample_scene
 
-__all__ = ["ImageResult", "prepare_output", "renderer_fingerprint", "check_libraries", "load_libraries", "build_and_drop", "render_scene", "write_image",
+__all__ = ["ImageResult", "renderer_fingerprint", "check_libraries", "load_libraries", "build_and_drop", "render_scene", "write_image",
            "generate_dataset"]
 
 
@@ -43,7 +46,7 @@ class ImageResult:
 
 def load_libraries(cfg: SceneConfig) -> dict:
     """{split: [Asset]} with disjoint models per split."""
-    libs = {s: build_library(cfg.objects, cfg.output.seed, s) for s in writer.SPLITS}
+    libs = {s: build_library(cfg.objects, cfg.output.seed, s) for s in SPLITS}
     shared = {a.name for a in libs["train"]} & {a.name for a in libs["val"]}
     if shared:  # build_library draws disjoint seeds per split; this guards that promise
         raise RuntimeError(f"object models in both splits: {sorted(shared)}")
@@ -130,7 +133,7 @@ def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
     by_index = {f.pass_index: f for f in facts}
     masks = derive_masks(ids, amodal, keys)
     anns = build_annotations(job.image_id, ids, masks, [by_index[k] for k in keys], cfg.objects.min_visible_px)
-    paths = writer.image_paths(job.split, job.image_id)
+    paths = image_paths(job.split, job.image_id)
     image = build_image_record(job.image_id, job.split, paths["rgb"], cam.width, cam.height, K,
                                np.asarray(cam.R_world_from_cam), np.asarray(cam.position), paths["depth"],
                                cfg.output.depth_scale_mm, job.seed, anns)
@@ -173,19 +176,19 @@ def write_image(out_dir: str, result: ImageResult, depth_scale_mm: float) -> Non
         rel = f"meshes/{o.asset.name}.ply"
         data = _mesh_ply(o.asset.mesh)
         if not os.path.exists(os.path.join(out_dir, rel)):
-            writer.atomic_write(os.path.join(out_dir, rel), data)
+            atomic_write(os.path.join(out_dir, rel), data)
         digests[rel] = hashlib.sha256(data).hexdigest()
     rgb = _png_bytes(result.passes.rgb)
-    writer.atomic_write(os.path.join(out_dir, image["file_name"]), rgb)
+    atomic_write(os.path.join(out_dir, image["file_name"]), rgb)
     depth_mm = np.where(np.isfinite(result.passes.depth) & (result.passes.depth < 1e9),
                         result.passes.depth * 1000.0 / depth_scale_mm, 0)
     depth = _png_bytes(np.clip(np.rint(depth_mm), 0, 65535).astype(np.uint16))
-    writer.atomic_write(os.path.join(out_dir, image["depth_file"]), depth)
+    atomic_write(os.path.join(out_dir, image["depth_file"]), depth)
     digests[image["file_name"]] = hashlib.sha256(rgb).hexdigest()
     digests[image["depth_file"]] = hashlib.sha256(depth).hexdigest()
     used = {a["mesh_file"] for a in result.record["annotations"]} | {image["file_name"], image["depth_file"]}
     image["sha256"] = {rel: digests[rel] for rel in sorted(digests) if rel in used}
-    writer.write_json(os.path.join(out_dir, writer.image_paths(image["split"], image["id"])["record"]),
+    write_json(os.path.join(out_dir, image_paths(image["split"], image["id"])["record"]),
                       result.record)
 
 
@@ -196,7 +199,7 @@ def _fmt(seconds: float) -> str:
 
 def check_libraries(cfg: SceneConfig, libraries: dict, jobs: list) -> None:
     """Every split that has images to render has object models; ConfigError (exit 2) before any render."""
-    for split in writer.SPLITS:
+    for split in SPLITS:
         if any(j.split == split for j in jobs) and not libraries.get(split):
             where = f" from {cfg.objects.mesh_dir}" if cfg.objects.mesh_dir else ""
             raise ConfigError(f"objects: no object models for the {split} split{where} "
@@ -220,10 +223,10 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
     jobs = plan_images(cfg) if jobs is None else jobs
     libraries = load_libraries(cfg)  # bad meshes are bad input: refused before the folder is touched
     check_libraries(cfg, libraries, jobs)
-    with dataset.hold_folder(out_dir):
-        info = dataset.prepare_output(cfg, out_dir, renderer_fingerprint(), log=log)
+    with hold_folder(out_dir):
+        info = prepare_output(cfg, out_dir, renderer_fingerprint(), log=log)
         writer.remove_stray_temporaries(out_dir)
-        todo = [j for j in jobs if not os.path.exists(writer.record_path(out_dir, j.split, j.image_id))]
+        todo = [j for j in jobs if not os.path.exists(record_path(out_dir, j.split, j.image_id))]
         if len(todo) < len(jobs):
             log(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} images already done")
         scene = bpy.context.scene

@@ -20,12 +20,16 @@ import json
 import os
 import sys
 
-from .core import dataset, writer
+from .core import writer
 from .core.config import ConfigError, SceneConfig, config_to_dict
-from .core.dataset import read_dataset_config, record_ids  # noqa: F401  (importers of merge keep them)
+from .core.dataset import prepare_output, read_dataset_config
+from .core.fileio import TMP_PREFIX, atomic_write, read_json, sha256_file
+from .core.fingerprint import fingerprint_changes, read_fingerprint
+from .core.layout import SPLITS, record_ids, record_path
+from .core.lock import hold_folder
 from .core.plan import plan_images
 
-__all__ = ["MergeError", "IncompleteDataset", "read_dataset_config", "merge_shards", "record_ids", "run_merge", "main"]
+__all__ = ["MergeError", "IncompleteDataset", "merge_shards", "run_merge", "main"]
 
 
 class MergeError(ConfigError):
@@ -46,12 +50,12 @@ def _place(src: str, dst: str) -> None:
     """Put ``src`` at ``dst`` atomically: a hard link when possible, else a copy."""
     folder = os.path.dirname(dst)
     os.makedirs(folder, exist_ok=True)
-    tmp = os.path.join(folder, f"{writer.TMP_PREFIX}merge-{os.getpid()}-{os.path.basename(dst)}")
+    tmp = os.path.join(folder, f"{TMP_PREFIX}merge-{os.getpid()}-{os.path.basename(dst)}")
     try:
         os.link(src, tmp)
     except OSError:  # another filesystem, or one without hard links
         with open(src, "rb") as fh:
-            writer.atomic_write(dst, fh.read())
+            atomic_write(dst, fh.read())
         return
     os.replace(tmp, dst)
 
@@ -64,7 +68,7 @@ def _collect(shards: list[str]) -> dict:
     """{(split, image id): (shard, record path)}; refuses an id held with different content."""
     found = {}
     for shard in shards:
-        for split in writer.SPLITS:
+        for split in SPLITS:
             folder = os.path.join(shard, "records", split)
             if not os.path.isdir(folder):
                 continue
@@ -74,7 +78,7 @@ def _collect(shards: list[str]) -> dict:
                 image_id = int(name.split(".")[0])
                 path = os.path.join(folder, name)
                 _check_record(shard, path, split, image_id)
-                other_split = next((s for s in writer.SPLITS if (s, image_id) in found), None)
+                other_split = next((s for s in SPLITS if (s, image_id) in found), None)
                 if other_split is not None:
                     other = found[(other_split, image_id)][1]
                     if other_split == split and _same_file(other, path):
@@ -88,7 +92,7 @@ def _collect(shards: list[str]) -> dict:
 def _check_record(shard: str, path: str, split: str, image_id: int) -> dict:
     """A shard's record, read and checked before anything is written; MergeError naming it."""
     try:
-        record = dataset.read_json(path)
+        record = read_json(path)
     except ValueError as exc:
         raise MergeError(f"{exc}; rerun that shard (delete the record first) to repair it") from None
     image = record.get("image") if isinstance(record, dict) else None
@@ -109,7 +113,7 @@ def _check_record(shard: str, path: str, split: str, image_id: int) -> dict:
         if not os.path.isfile(src):
             raise MergeError(f"{shard}: {rel} is missing although record {os.path.relpath(path, shard)} "
                              f"lists it; rerun that shard to repair it")
-        if rel in digests and dataset.sha256_file(src) != digests[rel]:
+        if rel in digests and sha256_file(src) != digests[rel]:
             raise MergeError(f"{src}: its bytes differ from those the shard wrote (sha256 in "
                              f"{os.path.relpath(path, shard)}); delete that record and rerun the shard")
     return record
@@ -119,13 +123,13 @@ def _shard_fingerprint(shards: list[str]) -> dict | None:
     """The shards' common input fingerprint; MergeError naming a shard made from other inputs."""
     first = None
     for s in shards:
-        fp = dataset._read_fingerprint(s)
+        fp = read_fingerprint(s)
         if fp is None:
             continue
         if first is None:
             first = (s, fp)
             continue
-        changes = dataset._fingerprint_changes(first[1], fp)
+        changes = fingerprint_changes(first[1], fp)
         if changes:
             raise MergeError(f"{s} was made from other inputs than {first[0]} ({'; '.join(changes)}); "
                              f"shards of one dataset need the same meshes and Blender")
@@ -153,33 +157,33 @@ def merge_shards(out_dir: str, shards: list[str], allow_partial: bool = False, l
                              f"shards of one dataset need the same preset, seed and --num")
     records = _collect(shards)  # every record read and checked before anything is written
     fingerprint = _shard_fingerprint(shards)
-    with dataset.hold_folder(out_dir):
+    with hold_folder(out_dir):
         return _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_partial, log)
 
 
 def _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_partial, log) -> dict:
     fresh = not os.path.exists(os.path.join(out_dir, "config.toml"))
     # Refuses an output folder of another dataset (or other inputs) before writing to it.
-    info = dataset.prepare_output(cfg, out_dir, log=log, fingerprint=fingerprint)
+    info = prepare_output(cfg, out_dir, log=log, fingerprint=fingerprint)
     if fresh:  # a new dataset was created when its earliest shard was
         created = min(c for _, c in configs if c) if any(c for _, c in configs) else ""
         with open(os.path.join(shards[0], "config.toml"), "rb") as fh:
             text = b"\n".join(line for line in fh.read().split(b"\n") if not line.startswith(b"created = "))
-        writer.atomic_write(os.path.join(out_dir, "config.toml"), f'created = "{created}"\n'.encode() + text)
+        atomic_write(os.path.join(out_dir, "config.toml"), f'created = "{created}"\n'.encode() + text)
         info["date_created"] = created
     writer.remove_stray_temporaries(out_dir)
     for (split, image_id), (_, path) in records.items():
-        existing = writer.record_path(out_dir, split, image_id)
+        existing = record_path(out_dir, split, image_id)
         if os.path.exists(existing) and not _same_file(existing, path):
             raise MergeError(f"{out_dir} already holds {split} image {image_id:06d} with other content than "
                              f"{path}; merge into a new folder")
 
     new = 0
     for (split, image_id), (shard, path) in sorted(records.items(), key=lambda kv: kv[0][1]):
-        dst_record = writer.record_path(out_dir, split, image_id)
+        dst_record = record_path(out_dir, split, image_id)
         if os.path.exists(dst_record):
             continue
-        record = dataset.read_json(path)
+        record = read_json(path)
         image = record["image"]
         files = [image["file_name"], image["depth_file"], *sorted({a["mesh_file"] for a in record["annotations"]})]
         for rel in files:
@@ -196,7 +200,7 @@ def _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_parti
         new += 1
 
     planned = {(j.split, j.image_id) for j in plan_images(cfg)}
-    have = {(s, i) for s in writer.SPLITS for i in record_ids(out_dir, s)}
+    have = {(s, i) for s in SPLITS for i in record_ids(out_dir, s)}
     missing = sorted(planned - have, key=lambda k: k[1])
     counts = writer.write_split_files(out_dir, info)
     log(f"merged {len(shards)} shard folders into {out_dir}: {new} new images, "

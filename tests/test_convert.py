@@ -420,7 +420,7 @@ def test_kins_evaluation_files_from_ground_truth(quick_dataset, tmp_path):
 
 def test_a_dataset_being_written_is_refused(quick_dataset, tmp_path):
     from pipeline.core.convert_targets import BadInput
-    from pipeline.core.dataset import hold_folder
+    from pipeline.core.lock import hold_folder
 
     busy = tmp_path / "busy"
     shutil.copytree(quick_dataset, busy)

@@ -18,7 +18,7 @@ import trimesh
 
 from support import ROOT, TINY, render_cli
 
-from pipeline.core import checks, dataset
+from pipeline.core import checks, dataset, fingerprint, lock
 from pipeline.core.config import ConfigError, SceneConfig, config_to_dict, load_preset
 from pipeline.core.strict_toml import dump_tables, read_toml, toml_value
 
@@ -57,11 +57,11 @@ def test_a_mesh_dir_with_a_newline_writes_a_config_that_reads_back(tmp_path):
     mesh_dir = meshes(tmp_path / "two\nlines", "box.obj", "rod.obj")
     cfg = SceneConfig().replace(objects={"mesh_dir": str(mesh_dir), "families": []})
     out = tmp_path / "out"
-    with dataset.hold_folder(str(out)):
+    with lock.hold_folder(str(out)):
         dataset.prepare_output(cfg, str(out))
     again, _ = dataset.read_dataset_config(str(out))
     assert again == cfg and again.objects.mesh_dir == str(mesh_dir)
-    with dataset.hold_folder(str(out)):
+    with lock.hold_folder(str(out)):
         dataset.prepare_output(cfg, str(out))  # the resume reads it back and accepts it
 
 
@@ -166,7 +166,7 @@ def test_mesh_dirs_that_cannot_fill_both_splits_exit_2_before_anything_is_writte
 def _prepared(tmp_path, mesh_dir, renderer=None):
     cfg = SceneConfig().replace(objects={"mesh_dir": str(mesh_dir), "families": []})
     out = tmp_path / "out"
-    with dataset.hold_folder(str(out)):
+    with lock.hold_folder(str(out)):
         dataset.prepare_output(cfg, str(out), renderer)
     return cfg, out
 
@@ -175,21 +175,21 @@ def test_a_resume_refuses_changed_added_or_removed_mesh_files_naming_them(tmp_pa
     mesh_dir = meshes(tmp_path / "m", "box.obj", "rod.obj")
     (mesh_dir / "box.mtl").write_text("newmtl a\nKd 1 0 0\n")
     cfg, out = _prepared(tmp_path, mesh_dir)
-    fp = json.loads((out / dataset.FINGERPRINT_NAME).read_text())
+    fp = json.loads((out / fingerprint.FINGERPRINT_NAME).read_text())
     assert sorted(fp["meshes"]) == ["box.mtl", "box.obj", "rod.obj"]
-    before = dataset.mesh_fingerprint(str(mesh_dir))
+    before = fingerprint.mesh_fingerprint(str(mesh_dir))
 
     trimesh.creation.icosphere(radius=0.04).export(mesh_dir / "box.obj")  # a sphere under the box's name
     meshes(mesh_dir, "ball.ply")
     (mesh_dir / "box.mtl").write_text("newmtl a\nKd 0 1 0\n")  # a texture or material counts too
     os.remove(mesh_dir / "rod.obj")
     with pytest.raises(ConfigError) as err:
-        with dataset.hold_folder(str(out)):
+        with lock.hold_folder(str(out)):
             dataset.prepare_output(cfg, str(out))
     msg = str(err.value)
     assert "made from other inputs" in msg and str(out) in msg
     assert "changed since: box.mtl, box.obj" in msg and "added since: ball.ply" in msg and "removed since: rod.obj" in msg
-    assert json.loads((out / dataset.FINGERPRINT_NAME).read_text())["meshes"] == before, "refused but rewritten"
+    assert json.loads((out / fingerprint.FINGERPRINT_NAME).read_text())["meshes"] == before, "refused but rewritten"
 
 
 def test_a_moved_mesh_folder_with_the_same_bytes_resumes(tmp_path):
@@ -197,7 +197,7 @@ def test_a_moved_mesh_folder_with_the_same_bytes_resumes(tmp_path):
     cfg, out = _prepared(tmp_path, mesh_dir)
     shutil.copytree(mesh_dir, tmp_path / "elsewhere")
     moved = cfg.replace(objects={"mesh_dir": str(tmp_path / "elsewhere")})
-    with dataset.hold_folder(str(out)):
+    with lock.hold_folder(str(out)):
         dataset.prepare_output(moved, str(out))
 
 
@@ -206,7 +206,7 @@ def test_a_resume_refuses_another_blender_naming_it(tmp_path):
     here = {"blender": "5.0.1", "build_hash": "a3db93c5b259", "openimagedenoise": True}
     cfg, out = _prepared(tmp_path, mesh_dir, here)
     with pytest.raises(ConfigError, match=r"renderer blender '5.0.1' there, '4.3.2' here, openimagedenoise True there, False here"):
-        with dataset.hold_folder(str(out)):
+        with lock.hold_folder(str(out)):
             dataset.prepare_output(cfg, str(out), dict(here, blender="4.3.2", openimagedenoise=False))
 
 
@@ -219,7 +219,7 @@ def test_the_renderer_refuses_a_resume_whose_mesh_changed(tmp_path):
                       "[camera]\nwidth_px = 64\nheight_px = 48\n[output]\nnum_train = 2\nnum_val = 1\n")
     cfg = load_preset(str(preset))
     out = tmp_path / "out"
-    with dataset.hold_folder(str(out)):  # what the killed first run left: its folder and fingerprint
+    with lock.hold_folder(str(out)):  # what the killed first run left: its folder and fingerprint
         dataset.prepare_output(cfg, str(out))
     trimesh.creation.icosphere(radius=0.04).export(mesh_dir / "box.obj")
     for name in ("new1.obj", "new2.obj"):
@@ -234,7 +234,7 @@ def test_the_renderer_refuses_a_resume_whose_mesh_changed(tmp_path):
 @pytest.mark.blender
 def test_a_damaged_config_toml_is_named_not_a_traceback(tmp_path):
     out = tmp_path / "out"
-    with dataset.hold_folder(str(out)):
+    with lock.hold_folder(str(out)):
         dataset.prepare_output(SceneConfig(), str(out))
     (out / "config.toml").write_text('created = "x"\n[render\nsamples = 3\n')
     with pytest.raises(ConfigError, match=r"config.toml: not valid TOML"):
@@ -249,7 +249,7 @@ def test_a_damaged_config_toml_is_named_not_a_traceback(tmp_path):
 # ---------------------------------------------------------------- one process per folder
 
 # Holds the lock until the test kills it: no time limit that a slow machine could outlast.
-HOLD = ("import signal, sys; from pipeline.core.dataset import hold_folder\n"
+HOLD = ("import signal, sys; from pipeline.core.lock import hold_folder\n"
         "with hold_folder(sys.argv[1]):\n    print('held', flush=True); signal.pause()\n")
 
 
@@ -259,8 +259,8 @@ def test_a_second_run_is_refused_naming_the_holder_and_the_lock_dies_with_it(tmp
     holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(dataset.FolderBusy) as err:
-            with dataset.hold_folder(str(out)):
+        with pytest.raises(lock.FolderBusy) as err:
+            with lock.hold_folder(str(out)):
                 pass
         msg = str(err.value)
         assert f"pid {holder.pid} on {os.uname().nodename}" in msg and "started 20" in msg
@@ -272,9 +272,9 @@ def test_a_second_run_is_refused_naming_the_holder_and_the_lock_dies_with_it(tmp
     deadline = time.monotonic() + 60
     while True:  # the kernel drops a dead process's flock; wait for it without a fixed sleep
         try:
-            with dataset.hold_folder(str(out)):
+            with lock.hold_folder(str(out)):
                 break
-        except dataset.FolderBusy:
+        except lock.FolderBusy:
             assert time.monotonic() < deadline, "the lock outlived its process"
             time.sleep(0.1)
 
@@ -284,15 +284,15 @@ def test_an_output_folder_that_cannot_be_created_is_bad_input():
     if os.access("/sys", os.W_OK) and not os.path.ismount("/sys"):
         pytest.skip("/sys accepts new folders here")
     with pytest.raises(ConfigError, match=r"/sys/amodal-studio-test/out: cannot create the output folder"):
-        with dataset.hold_folder(target):
+        with lock.hold_folder(target):
             pass
 
 
 def test_the_lock_is_reentrant_and_a_refused_new_folder_is_removed(tmp_path):
     out = tmp_path / "new"
-    with dataset.hold_folder(str(out)):
-        with dataset.hold_folder(str(out)):  # merge inside the farm's driver, say
-            assert (out / dataset.LOCK_NAME).exists()
+    with lock.hold_folder(str(out)):
+        with lock.hold_folder(str(out)):  # merge inside the farm's driver, say
+            assert (out / lock.LOCK_NAME).exists()
     assert not out.exists(), "a folder created only to hold the lock stays behind"
 
 

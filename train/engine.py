@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
-from pipeline.core.writer import atomic_write
+from pipeline.core.fileio import atomic_write
 
 from .checkpoint import TrainState, load_checkpoint, save_checkpoint, set_rng_state
 from .config import Config, ConfigError, config_to_dict, dump_toml

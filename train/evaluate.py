@@ -18,9 +18,8 @@ import math
 import sys
 from pathlib import Path
 
-from pipeline.core.dataset import read_json
+from pipeline.core.fileio import atomic_write, read_json
 from pipeline.core.rle import decode_checked
-from pipeline.core.writer import atomic_write
 
 from .cli import annotation_source, run_cli
 from .data import CropSpec, load_annotations

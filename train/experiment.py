@@ -33,7 +33,7 @@ import threading
 import time
 from pathlib import Path
 
-from pipeline.core.writer import atomic_write
+from pipeline.core.fileio import atomic_write
 
 from .cli import run_cli
 from .config import ConfigError, config_to_dict, dump_toml, load_config

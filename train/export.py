@@ -31,8 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.core.dataset import sha256_file
-from pipeline.core.writer import atomic_write
+from pipeline.core.fileio import atomic_write, sha256_file
 
 from .cli import run_cli
 from .data.crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec
@@ -142,7 +141,7 @@ def read_contract(path: str | Path) -> dict:
 
 
 def _save(proto, out: Path, metadata: dict[str, str]) -> None:
-    """Write ``proto`` to ``out`` atomically (``pipeline.core.writer``), its metadata replaced by ``metadata``."""
+    """Write ``proto`` to ``out`` atomically (``pipeline.core.fileio``), its metadata replaced by ``metadata``."""
     del proto.metadata_props[:]
     for k, v in metadata.items():
         proto.metadata_props.add(key=k, value=v)

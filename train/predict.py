@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.writer import atomic_write
+from pipeline.core.fileio import atomic_write
 
 from .cli import annotation_source, run_cli
 from .data import load_annotations, read_rgb

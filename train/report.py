@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from pipeline.core.writer import atomic_write
+from pipeline.core.fileio import atomic_write
 
 from .data import load_annotations, resolve_split
 from .data.crop import crop_box

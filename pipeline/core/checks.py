@@ -1,4 +1,4 @@
-"""Consistency checks over an exported dataset folder (layout and reading in ``dataset.py``).
+"""Consistency checks over an exported dataset folder (read through ``dataset.load_dataset``).
 
 Every ``check_*`` function takes a ``DatasetView`` and returns a list of violation strings,
 each naming the split, image and annotation it is about and what is wrong; an empty list
@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dataset import DatasetView, load_dataset, sha256_file
+from .dataset import DatasetView, load_dataset, read_dataset_config
+from .fileio import sha256_file
 from .rle import decode_checked, mask_bbox
 
 __all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS", "OCCLUSION_BINS",
@@ -94,8 +95,6 @@ def check_files(view: DatasetView) -> list[str]:
         out.append(f"{root}: config.toml is missing")
     else:
         from .config import ConfigError
-        from .dataset import read_dataset_config
-
         try:
             read_dataset_config(root, paths_must_exist=False)
         except ConfigError as exc:

@@ -22,19 +22,19 @@ instead (``out`` may move, the dataset may not) and ``"copy"`` copies.
 
 from __future__ import annotations
 
-import json
 import os
 import pickle
 import shutil
 import tempfile
 from dataclasses import dataclass, field, replace
 
-from .dataset import LOCK_NAME, load_dataset
+from .dataset import load_dataset
 from pycocotools import mask as mask_utils
 
 from .convert import to_cocoa_cls, to_cocoa_regions, to_kins, to_kins_coco
 from .rle import encode_rle
-from .writer import atomic_write, write_json
+from .fileio import atomic_write, write_json
+from .lock import folder_holder
 
 __all__ = ["TARGETS", "RENAMED", "IMAGE_MODES", "BadInput", "Target", "Converted", "convert_dataset"]
 
@@ -139,28 +139,10 @@ def _inside(path: str, folder: str) -> bool:
 
 
 def _refuse_if_being_written(root: str) -> None:
-    """A render, farm or merge holds an flock on ``root/LOCK_NAME`` while it writes: convert a finished dataset."""
-    try:
-        import fcntl
-    except ImportError:  # no flock (Windows): the writer's byte-range lock cannot be probed read-only
-        return
-    path = os.path.join(root, LOCK_NAME)
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except OSError:
-        try:
-            with open(path) as fh:
-                who = json.loads(fh.read() or "{}")
-            who = f" (pid {who.get('pid')} on {who.get('host')})"
-        except (OSError, ValueError, AttributeError):
-            who = ""
-        raise BadInput(f"{root} is being written by another run{who}; convert it once that run has finished") from None
-    finally:
-        os.close(fd)
+    """A render, farm or merge holds ``root``'s lock while it writes: convert a finished dataset."""
+    who = folder_holder(root)
+    if who is not None:
+        raise BadInput(f"{root} is being written by another run ({who}); convert it once that run has finished")
 
 
 def _check_out(root: str, out: str, force: bool) -> None:

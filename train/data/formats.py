@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.dataset import read_json
+from pipeline.core.fileio import read_json
 
 from ..errors import InputError
 from .rle import decode_mask, rle_area, rle_bbox, to_rle
