@@ -67,13 +67,14 @@ def naive_per_object(built, render_cfg):
 
     import numpy as np
 
-    from pipeline.blender.passes import _render, configure_cycles
+    from pipeline.blender.cycles import ONE_SAMPLE, configure_sampling, photoreal_sampling
+    from pipeline.blender.render_result import render_to_arrays
 
     scene = built.scene
     vl = scene.view_layers[0]
     keys = sorted(built.objects)
     hidden = {ob: ob.hide_render for ob in list(built.objects.values()) + built.statics}
-    configure_cycles(scene, render_cfg, samples=1, denoise=False, adaptive=False)
+    configure_sampling(scene, render_cfg, ONE_SAMPLE)
     vl.use_pass_object_index = True
     masks = []
     try:
@@ -81,12 +82,12 @@ def naive_per_object(built, render_cfg):
             for k in keys:
                 for ob in hidden:
                     ob.hide_render = ob is not built.objects[k]
-                ch, _ = _render(scene, tmp, f"naive_{k}")
+                ch, _ = render_to_arrays(scene, tmp, f"naive_{k}")
                 masks.append(np.rint(ch["Object Index.X"]).astype(np.int32) == k)
     finally:
         for ob, h in hidden.items():
             ob.hide_render = h
-        configure_cycles(scene, render_cfg)
+        configure_sampling(scene, render_cfg, photoreal_sampling(render_cfg))
     return np.stack(masks)
 
 

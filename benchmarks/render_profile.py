@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     import bpy
 
     from benchmarks.render_cost import load_config
-    from pipeline.blender.passes import configure_photoreal
+    from pipeline.blender.cycles import Sampling, configure_photoreal
     from pipeline.core.plan import plan_images
     from pipeline.generate import build_and_drop, load_libraries
 
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     def render(name: str, samples: int, changes=()) -> float:
         """One render with the photoreal settings and ``changes`` ((owner, attribute, value)
         triples) applied on top, each put back afterwards: one change per row, not a sum."""
-        configure_photoreal(scene, cfg.render, samples=samples, denoise=False, adaptive=False)
+        configure_photoreal(scene, cfg.render, Sampling(samples))
         saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in changes]
         for owner, attr, value in changes:
             setattr(owner, attr, value)
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
         render("as built", n)
     n = args.change_samples
     base = render("as built", n)
-    configure_photoreal(scene, cfg.render, samples=n, denoise=False, adaptive=False)  # the values the rows name
+    configure_photoreal(scene, cfg.render, Sampling(n))  # the values the rows name
     c = scene.cycles
     lights = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
     plain = bpy.data.materials.new("render_profile_plain")

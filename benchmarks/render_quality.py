@@ -204,16 +204,18 @@ def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED, linear: bo
     """The photoreal RGB of pixel box ``box`` only (Cycles' render border, cropped), sampled
     with Cycles seed ``seed``: the 8-bit display-referred image, or with ``linear`` the
     scene-linear float one (before the view transform)."""
-    from pipeline.blender.passes import _render, _set_border, configure_photoreal, render_photoreal
+    from pipeline.blender.cycles import configure_photoreal
+    from pipeline.blender.passes import render_photoreal
+    from pipeline.blender.render_result import render_to_arrays, set_border
 
     r = built.scene.render
     saved = (r.use_border, r.use_crop_to_border, r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y)
-    _set_border(built.scene, box)
+    set_border(built.scene, box)
     try:
         if linear:
             configure_photoreal(built.scene, render_cfg, seed=seed)
             with tempfile.TemporaryDirectory() as tmp:
-                ch, _ = _render(built.scene, tmp, "reference")
+                ch, _ = render_to_arrays(built.scene, tmp, "reference")
             rgb = np.stack([ch[f"Combined.{c}"] for c in "RGB"], axis=-1)
         else:
             rgb, _, _ = render_photoreal(built, render_cfg, seed=seed)
@@ -232,7 +234,7 @@ def display_rgb(scene, linear: np.ndarray) -> np.ndarray:
     import bpy
     from PIL import Image
 
-    from pipeline.blender.passes import _save_png
+    from pipeline.blender.render_result import save_png
 
     h, w, _ = linear.shape
     img = bpy.data.images.new("amodal_display_rgb", w, h, alpha=True, float_buffer=True)
@@ -241,7 +243,7 @@ def display_rgb(scene, linear: np.ndarray) -> np.ndarray:
         img.pixels.foreach_set(np.ascontiguousarray(rgba, np.float32).ravel())
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, "display.png")
-            _save_png(scene, path, image=img)
+            save_png(scene, path, image=img)
             with Image.open(path) as im:
                 return np.array(im.convert("RGB"))
     finally:
@@ -290,7 +292,9 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
         ref_threshold: float, save_dir: str | None, only: int | None = None, tiles: int = 1) -> dict:
     import bpy
 
-    from pipeline.blender.passes import denoiser_available, photoreal_sampling, render_amodal
+    from pipeline.blender.cycles import photoreal_sampling
+    from pipeline.blender.device import denoiser_available
+    from pipeline.blender.passes import render_amodal
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
     from pipeline.core.plan import plan_images
@@ -349,8 +353,7 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
         order = candidates[n % len(candidates):] + candidates[:n % len(candidates)]
         for name, rc in order:
             rgb, wall, cpu = timed_render(built, rc)
-            s, _, d = photoreal_sampling(rc)
-            quality = tiles_psnr_ssim(rgb, refs[bool(d)], boxes, margin)
+            quality = tiles_psnr_ssim(rgb, refs[photoreal_sampling(rc).denoiser is not None], boxes, margin)
             row = {"wall": wall, "cpu": cpu, "psnr": quality[0], "ssim": quality[1],
                    "image": wall + (today_overhead if name == candidates[0][0] else overhead[-1]),
                    "idle": cpu / cores + (idle_today if name == candidates[0][0] else idle_over)}
@@ -511,7 +514,7 @@ def main(argv=None) -> int:
     import bpy
 
     from benchmarks.render_cost import load_config
-    from pipeline.blender.passes import denoiser_available
+    from pipeline.blender.device import denoiser_available
 
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     cfg = load_config(args.preset, args.set, None)

@@ -98,15 +98,15 @@ def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None)
 
     Returns (SceneSpec, BuiltScene, SettleResult); the add-on's Build Scene stops here.
     """
-    from .blender.passes import use_sampling_pattern
+    from .blender.cycles import configure_look
     from .blender.physics import simulate_drop
     from .blender.scene import build_scene
 
     spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
     built = build_scene(spec, scene, world_map_px=cfg.render.world_map_px)
     # The photoreal render sets it again; here, so that an F12 render of the add-on's built
-    # scene samples as the pipeline does.
-    use_sampling_pattern(built.scene, cfg.render.sampling_pattern)
+    # scene renders as the pipeline does.
+    configure_look(built.scene, cfg.render)
     return spec, built, simulate_drop(built, spec, cfg.physics)
 
 

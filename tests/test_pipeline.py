@@ -189,23 +189,28 @@ def test_out_must_be_a_new_folder_or_a_dataset(tmp_path, make):
 
 def test_cycles_gets_the_preset_sampling_or_the_measured_fallback_without_a_denoiser(bpy_module, monkeypatch):
     """With OpenImageDenoise: the preset's samples, threshold and minimum. Without it: the
-    fallback's samples and threshold with Cycles' automatic minimum (as it was measured)."""
-    from pipeline.blender import passes
+    fallback's samples and threshold with Cycles' automatic minimum (as it was measured). The
+    sampling is decided once (``photoreal_sampling``) and written as decided."""
+    from pipeline.blender import cycles
     from pipeline.core.config import SceneConfig
 
     render = SceneConfig().replace(render={"adaptive_threshold": 0.07, "adaptive_min_samples": 16}).render
     scene = bpy_module.data.scenes.new("sampling_probe")
     try:
-        monkeypatch.setattr(passes, "denoiser_available", lambda: True)
-        passes.configure_cycles(scene, render)
+        monkeypatch.setattr(cycles, "denoiser_available", lambda: True)
+        assert cycles.photoreal_sampling(render) == cycles.Sampling(64, 0.07, 16, "OPENIMAGEDENOISE")
+        cycles.configure_photoreal(scene, render)
         c = scene.cycles
         assert (c.samples, c.adaptive_min_samples, c.use_denoising) == (64, 16, True)
         assert c.use_adaptive_sampling and abs(c.adaptive_threshold - 0.07) < 1e-6
-        monkeypatch.setattr(passes, "denoiser_available", lambda: False)
-        monkeypatch.setattr(passes, "pick_device", lambda device: "CPU")
-        passes.configure_cycles(scene, render)
+        monkeypatch.setattr(cycles, "denoiser_available", lambda: False)
+        monkeypatch.setattr(cycles, "pick_device", lambda device: "CPU")
+        assert cycles.photoreal_sampling(render) == cycles.Sampling(1024, 0.01, 0, None)
+        cycles.configure_photoreal(scene, render)
         assert (c.samples, c.adaptive_min_samples, c.use_denoising) == (1024, 0, False)
         assert abs(c.adaptive_threshold - 0.01) < 1e-6
+        cycles.configure_sampling(scene, render, cycles.ONE_SAMPLE)
+        assert (c.samples, c.use_adaptive_sampling, c.use_denoising) == (1, False, False)
     finally:
         bpy_module.data.scenes.remove(scene)
 
@@ -215,18 +220,18 @@ def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_sampling_pattern(
     with) and, like render.path_guiding and render.sampling_pattern, reaches the scene as the
     preset says, whatever pattern the scene had (the factory start-up scene's is tabulated Sobol,
     a new scene's "automatic")."""
-    from pipeline.blender import passes
+    from pipeline.blender import cycles
     from pipeline.core.config import SceneConfig
 
     scene = bpy_module.data.scenes.new("glossy_probe")
     try:
         scene.cycles.sampling_pattern = "TABULATED_SOBOL"
-        passes.configure_cycles(scene, SceneConfig().render)
+        cycles.configure_look(scene, SceneConfig().render)
         assert scene.cycles.blur_glossy == pytest.approx(1.0) and not scene.cycles.use_guiding
         assert scene.cycles.sampling_pattern == "BLUE_NOISE"  # the default preset's
         render = SceneConfig().replace(render={"filter_glossy": 0.0, "path_guiding": True,
                                                "sampling_pattern": "tabulated_sobol"}).render
-        passes.configure_cycles(scene, render)
+        cycles.configure_look(scene, render)
         assert scene.cycles.blur_glossy == 0.0 and scene.cycles.use_guiding
         assert scene.cycles.sampling_pattern == "TABULATED_SOBOL"
     finally:
@@ -236,7 +241,7 @@ def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_sampling_pattern(
 def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world_does_not(bpy_module):
     """render.world_map_px sizes the importance map of the HDRI world build_scene made; a
     world the pipeline did not make (an artist's) keeps its own."""
-    from pipeline.blender import passes
+    from pipeline.blender import cycles
     from pipeline.blender.scene import MADE_TAG
     from pipeline.core.config import SceneConfig
 
@@ -246,12 +251,12 @@ def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world
         scene.world = world
         world.cycles.sample_map_resolution = 300
         render = SceneConfig().replace(render={"world_map_px": 1024}).render
-        passes.configure_photoreal(scene, render)
+        cycles.configure_look(scene, render)
         assert world.cycles.sample_map_resolution == 300
         world[MADE_TAG] = 1
-        passes.configure_photoreal(scene, render)
+        cycles.configure_look(scene, render)
         assert world.cycles.sample_map_resolution == 1024
-        passes.configure_photoreal(scene, SceneConfig().render)
+        cycles.configure_look(scene, SceneConfig().render)
         assert world.cycles.sample_map_resolution == SceneConfig().render.world_map_px
     finally:
         bpy_module.data.scenes.remove(scene)

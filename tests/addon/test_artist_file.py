@@ -180,12 +180,12 @@ def test_build_preview_generate_remove_leave_the_artist_file_unchanged(artist_fi
 
 def test_pick_device_leaves_preferences_when_no_gpu(bpy_module):
     """On a machine without a GPU, 'auto' finds none and writes nothing into the preferences."""
-    from pipeline.blender import passes
+    from pipeline.blender import device as devices
 
     prefs = bpy_module.context.preferences.addons["cycles"].preferences
     before = (prefs.compute_device_type, {d.id: d.use for d in prefs.devices})
-    passes._DEVICE_CACHE.clear()
-    device = passes.pick_device("auto")
+    devices.forget_device_choice()
+    device = devices.pick_device("auto")
     if device == "GPU":
         pytest.skip("this machine has a GPU; the no-GPU path cannot be checked here")
     after = {d.id: d.use for d in prefs.devices}
