@@ -21,7 +21,8 @@ Formats (REFERENCE.md section 4; folder layouts and side files: ``convert_target
 - KINS-2020 (``to_kins``): one annotation per object with ``a_segm`` / ``i_segm`` (lists of
   polygons, one per 4-connected part, holes bridged), integer ``a_bbox`` / ``i_bbox``,
   ``a_area``, ``i_area``, ``category_id``, ``iscrowd``.
-- KINS-COCO as AISFormer writes it (``to_kins_coco``): ``segmentation`` / ``inmodal_seg``.
+- KINS-COCO as AISFormer writes it (``to_kins(..., style="aisformer")``): ``segmentation`` /
+  ``inmodal_seg`` RLE, ``bbox`` / ``inmodal_bbox``, ``area`` / ``inmodal_area``.
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ import numpy as np
 from .dataset import DatasetView
 from .rle import decode_checked, encode_rle, mask_bbox
 
-__all__ = ["trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa_regions", "to_cocoa_cls", "to_kins",
-           "to_kins_coco"]
+__all__ = ["trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa_regions", "to_cocoa_cls", "KINS_STYLES",
+           "to_kins"]
 
 _RIGHT = {(1, 0): (0, 1), (0, 1): (-1, 0), (-1, 0): (0, -1), (0, -1): (1, 0)}  # clockwise on screen (y down)
 
@@ -225,30 +226,31 @@ def to_cocoa_cls(view: DatasetView, split: str, file_name=os.path.basename) -> d
             "images": images, "annotations": anns}
 
 
-def to_kins(view: DatasetView, split: str, file_name=os.path.basename) -> dict:
-    """The split with KINS-2020 field names (module docstring); boxes and areas are integers, as in KINS."""
+# KINS-style records: (format name, mask encoder, amodal keys, visible keys), each key triple
+# naming the mask, its integer box and its pixel count.
+KINS_STYLES = {
+    "kins2020": ("KINS-2020", mask_to_polygons, ("a_segm", "a_bbox", "a_area"), ("i_segm", "i_bbox", "i_area")),
+    "aisformer": ("KINS-COCO (AISFormer)", encode_rle, ("segmentation", "bbox", "area"),
+                  ("inmodal_seg", "inmodal_bbox", "inmodal_area")),
+}
+
+
+def to_kins(view: DatasetView, split: str, file_name=os.path.basename, style: str = "kins2020") -> dict:
+    """The split with KINS field names (module docstring); boxes and areas are integers, as in KINS.
+
+    Args:
+        style: a ``KINS_STYLES`` key: ``kins2020`` (``update_*_2020.json``: ``a_segm`` / ``i_segm``
+            polygons) or ``aisformer`` (AISFormer's ``instances_*.json``: ``segmentation`` /
+            ``inmodal_seg`` RLE, ``bbox`` / ``inmodal_bbox``).
+    """
+    fmt, encode, amodal_keys, visible_keys = KINS_STYLES[style]
     images, anns = [], []
     for im, rows in _instances(view, split):
         images.append(_image_entry(im, file_name(im["file_name"])))
         for a, amodal, visible in rows:
-            anns.append({"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1),
-                         "iscrowd": 0, "a_segm": mask_to_polygons(amodal), "a_bbox": _int_bbox(amodal),
-                         "a_area": int(amodal.sum()), "i_segm": mask_to_polygons(visible),
-                         "i_bbox": _int_bbox(visible), "i_area": int(visible.sum())})
-    return {"info": _info(view, split, "KINS-2020"), "licenses": [], "categories": _categories(view, split),
+            ann = {"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1), "iscrowd": 0}
+            for keys, mask in ((amodal_keys, amodal), (visible_keys, visible)):
+                ann.update(zip(keys, (encode(mask), _int_bbox(mask), int(mask.sum()))))
+            anns.append(ann)
+    return {"info": _info(view, split, fmt), "licenses": [], "categories": _categories(view, split),
             "images": images, "annotations": anns}
-
-
-def to_kins_coco(view: DatasetView, split: str, file_name=os.path.basename) -> dict:
-    """The split as an AISFormer-style KINS-COCO file (``instances_*.json``): ``segmentation`` /
-    ``inmodal_seg`` RLE, ``bbox`` / ``inmodal_bbox`` integer boxes."""
-    images, anns = [], []
-    for im, rows in _instances(view, split):
-        images.append(_image_entry(im, file_name(im["file_name"])))
-        for a, amodal, visible in rows:
-            anns.append({"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1),
-                         "iscrowd": 0, "segmentation": encode_rle(amodal), "bbox": _int_bbox(amodal),
-                         "area": int(amodal.sum()), "inmodal_seg": encode_rle(visible),
-                         "inmodal_bbox": _int_bbox(visible), "inmodal_area": int(visible.sum())})
-    return {"info": _info(view, split, "KINS-COCO (AISFormer)"), "licenses": [],
-            "categories": _categories(view, split), "images": images, "annotations": anns}

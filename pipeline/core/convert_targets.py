@@ -29,10 +29,8 @@ import tempfile
 from dataclasses import dataclass, field, replace
 
 from .dataset import load_dataset
-from pycocotools import mask as mask_utils
-
-from .convert import to_cocoa_cls, to_cocoa_regions, to_kins, to_kins_coco
-from .rle import encode_rle
+from .convert import to_cocoa_cls, to_cocoa_regions, to_kins
+from .rle import polygons_to_rle
 from .fileio import atomic_write, write_json
 from .lock import folder_holder
 
@@ -199,11 +197,6 @@ def _pick_splits(view, target: Target, splits, warnings: list) -> list[str]:
     return chosen
 
 
-def _polygon_mask(polygons, size):
-    h, w = size
-    return mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects(polygons, h, w))).astype(bool)
-
-
 def _place(src: str, dst: str, mode: str, counts: dict) -> None:
     os.makedirs(os.path.dirname(dst), exist_ok=True)
     if mode == "symlink":
@@ -244,13 +237,13 @@ def _side_files(target: Target, split: str, data: dict, list_root: str | None, v
                 lines.append(f"{a['image_id']}_{k}_{a['category_id']}")
             content = "".join(line + "\n" for line in lines).encode()
         elif kind == "kins_coco":
-            content = to_kins_coco(view, split)
+            content = to_kins(view, split, style="aisformer")
         elif kind == "kins_eval":
             per_image, lines = {}, []
             for a in data["annotations"]:
                 rows = per_image.setdefault(a["image_id"], [])
                 lines.append(f"{a['image_id']}_{len(rows)}")
-                visible = encode_rle(_polygon_mask(a["i_segm"], sizes[a["image_id"]]))
+                visible = polygons_to_rle(a["i_segm"], *sizes[a["image_id"]])
                 rows.append({"pred_visible_mask": visible, "gt_visible_mask": visible,
                              "gt_full_mask": a["a_segm"], "pred_visible_mask_bbox": a["i_bbox"]})
             pkl_name, list_name = file_names
