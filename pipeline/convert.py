@@ -6,6 +6,8 @@
     python -m pipeline.convert DIR --to c2f-cocoa --out OUT   # C2F-Seg --dataset COCOA
     python -m pipeline.convert DIR --to c2f-kins  --out OUT   # C2F-Seg --dataset KINS
     python -m pipeline.convert DIR --to cocoa-regions --out OUT   # the original COCOA format
+    python -m pipeline.convert DIR --to bop       --out OUT   # BOP scenes (BOP toolkit, 6D pose)
+    python -m pipeline.convert DIR --to yolo-seg  --out OUT   # Ultralytics YOLO segmentation
 
 OUT gets the annotation files under the names the code opens, the images in the folders it
 looks in (hard links where possible, else copies) and the side files its loaders open.
@@ -18,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .core.convert_targets import IMAGE_MODES, TARGETS, BadInput, convert_dataset
+from .core.convert_targets import IMAGE_MODES, MASK_CHOICES, TARGETS, BadInput, convert_dataset
 
 __all__ = ["build_parser", "main"]
 
@@ -36,11 +38,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="link: hard links, copies where links are impossible (default); copy; "
                         "symlink: absolute symbolic links (OUT may move, DIR may not)")
     p.add_argument("--list-root", metavar="ABS_DIR",
-                   help="c2f-cocoa: the folder its list files name images under (default: OUT's absolute path); "
-                        "give the path OUT will have on the training machine")
+                   help="c2f-cocoa: the folder its VQ list files (vq_*_list.txt) name images under (default: OUT's "
+                        "absolute path); give the path OUT will have on the training machine")
     p.add_argument("--gt-visible-eval", action="store_true",
                    help="c2f-kins: also write kins_intersection.pkl/_list.txt for C2F-Seg's KINS test, with the "
                         "ground-truth visible masks in place of AISFormer's predictions")
+    p.add_argument("--yolo-masks", choices=MASK_CHOICES, metavar="KIND",
+                   help="yolo-seg: which masks the label polygons outline: visible (default) or amodal")
     p.add_argument("--force", action="store_true", help="replace a non-empty OUT")
     return p
 
@@ -50,7 +54,7 @@ def main(argv=None) -> int:
     try:
         done = convert_dataset(args.dataset, args.to, args.out, args.split, images=args.images,
                                list_root=args.list_root, force=args.force,
-                               gt_visible_eval=args.gt_visible_eval,
+                               gt_visible_eval=args.gt_visible_eval, yolo_masks=args.yolo_masks,
                                log=lambda line: print(line, flush=True))
     except BadInput as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -62,7 +66,8 @@ def main(argv=None) -> int:
         print(f"warning: {w}", file=sys.stderr)
     made = ", ".join(f"{n} {how}" for how, n in (("hard-linked", done.images["link"]), ("copied", done.images["copy"]),
                                                   ("symlinked", done.images["symlink"])) if n)
-    print(f"wrote {done.out} for --to {args.to}: {len(done.files)} files, images {made or 'none'}")
+    per_image = f", {done.per_image} per-image mask or label files" if done.per_image else ""
+    print(f"wrote {done.out} for --to {args.to}: {len(done.files)} files{per_image}, images {made or 'none'}")
     for name in done.files:
         print(f"  {name}")
     return 0

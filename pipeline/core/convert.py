@@ -34,8 +34,12 @@ import numpy as np
 from .dataset import DatasetView
 from .rle import decode_checked, encode_rle, mask_bbox
 
-__all__ = ["trace_rings", "mask_to_polygons", "mask_to_polygon", "to_cocoa_regions", "to_cocoa_cls", "KINS_STYLES",
-           "to_kins"]
+__all__ = ["BadInput", "trace_rings", "signed_area", "mask_to_polygons", "mask_to_polygon", "decoded_instances",
+           "to_cocoa_regions", "to_cocoa_cls", "KINS_STYLES", "to_kins"]
+
+
+class BadInput(ValueError):
+    """The dataset, the target or the output folder cannot be used as given (exit status 2)."""
 
 _RIGHT = {(1, 0): (0, 1), (0, 1): (-1, 0), (-1, 0): (0, -1), (0, -1): (1, 0)}  # clockwise on screen (y down)
 
@@ -85,7 +89,8 @@ def trace_rings(mask: np.ndarray) -> list[np.ndarray]:
     return rings
 
 
-def _signed_area(ring: np.ndarray) -> float:
+def signed_area(ring: np.ndarray) -> float:
+    """Shoelace area of a ring of (x, y) vertices; positive for ``trace_rings``' outer rings (y down)."""
     x, y = ring[:, 0].astype(float), ring[:, 1].astype(float)
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
@@ -103,9 +108,9 @@ def _contains(ring: np.ndarray, px: float, py: float) -> bool:
 def _group_rings(mask: np.ndarray) -> list[tuple[np.ndarray, list[np.ndarray]]]:
     """[(outer ring, [its holes])], largest outer ring first."""
     rings = trace_rings(mask)
-    outers = [r for r in rings if _signed_area(r) > 0]
-    holes = [r for r in rings if _signed_area(r) < 0]
-    groups = [(o, []) for o in sorted(outers, key=lambda r: -_signed_area(r))]
+    outers = [r for r in rings if signed_area(r) > 0]
+    holes = [r for r in rings if signed_area(r) < 0]
+    groups = [(o, []) for o in sorted(outers, key=lambda r: -signed_area(r))]
     for h in holes:
         # The foreground pixel to the right of the hole's first edge belongs to the part
         # whose outer ring is the smallest one containing it.
@@ -114,7 +119,7 @@ def _group_rings(mask: np.ndarray) -> list[tuple[np.ndarray, list[np.ndarray]]]:
         r = _RIGHT[d]
         px, py = x + 0.5 * d[0] + 0.5 * r[0], y + 0.5 * d[1] + 0.5 * r[1]
         owners = [g for g in groups if _contains(g[0], px, py)]
-        min(owners, key=lambda g: _signed_area(g[0]))[1].append(h)
+        min(owners, key=lambda g: signed_area(g[0]))[1].append(h)
     return groups
 
 
@@ -149,13 +154,17 @@ def mask_to_polygon(mask: np.ndarray) -> list[float]:
 def _decoded(im: dict, ann: dict, key: str) -> np.ndarray:
     m, why = decode_checked(ann.get(key), im["height"], im["width"])
     if m is None:
-        raise ValueError(f"image {im.get('id')} annotation {ann.get('id')}: {key} {why}; "
+        raise BadInput(f"image {im.get('id')} annotation {ann.get('id')}: {key} {why}; "
                          f"run python -m pipeline.check on the dataset")
     return m
 
 
-def _instances(view: DatasetView, split: str):
-    """Yield (image entry, [(annotation, amodal, visible), ...]) with both masks decoded and checked."""
+def decoded_instances(view: DatasetView, split: str):
+    """Yield (image entry, [(annotation, amodal, visible), ...]) with both masks decoded and checked.
+
+    Raises:
+        BadInput: naming the image and annotation of a mask that does not decode.
+    """
     for im, rows in view.image_annotations(split):
         yield im, [(a, _decoded(im, a, "segmentation"), _decoded(im, a, "visible_mask")) for a in rows]
 
@@ -186,7 +195,7 @@ def to_cocoa_regions(view: DatasetView, split: str, file_name=os.path.basename) 
         file_name: maps our ``file_name`` (``images/<split>/<id>.png``) to the one written.
     """
     images, anns = [], []
-    for im, rows in _instances(view, split):
+    for im, rows in decoded_instances(view, split):
         images.append(_image_entry(im, file_name(im["file_name"])))
         regions = []
         for a, amodal, visible in sorted(rows, key=lambda r: r[0]["order"]):
@@ -212,7 +221,7 @@ def to_cocoa_cls(view: DatasetView, split: str, file_name=os.path.basename) -> d
     ``bbox`` is the amodal box (floats, as in COCO), ``invisible_mask`` the occluded part.
     """
     images, anns = [], []
-    for im, rows in _instances(view, split):
+    for im, rows in decoded_instances(view, split):
         images.append(_image_entry(im, file_name(im["file_name"])))
         for a, amodal, visible in rows:
             area = int(amodal.sum())
@@ -245,7 +254,7 @@ def to_kins(view: DatasetView, split: str, file_name=os.path.basename, style: st
     """
     fmt, encode, amodal_keys, visible_keys = KINS_STYLES[style]
     images, anns = [], []
-    for im, rows in _instances(view, split):
+    for im, rows in decoded_instances(view, split):
         images.append(_image_entry(im, file_name(im["file_name"])))
         for a, amodal, visible in rows:
             ann = {"id": a["id"], "image_id": im["id"], "category_id": a.get("category_id", 1), "iscrowd": 0}

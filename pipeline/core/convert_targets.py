@@ -1,4 +1,4 @@
-"""Folders that the public ViTA-Seg and C2F-Seg loaders read as they are: ``convert_dataset``.
+"""Folders that public amodal, pose and segmentation code reads as it is: ``convert_dataset``.
 
 Each target is the layout one family of loaders expects under its data root: annotation file
 names, the image folder each split's ``file_name`` entries are relative to, and the side files
@@ -12,6 +12,8 @@ from, in the public repositories as read on 2026-12-14:
   (``COCOA_VQ_dataset``, ``COCOA_Fusion_dataset``), ``data/dataloader_KINS.py``
   (``KINS_VQ_dataset``, ``Kins_Fusion_dataset``, ``KINS_Aisformer_VRSP_Intersection``),
   ``configs/*.yml`` (``root_path``).
+- BOP (``--to bop``, ``bop.py``): the BOP toolkit's ``docs/bop_datasets_format.md`` and
+  ``bop_toolkit_lib/inout.py``; Ultralytics YOLO segmentation (``--to yolo-seg``, ``yolo.py``).
 
 The folder is built beside ``out`` under a hidden temporary name and renamed into place at
 the end, so a failed or killed run never leaves a half-written ``out``. Images are hard
@@ -29,16 +31,14 @@ import tempfile
 from dataclasses import dataclass, field, replace
 
 from .dataset import load_dataset
-from .convert import to_cocoa_cls, to_cocoa_regions, to_kins
+from .convert import BadInput, to_cocoa_cls, to_cocoa_regions, to_kins
+from .bop import write_bop
 from .rle import polygons_to_rle
+from .yolo import write_yolo
 from .fileio import atomic_write, write_json
 from .lock import folder_holder
 
-__all__ = ["TARGETS", "RENAMED", "IMAGE_MODES", "BadInput", "Target", "Converted", "convert_dataset"]
-
-
-class BadInput(ValueError):
-    """The dataset, the target or the output folder cannot be used as given (exit status 2)."""
+__all__ = ["TARGETS", "RENAMED", "IMAGE_MODES", "MASK_CHOICES", "BadInput", "Target", "Converted", "convert_dataset"]
 
 
 @dataclass(frozen=True)
@@ -54,8 +54,14 @@ class Target:
         side: {kind: {our split: (file names)}}; kinds: ``fusion`` (an empty pickled dict),
             ``cocoa_list`` (``<annotation index>,<absolute image path>`` lines), ``kins_list``
             (``<image id>_<index among the image's annotations>_<category id>`` lines),
-            ``kins_coco`` (an AISFormer-style ``instances_*.json``).
+            ``kins_coco`` (an AISFormer-style ``instances_*.json``), ``cocoa_fusion`` (a
+            ``fusion_*.pkl`` of ground-truth entries and the ``<dataset>,<image id>,<index>``
+            list lines that C2F-Seg's COCOA loader resolves under its ``root_path``).
         readers: where the expectations come from (repository, file, class).
+        image_name: (split, image entry) -> its file name in ``images[split]``; None keeps ours.
+        aliases: {our split: a second name for the split's annotation file}.
+        writer: for a whole-folder layout (BOP, YOLO): ``(view, splits, folder, options, log)``
+            writes everything into ``folder`` (``place`` / ``write``); ``build`` and ``side`` are unused.
     """
 
     name: str
@@ -65,12 +71,34 @@ class Target:
     images: dict
     side: dict = field(default_factory=dict)
     readers: tuple = ()
+    image_name: object = None
+    aliases: dict = field(default_factory=dict)
+    writer: object = None
 
 
 _COCO_IMAGES = {"train": "train2014", "val": "val2014"}
 _KINS_IMAGES = {"train": os.path.join("training", "image_2"), "val": os.path.join("testing", "image_2")}
 _KINS_FILES = {"train": "update_train_2020.json", "val": "update_test_2020.json"}
 _FUSION = {"train": ("fusion_train.pkl",), "val": ("fusion_test.pkl",)}
+_COCOA_FILES = {"train": "COCO_amodal_train2014_with_classes.json", "val": "COCO_amodal_val2014_with_classes.json"}
+C2F_COCOA_DATASET = "COCOA"  # the <dataset> field of C2F-Seg's three-field COCOA list lines
+
+
+def _c2f_cocoa_image(split: str, im: dict) -> str:
+    """The name C2F-Seg's COCOA loader builds for a three-field line: ``COCO_{train,val}2014_<12-digit id>.jpg``.
+
+    The file keeps its PNG bytes: both readers involved (PIL ``Image.open``, OpenCV
+    ``imread``) pick the decoder from the file's signature, not its name.
+    """
+    return f"COCO_{split}2014_{int(im['id']):012d}.jpg"
+
+
+def _write_bop(view, splits, folder, options, log):
+    write_bop(view, splits, folder, log)
+
+
+def _write_yolo(view, splits, folder, options, log):
+    write_yolo(view, splits, folder, options["yolo_masks"], log, options["warnings"])
 
 TARGETS = {t.name: t for t in (
     Target("vitaseg", "ViTA-Seg's synthetic set (ViTASim_amodal_*2014_with_classes.json, {train,val}2014/)",
@@ -79,18 +107,17 @@ TARGETS = {t.name: t for t in (
            _COCO_IMAGES, {"fusion": _FUSION},
            ("D0d0-10/ViTA-Seg dataset.py ViTASimDataset", "D0d0-10/ViTA-Seg config_dual_head_hybrid_fused.yaml data.vitasim")),
     Target("cocoa-cls", "COCOA-cls (COCO_amodal_*2014_with_classes.json, {train,val}2014/), ViTA-Seg's COCOA loader",
-           to_cocoa_cls,
-           {"train": "COCO_amodal_train2014_with_classes.json", "val": "COCO_amodal_val2014_with_classes.json"},
-           _COCO_IMAGES, {},
-           ("D0d0-10/ViTA-Seg dataset.py COCOADataset", "D0d0-10/ViTA-Seg config_dual_head_hybrid_fused.yaml data.cocoa")),
+           to_cocoa_cls, _COCOA_FILES, _COCO_IMAGES, {},
+           ("D0d0-10/ViTA-Seg dataset.py COCOADataset", "D0d0-10/ViTA-Seg config_dual_head_hybrid_fused.yaml data.cocoa",
+            "D0d0-10/ViTA-Seg training_dual_head_hybrid_fused.py create_dataset (COCOA_*_with_classes.json)"),
+           aliases={"train": "COCOA_train_with_classes.json", "val": "COCOA_val_with_classes.json"}),
     Target("c2f-cocoa", "cocoa-cls plus the list and fusion files C2F-Seg's COCOA loaders open",
-           to_cocoa_cls,
-           {"train": "COCO_amodal_train2014_with_classes.json", "val": "COCO_amodal_val2014_with_classes.json"},
-           _COCO_IMAGES,
-           {"fusion": _FUSION,
-            "cocoa_list": {"train": ("c2f_seg_train_list.txt", "vq_train_list.txt"),
-                           "val": ("c2f_seg_test_list.txt", "vq_val_list.txt")}},
-           ("amazon-science/c2f-seg data/dataloader_COCOA.py COCOA_VQ_dataset, COCOA_Fusion_dataset",)),
+           to_cocoa_cls, _COCOA_FILES, _COCO_IMAGES,
+           {"cocoa_fusion": {"train": ("fusion_train.pkl", "c2f_seg_train_list.txt"),
+                             "val": ("fusion_test.pkl", "c2f_seg_test_list.txt")},
+            "cocoa_list": {"train": ("vq_train_list.txt",), "val": ("vq_val_list.txt",)}},
+           ("amazon-science/c2f-seg data/dataloader_COCOA.py COCOA_VQ_dataset, COCOA_Fusion_dataset",),
+           image_name=_c2f_cocoa_image),
     Target("kins", "KINS-2020 (update_{train,test}_2020.json, {training,testing}/image_2/), integer boxes",
            to_kins, _KINS_FILES, _KINS_IMAGES, {},
            ("D0d0-10/ViTA-Seg dataset.py KINSDataset", "D0d0-10/ViTA-Seg config_dual_head_hybrid_fused.yaml data.kins")),
@@ -104,7 +131,15 @@ TARGETS = {t.name: t for t in (
     Target("cocoa-regions", "the original COCOA regions format (COCO_amodal_{train,val}2014.json, {train,val}2014/)",
            to_cocoa_regions, {"train": "COCO_amodal_train2014.json", "val": "COCO_amodal_val2014.json"},
            _COCO_IMAGES, {}, ("COCOA (Zhu et al. 2017) release format",)),
+    Target("bop", "BOP scenes for 6D pose (models/, camera.json, {train,val}_pbr/ scenes with masks and scene_gt*)",
+           None, {"train": "train_pbr/", "val": "val_pbr/"}, {"train": "train_pbr", "val": "val_pbr"}, {},
+           ("thodan/bop_toolkit docs/bop_datasets_format.md, bop_toolkit_lib/inout.py",), writer=_write_bop),
+    Target("yolo-seg", "Ultralytics YOLO segmentation (images/, labels/ polygons, data.yaml); visible masks",
+           None, {"train": "labels/train/", "val": "labels/val/"}, {"train": "images/train", "val": "images/val"}, {},
+           ("ultralytics docs/datasets/segment (label format), ultralytics/data/utils.py check_det_dataset",),
+           writer=_write_yolo),
 )}
+MASK_CHOICES = ("visible", "amodal")
 
 RENAMED = {"cocoa": "cocoa-regions (the original COCOA regions format) or cocoa-cls (the flat "
                     "COCOA-cls file ViTA-Seg and C2F-Seg read)"}
@@ -120,15 +155,50 @@ class Converted:
 
     Attributes:
         out: the folder.
-        files: paths written under ``out`` (annotation and side files), relative to it.
+        files: paths written under ``out`` (annotation, side, model and scene files), relative to it.
         images: {"link" | "copy" | "symlink": count}.
         warnings: things a reader of these files should know.
+        per_image: how many per-image files (BOP masks, YOLO label files) were written besides.
     """
 
     out: str
     files: list
     images: dict
     warnings: list
+    per_image: int = 0
+
+
+class _Folder:
+    """The hidden folder a conversion is built in: images placed, files written, both counted."""
+
+    def __init__(self, path: str, images: str, target: str):
+        self.path, self.mode, self.target = path, images, target
+        self.files, self.per_image = [], 0
+        self.counts = dict.fromkeys(IMAGE_MODES, 0)
+
+    def place(self, src: str, rel: str) -> None:
+        _place(src, os.path.join(self.path, rel), self.mode, self.counts)
+
+    def write(self, rel: str, content, listed: bool = True) -> None:
+        """``content``: a dict or list (JSON), str or bytes. Per-image files (``listed=False``) skip
+        the fsync of each write: ``sync`` covers them once before the folder is renamed into place."""
+        path = os.path.join(self.path, rel)
+        if isinstance(content, (dict, list)):
+            write_json(path, content)
+        elif listed:
+            atomic_write(path, content.encode() if isinstance(content, str) else content)
+        else:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            with open(path, "wb") as fh:
+                fh.write(content.encode() if isinstance(content, str) else content)
+        if listed:
+            self.files.append(rel)
+        else:
+            self.per_image += 1
+
+    def sync(self) -> None:
+        if self.per_image and hasattr(os, "sync"):
+            os.sync()
 
 
 def _inside(path: str, folder: str) -> bool:
@@ -191,7 +261,7 @@ def _pick_splits(view, target: Target, splits, warnings: list) -> list[str]:
     if not any(view.images(s) for s in chosen):
         raise BadInput(f"{view.root}: no images in split {', '.join(chosen) or '(none)'}; nothing to convert")
     for s in target.annotations:
-        if s not in chosen and "fusion" in target.side:
+        if s not in chosen and ("fusion" in target.side or "cocoa_fusion" in target.side):
             warnings.append(f"no {s} split written: the {target.name} loaders also open "
                             f"{target.annotations[s]} when they train")
     return chosen
@@ -236,6 +306,25 @@ def _side_files(target: Target, split: str, data: dict, list_root: str | None, v
                 seen[a["image_id"]] = k + 1
                 lines.append(f"{a['image_id']}_{k}_{a['category_id']}")
             content = "".join(line + "\n" for line in lines).encode()
+        elif kind == "cocoa_fusion":
+            # C2F-Seg's COCOA_Fusion_dataset resolves '<dataset>,<image id>,<index>' lines under its
+            # root_path: the image at {train,val}2014/COCO_{train,val}2014_<id>.jpg, the masks at
+            # fusion[f"{dataset}_{image id}"][index]; the visible mask is ground truth here.
+            per_image, lines = {}, []
+            for a in data["annotations"]:
+                rows = per_image.setdefault(f"{C2F_COCOA_DATASET}_{a['image_id']}", [])
+                lines.append(f"{C2F_COCOA_DATASET},{a['image_id']},{len(rows)}")
+                rows.append({"pred_visible_mask": a["visible_mask"], "gt_visible_mask": a["visible_mask"],
+                             "gt_full_mask": a["segmentation"],
+                             "pred_visible_mask_bbox": [int(v) for v in a["visible_bbox"]],
+                             "occlude_rate": a["occlude_rate"]})
+            pkl_name, list_name = file_names
+            files[pkl_name] = pickle.dumps(per_image, protocol=4)
+            files[list_name] = "".join(line + "\n" for line in lines).encode()
+            if len(lines) < 2:
+                warnings.append(f"{list_name}: {len(lines)} line(s); C2F-Seg's loaders need at least two "
+                                f"(np.genfromtxt returns a 0-d array for one line)")
+            continue
         elif kind == "kins_coco":
             content = to_kins(view, split, style="aisformer")
         elif kind == "kins_eval":
@@ -262,8 +351,8 @@ def _side_files(target: Target, split: str, data: dict, list_root: str | None, v
 
 def convert_dataset(root: str, target: str, out: str, splits=None, images: str = "link",
                     list_root: str | None = None, force: bool = False, gt_visible_eval: bool = False,
-                    log=None) -> Converted:
-    """Write ``root`` as the folder ``target``'s loaders read (module docstring).
+                    yolo_masks: str | None = None, log=None) -> Converted:
+    """Write ``root`` as the folder ``target``'s readers open (module docstring).
 
     Args:
         root: dataset folder written by pipeline/render.py.
@@ -271,13 +360,15 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
         out: the folder to write; it must not exist, be empty, or ``force`` replaces it.
         splits: our split names (default: every split with images that the target has room for).
         images: one of ``IMAGE_MODES``.
-        list_root: the absolute folder that C2F-Seg's COCOA list files name images under
+        list_root: the absolute folder that C2F-Seg's COCOA VQ list files name images under
             (default: ``out``'s absolute path); for a folder that will be moved.
         force: replace a non-empty ``out``.
         gt_visible_eval: c2f-kins only: also write the evaluation files C2F-Seg's KINS test
             loader (``KINS_Aisformer_VRSP_Intersection``) opens, ``kins_intersection.pkl`` and
             ``kins_intersection_list.txt`` (``<image id>_<index>`` lines), from the val split, with
             the ground-truth visible mask where C2F-Seg expects AISFormer's prediction.
+        yolo_masks: yolo-seg only: ``visible`` (default, what an instance segmenter sees) or
+            ``amodal`` masks as the label polygons.
         log: called with a progress line per split (polygon tracing takes a few ms a mask).
 
     Raises:
@@ -296,6 +387,10 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
         if "kins_list" not in t.side:
             raise BadInput(f"--gt-visible-eval only applies to c2f-kins, not {target}")
         t = replace(t, side={**t.side, "kins_eval": {"val": ("kins_intersection.pkl", "kins_intersection_list.txt")}})
+    if yolo_masks is not None and t.writer is not _write_yolo:
+        raise BadInput(f"--yolo-masks only applies to yolo-seg, not {target}")
+    if yolo_masks is not None and yolo_masks not in MASK_CHOICES:
+        raise BadInput(f"--yolo-masks {yolo_masks!r}: choose one of {', '.join(MASK_CHOICES)}")
     _refuse_if_being_written(root)
     try:
         view = load_dataset(root)
@@ -313,47 +408,63 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
     chosen = _pick_splits(view, t, splits, warnings)
     if gt_visible_eval and "val" not in chosen:
         raise BadInput("--gt-visible-eval writes C2F-Seg's KINS test files from the val split, which is not converted")
+    # Annotation-file targets are built and checked in memory first, so bad input fails before
+    # anything is written; whole-folder targets (BOP, YOLO) write as they go into the hidden
+    # folder, which is deleted when bad input turns up.
+    plan, links = ({}, []) if t.writer else _plan(view, t, chosen, lroot, warnings, log)
 
-    # Everything is built and checked in memory first: bad input fails before anything is written.
-    plan, links = {}, []
+    parent, base = os.path.split(out)
+    tmp = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=parent)
+    folder = _Folder(tmp, images, out)
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())
+        if t.writer:
+            try:
+                t.writer(view, chosen, folder, {"yolo_masks": yolo_masks or "visible", "warnings": warnings}, log)
+            except KeyError as exc:
+                raise BadInput(f"{root}: an entry lacks the field {exc}; run python -m pipeline.check") from None
+        for src, rel in links:
+            folder.place(src, rel)
+        for name, content in plan.items():
+            folder.write(name, content)
+        folder.sync()
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return Converted(out=out, files=sorted(folder.files), images=folder.counts, warnings=warnings,
+                     per_image=folder.per_image)
+
+
+def _plan(view, t: Target, chosen: list, lroot, warnings: list, log):
+    """({file name: dict or bytes}, [(source image, path in out)]) of an annotation-file target."""
+    root, plan, links = view.root, {}, []
     for split in chosen:
-        sources = {}
+        sources, written = {}, {}
         for im in view.images(split):
-            name = os.path.basename(im["file_name"])
+            name = t.image_name(split, im) if t.image_name else os.path.basename(im["file_name"])
             src = os.path.join(root, im["file_name"])
             if name in sources:
                 raise BadInput(f"{split}: images {sources[name]} and {src} share the file name {name}")
             if not os.path.isfile(src):
                 raise BadInput(f"{split} image {im.get('id')}: {src} is missing; run python -m pipeline.check")
-            sources[name] = src
+            sources[name], written[im["file_name"]] = src, name
             links.append((src, os.path.join(t.images[split], name)))
         if log:
             log(f"{split}: {len(sources)} images, {len(view.annotations(split))} annotations -> "
                 f"{t.annotations[split]}, {t.images[split]}/")
+        file_name = written.__getitem__ if t.image_name else os.path.basename
         try:
-            data = t.build(view, split)
+            data = t.build(view, split, file_name)
             plan[t.annotations[split]] = data
+            if split in t.aliases:
+                plan[t.aliases[split]] = data
             plan.update(_side_files(t, split, data, lroot, view, warnings))
         except KeyError as exc:
             raise BadInput(f"{root} {split}: an entry lacks the field {exc}; run python -m pipeline.check") from None
         except (ValueError, TypeError) as exc:
             raise BadInput(f"{root} {split}: {exc}") from None
-
-    parent, base = os.path.split(out)
-    tmp = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=parent)
-    counts = dict.fromkeys(IMAGE_MODES, 0)
-    try:
-        os.chmod(tmp, 0o777 & ~_umask())
-        for src, rel in links:
-            _place(src, os.path.join(tmp, rel), images, counts)
-        for name, content in plan.items():
-            path = os.path.join(tmp, name)
-            write_json(path, content) if isinstance(content, dict) else atomic_write(path, content)
-        _swap_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return Converted(out=out, files=sorted(plan), images=counts, warnings=warnings)
+    return plan, links
 
 
 def _umask() -> int:
