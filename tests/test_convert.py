@@ -100,19 +100,25 @@ LAYOUTS = {
     # ViTA-Seg config data.cocoa: COCO_amodal_{train,val}2014_with_classes.json; dataset.py
     # COCOADataset opens root_dir/{split}2014/file_name and decodes a dict 'segmentation' (a list
     # gives an all-zero mask) and 'visible_mask'.
+    # training_dual_head_hybrid_fused.py create_dataset('cocoa', root_dir, split) opens
+    # COCOA_{train,val}_with_classes.json instead: the same file under a second name.
     "cocoa-cls": dict(files={"train": "COCO_amodal_train2014_with_classes.json",
                              "val": "COCO_amodal_val2014_with_classes.json"},
-                      images={"train": "train2014", "val": "val2014"}, masks="rle", side={}),
+                      images={"train": "train2014", "val": "val2014"}, masks="rle",
+                      side={"COCOA_train_with_classes.json": ("same_json", "train"),
+                            "COCOA_val_with_classes.json": ("same_json", "val")}),
     # C2F-Seg data/dataloader_COCOA.py: COCOA_Fusion_dataset opens fusion_{mode}.pkl and
-    # c2f_seg_{mode}_list.txt (mode 'train'/'test'), COCOA_VQ_dataset vq_train_list.txt and
-    # vq_val_list.txt; a two-field line is '<index into annotations>,<image path>', the path
-    # goes to cv2.imread as it is; 'segmentation' and 'visible_mask' go to mask_utils.decode.
+    # c2f_seg_{mode}_list.txt (mode 'train'/'test'); a three-field line '<dataset>,<image id>,<k>'
+    # names root_path/{train,val}2014/COCO_{train,val}2014_<12-digit id>.jpg and
+    # fusion[f"{dataset}_{image id}"][k]. COCOA_VQ_dataset opens vq_train_list.txt and
+    # vq_val_list.txt: '<index into annotations>,<image path>', the path goes to cv2.imread as
+    # it is; 'segmentation' and 'visible_mask' go to mask_utils.decode.
     "c2f-cocoa": dict(files={"train": "COCO_amodal_train2014_with_classes.json",
                              "val": "COCO_amodal_val2014_with_classes.json"},
                       images={"train": "train2014", "val": "val2014"}, masks="rle",
-                      side={"fusion_train.pkl": ("empty_pickle", "train"), "fusion_test.pkl": ("empty_pickle", "val"),
-                            "c2f_seg_train_list.txt": ("cocoa_list", "train"),
-                            "c2f_seg_test_list.txt": ("cocoa_list", "val"),
+                      side={"fusion_train.pkl": ("cocoa_fusion", "train"), "fusion_test.pkl": ("cocoa_fusion", "val"),
+                            "c2f_seg_train_list.txt": ("cocoa_c2f_list", "train"),
+                            "c2f_seg_test_list.txt": ("cocoa_c2f_list", "val"),
                             "vq_train_list.txt": ("cocoa_list", "train"), "vq_val_list.txt": ("cocoa_list", "val")}),
     # ViTA-Seg config data.kins: update_train_2020.json / update_test_2020.json joined to
     # root_dir (create_datasets); dataset.py KINSDataset reads images from
@@ -205,7 +211,30 @@ def read_list(path):
 
 
 def check_side_file(path, kind, data, image_dir):
-    if kind == "empty_pickle":
+    if kind == "same_json":
+        with open(path) as fh:
+            assert json.load(fh) == data
+    elif kind == "cocoa_fusion":
+        with open(path, "rb") as fh:
+            fusion = pickle.load(fh)
+        assert sum(len(v) for v in fusion.values()) == len(data["annotations"])
+        for a in data["annotations"]:
+            inst = next(i for i in fusion[f"COCOA_{a['image_id']}"] if i["gt_full_mask"] == a["segmentation"])
+            assert inst["pred_visible_mask"] == inst["gt_visible_mask"] == a["visible_mask"]
+            assert inst["pred_visible_mask_bbox"] == [int(v) for v in a["visible_bbox"]]
+    elif kind == "cocoa_c2f_list":
+        lines = read_list(path)
+        assert len(lines) == len(data["annotations"])
+        with open(os.path.join(os.path.dirname(path), "fusion_train.pkl" if "train" in str(path) else "fusion_test.pkl"),
+                  "rb") as fh:
+            fusion = pickle.load(fh)
+        mode = "train" if "train" in os.path.basename(path) else "val"
+        for line in lines:
+            assert re.fullmatch(r"COCOA,\d+,\d+", line), line
+            _, image_id, k = line.split(",")
+            assert fusion[f"COCOA_{image_id}"][int(k)]
+            assert os.path.isfile(os.path.join(image_dir, f"COCO_{mode}2014_{int(image_id):012d}.jpg"))
+    elif kind == "empty_pickle":
         with open(path, "rb") as fh:
             assert pickle.load(fh) == {}
     elif kind == "cocoa_list":
@@ -319,10 +348,11 @@ def test_image_modes_and_moving_the_folder(quick_dataset, tmp_path):
 
     convert_dataset(str(quick_dataset), "c2f-cocoa", str(tmp_path / "sym"), ["val"], images="symlink",
                     list_root="/data/COCOA")
-    img = tmp_path / "sym" / "val2014" / "000003.png"
+    img = tmp_path / "sym" / "val2014" / "COCO_val2014_000000000003.jpg"
     assert img.is_symlink() and os.path.isabs(os.readlink(img)) and os.path.samefile(img, src)
-    lines = read_list(tmp_path / "sym" / "c2f_seg_test_list.txt")
-    assert all(line.split(",")[1] == "/data/COCOA/val2014/000003.png" for line in lines), "--list-root names the paths"
+    lines = read_list(tmp_path / "sym" / "vq_val_list.txt")
+    assert all(line.split(",")[1] == "/data/COCOA/val2014/COCO_val2014_000000000003.jpg" for line in lines), \
+        "--list-root names the paths"
 
 
 def test_force_replaces_only_a_finished_folder(quick_dataset, tmp_path, monkeypatch):

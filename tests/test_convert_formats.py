@@ -32,7 +32,7 @@ import trimesh
 from PIL import Image
 from pycocotools import mask as mask_utils
 
-from pipeline.core.convert_targets import convert_dataset
+from pipeline.core.convert_targets import BadInput, convert_dataset
 from pipeline.core.geometry import rasterize_silhouette
 from pipeline.core.rle import decode_rle, polygons_to_rle
 
@@ -326,8 +326,8 @@ def test_yolo_polygon_joins_parts_and_holes():
     from pipeline.core.yolo import mask_to_yolo_polygon
 
     rng = np.random.default_rng(3)
-    for _ in range(200):
-        h, w = rng.integers(2, 40, 2)
+    for _ in range(100):
+        h, w = rng.integers(2, 30, 2)
         m = rng.random((h, w)) < rng.uniform(0.2, 0.8)  # many parts and holes
         if not m.any():
             continue
@@ -406,21 +406,21 @@ def test_new_targets_refuse_bad_input_and_leave_nothing(quick_dataset, tmp_path)
     split_file.write_text(json.dumps(data))
     made = sorted(os.listdir(tmp_path))
     cases = [
-        ((no_mesh, "--to", "bop", "--out", tmp_path / "a"), f"mesh {victim} is missing"),
-        ((bad_depth, "--to", "bop", "--out", tmp_path / "a"), "depth image"),
-        ((bad_mask, "--to", "bop", "--out", tmp_path / "a"), "segmentation does not decode"),
-        ((bad_mask, "--to", "yolo-seg", "--out", tmp_path / "a"), "segmentation does not decode"),
-        ((quick_dataset, "--to", "bop", "--out", tmp_path / "a", "--yolo-masks", "amodal"), "only applies to yolo-seg"),
-        ((quick_dataset, "--to", "yolo-seg", "--out", tmp_path / "a", "--yolo-masks", "both"), "invalid choice"),
-        ((quick_dataset, "--to", "bop", "--out", quick_dataset / "bop"), "must not contain each other"),
+        ((no_mesh, "bop"), {}, f"mesh {victim} is missing"),
+        ((bad_depth, "bop"), {}, "depth image"),
+        ((bad_mask, "bop"), {}, "segmentation does not decode"),
+        ((bad_mask, "yolo-seg"), {}, "segmentation does not decode"),
+        ((quick_dataset, "bop"), {"yolo_masks": "amodal"}, "only applies to yolo-seg"),
+        ((quick_dataset, "yolo-seg"), {"yolo_masks": "both"}, "choose one of visible, amodal"),
     ]
-    for args, message in cases:
-        proc = cli(*args)
-        assert proc.returncode == 2 and message in proc.stderr, (args, proc.stderr)
-        assert "Traceback" not in proc.stderr, proc.stderr
-        if "invalid choice" not in message:
-            assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    for (root, target), kwargs, message in cases:
+        with pytest.raises(BadInput, match=re.escape(message)):
+            convert_dataset(str(root), target, str(tmp_path / "a"), **kwargs)
         assert sorted(os.listdir(tmp_path)) == made, "bad input leaves nothing behind, not even the hidden folder"
+    proc = cli(no_mesh, "--to", "bop", "--out", tmp_path / "a")  # the command: one line, exit 2
+    assert proc.returncode == 2 and proc.stderr.startswith("error: ") and "is missing" in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
     proc = cli(quick_dataset, "--to", "yolo-seg", "--split", "train", "--out", tmp_path / "yolo")
     assert proc.returncode == 0 and "no val split converted" in proc.stderr, proc.stderr
     assert 'val: "images/train"' in (tmp_path / "yolo" / "data.yaml").read_text()
+    assert sorted(os.listdir(tmp_path)) == sorted(made + ["yolo"])

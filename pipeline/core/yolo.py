@@ -24,13 +24,6 @@ from .convert import BadInput, decoded_instances, signed_area, trace_rings
 __all__ = ["merge_rings", "mask_to_yolo_polygon", "label_line", "data_yaml", "class_names", "write_yolo"]
 
 
-def _closest(a: np.ndarray, b: np.ndarray) -> tuple[int, int, float]:
-    """Indices of the closest pair of vertices of rings ``a`` and ``b``, and their squared distance."""
-    d = ((a[:, None, :].astype(float) - b[None, :, :]) ** 2).sum(-1)
-    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-    return int(i), int(j), float(d[i, j])
-
-
 def merge_rings(rings: list[np.ndarray]) -> np.ndarray:
     """One closed vertex sequence that runs along every ring, joined at closest points.
 
@@ -47,16 +40,19 @@ def merge_rings(rings: list[np.ndarray]) -> np.ndarray:
     """
     if not rings:
         return np.zeros((0, 2))
-    left = sorted(range(len(rings)), key=lambda k: -abs(signed_area(rings[k])))
-    chain, left = [left[0]], left[1:]
+    order = sorted(range(len(rings)), key=lambda k: -abs(signed_area(rings[k])))
+    chain, left = [order[0]], order[1:]
     links = []  # (exit vertex on chain[i], entry vertex on chain[i + 1])
     while left:
-        last = rings[chain[-1]]
-        best = min(((_closest(last, rings[k]), k) for k in left), key=lambda t: t[0][2])
-        (i, j, _), k = best
-        links.append((i, j))
-        chain.append(k)
-        left.remove(k)
+        pts = np.concatenate([rings[k] for k in left]).astype(float)
+        owner = np.repeat(np.arange(len(left)), [len(rings[k]) for k in left])
+        last = rings[chain[-1]].astype(float)
+        d = ((last[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+        i, flat = np.unravel_index(int(np.argmin(d)), d.shape)
+        pick = int(owner[flat])
+        j = int(flat - np.flatnonzero(owner == pick)[0])
+        links.append((int(i), j))
+        chain.append(left.pop(pick))
     entries = [links[0][0] if links else 0] + [j for _, j in links]
     exits = [i for i, _ in links]
     out, back = [], []
