@@ -103,7 +103,7 @@ def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None)
     from .blender.scene import build_scene
 
     spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
-    built = build_scene(spec, scene, world_map_px=cfg.render.world_map_px)
+    built = build_scene(spec, scene, world_map_px=cfg.render.world_map_px, sharp_edge_deg=cfg.render.sharp_edge_deg)
     # The photoreal render sets it again; here, so that an F12 render of the add-on's built
     # scene renders as the pipeline does.
     configure_look(built.scene, cfg.render)

@@ -79,3 +79,23 @@ def test_a_build_without_openimagedenoise_renders_the_fallback_and_says_so(real_
     assert ("note: this Blender build has no OpenImageDenoise; rendering 6 samples, adaptive threshold 0.05, "
             "undenoised instead of 4 denoised") in proc.stdout
     assert proc.stdout.count("no OpenImageDenoise") == 1  # said once, not per render
+
+
+def test_a_real_blender_shades_flat_faces_flat_and_curved_ones_smooth(real_blender, scratch):
+    """The Normal pass of tests/shading_probe.py's scene in the real Blender 4.3 program meets
+    what the bpy module's does (test_shading.py): shading is set, not inherited from a version."""
+    import json
+
+    from test_shading import check_normal_pass
+
+    blender_deps(real_blender)
+    os.makedirs(scratch)
+    result = os.path.join(scratch, "normals.json")
+    cmd = [*real_blender, "-b", "--python-exit-code", "1", "--python", "tests/shading_probe.py", "--",
+           os.path.relpath(result, ROOT)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    with open(result) as fh:
+        measured = json.load(fh)
+    assert measured["blender"].startswith("4.")
+    check_normal_pass(measured)

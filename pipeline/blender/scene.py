@@ -19,6 +19,7 @@ from mathutils import Matrix
 from ..core.config import RenderConfig
 from ..core.contacts import bin_boxes, ground_box
 from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
+from ..core.shading import shade_mesh
 from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts", "boxes_mesh",
@@ -67,7 +68,16 @@ class BuiltScene:
     camera: object = None
 
 
-def _mesh(name: str, vertices, faces, smooth: bool = False, look=None) -> bpy.types.Mesh:
+def _mesh(name: str, vertices, faces, sharp_edge_deg: float | None = None, normals=None,
+          look=None) -> bpy.types.Mesh:
+    """A triangle mesh shaded as ``pipeline.core.shading`` decides: flat faces flat (Blender's
+    ``sharp_face``), the rest smooth with the decided corner normals (custom split normals),
+    so curved surfaces shade smooth and creases sharper than ``sharp_edge_deg`` (None: the
+    ``render.sharp_edge_deg`` default) stay sharp; ``normals`` are the file's own (V, 3)
+    vertex normals, kept. Every face's state is written: a mesh built through foreach_set
+    has no ``sharp_face`` attribute, so Blender 4.1+ would shade every face smooth."""
+    if sharp_edge_deg is None:
+        sharp_edge_deg = RenderConfig().sharp_edge_deg
     me = bpy.data.meshes.new(name)
     v = np.asarray(vertices, np.float32)
     f = np.asarray(faces, np.int32)
@@ -81,10 +91,13 @@ def _mesh(name: str, vertices, faces, smooth: bool = False, look=None) -> bpy.ty
         _own_attributes(me, look, f)
     me.update(calc_edges=True)
     me.validate()
-    if smooth:
-        me.polygons.foreach_set("use_smooth", np.ones(len(f), bool))
-        if hasattr(me, "set_sharp_from_angle"):  # 4.1+: keep creases of rims and caps sharp
-            me.set_sharp_from_angle(angle=np.deg2rad(35.0))
+    # Shade the faces Blender kept (validate drops degenerate ones), in its loop order.
+    kept = np.empty(len(me.loops), np.int32)
+    me.loops.foreach_get("vertex_index", kept)
+    shading = shade_mesh(v, kept.reshape(-1, 3), sharp_edge_deg, normals)
+    me.polygons.foreach_set("use_smooth", ~shading.flat)
+    if not shading.all_flat:
+        me.normals_split_custom_set(shading.corner_normals.reshape(-1, 3))
     return me
 
 
@@ -110,7 +123,7 @@ def bin_mesh_parts(spec) -> list:
 
 
 def boxes_mesh(name, parts) -> bpy.types.Mesh:
-    """One mesh of the boxes ``parts`` [(centre xyz, size xyz)], in its object's coordinates."""
+    """One mesh of the boxes ``parts`` [(centre xyz, size xyz)], in its object's coordinates, flat-shaded."""
     corners = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
     quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
     tris = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
@@ -178,7 +191,8 @@ def _camera(built: BuiltScene, spec) -> None:
     r.pixel_aspect_x = r.pixel_aspect_y = 1.0
 
 
-def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | None = None) -> BuiltScene:
+def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | None = None,
+                sharp_edge_deg: float | None = None) -> BuiltScene:
     """Create the scene's objects at their spawn poses (before physics).
 
     Args:
@@ -186,6 +200,8 @@ def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | 
         scene: target scene; the current one when None.
         world_map_px: width of the HDRI world's importance map (``render.world_map_px``);
             None: that field's default.
+        sharp_edge_deg: the angle above which an object's faces meet at a sharp edge
+            (``render.sharp_edge_deg``); None: that field's default.
     """
     if world_map_px is None:
         world_map_px = RenderConfig().world_map_px
@@ -211,7 +227,7 @@ def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | 
     for o in spec.objects:
         mesh = o.asset.mesh
         own = getattr(o.material, "own", None)
-        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, smooth=o.asset.family not in ("box",), look=own)
+        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, sharp_edge_deg, getattr(o.asset, "normals", None), own)
         me.materials.append(make_material(o.material, f"{o.asset.name}_{o.pass_index}"))
         ob = _link(built, f"{o.pass_index:03d}_{o.asset.name}", me)
         m = np.eye(4)

@@ -55,6 +55,8 @@ class Asset:
         bop_obj_id: the BOP object id of a model from a BOP folder, else None.
         signature: ``user_meshes.geometry_signature`` of the mesh (user meshes), else None.
         scale: factor this instance variant was scaled by (``scale_jitter``); 1 for the model.
+        normals: (V, 3) vertex normals from the user mesh file, aligned with ``mesh.vertices``,
+            or None (shaded by ``render.sharp_edge_deg``, pipeline/core/shading.py).
     """
 
     name: str
@@ -70,6 +72,7 @@ class Asset:
     bop_obj_id: int | None = None
     signature: object = None
     scale: float = 1.0
+    normals: object = None
 
     def __eq__(self, other):
         return isinstance(other, Asset) and other.name == self.name
@@ -413,7 +416,7 @@ def build_library(cfg: ObjectsConfig, seed: int, split: str) -> list[Asset]:
             assets.append(Asset(name=name, family="user", split=split, mesh=item.mesh, concave=item.concave,
                                 source=item.path, look=item.look, volume_m3=item.volume_m3,
                                 category=category, category_id=ids[category], bop_obj_id=item.bop_obj_id,
-                                signature=item.signature))
+                                signature=item.signature, normals=item.normals))
     return assets
 
 

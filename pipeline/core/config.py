@@ -223,6 +223,9 @@ class RenderConfig:
     world_map_px: int = _f(2048, "width of the importance map Cycles samples the HDRI world by (its height is "
                                 "half): a larger map finds a small bright light in the HDRI, less noise per "
                                 "sample for a little sync time", 64, 16384)
+    sharp_edge_deg: float = _f(30.0, "faces meeting at more than this angle show a sharp edge (a box's sides, a "
+                                     "can's rim); across smaller angles a surface shades smooth; a mesh file's own "
+                                     "normals are kept", 0.0, 180.0)
     device: str = _f("auto", "auto (GPU where Blender finds one), cpu or gpu",
                      choices=("auto", "cpu", "gpu"))
     threads: int = _f(0, "CPU render threads; 0 = all cores", 0, 1024)

@@ -75,6 +75,8 @@ class UserMesh:
         concave: fills less than ``assets.CONCAVE_FILL_RATIO`` of its convex hull.
         signature: :func:`geometry_signature` of the mesh.
         bop_obj_id: the BOP object id (``obj_000007.ply`` -> 7) in a BOP folder, else None.
+        normals: (V, 3) unit vertex normals the file carries, aligned with ``mesh.vertices``,
+            or None (the renderer shades it by ``render.sharp_edge_deg``).
     """
 
     path: str
@@ -85,6 +87,7 @@ class UserMesh:
     concave: bool
     signature: np.ndarray
     bop_obj_id: int | None = None
+    normals: np.ndarray | None = None
 
 
 def show_mesh_warnings_plainly(stream=None) -> None:
@@ -120,18 +123,48 @@ def _warn(message: str, category=MeshWarning) -> None:
     warnings.warn(message, category, stacklevel=3)
 
 
-def _read(path: str) -> trimesh.Trimesh:
-    """One triangle mesh from a file as stored (no merging or repair), scenes flattened."""
+def _file_normals(mesh: trimesh.Trimesh) -> np.ndarray | None:
+    """The (V, 3) vertex normals the file itself carried, or None (trimesh would make them up)."""
+    return np.asarray(mesh.vertex_normals, np.float64) if "vertex_normals" in mesh._cache else None
+
+
+def _moved_normals(normals: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """Normals of a mesh moved by 4x4 ``transform`` (its linear part's inverse transpose)."""
+    out = normals @ np.linalg.inv(np.asarray(transform, np.float64)[:3, :3])
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return out / np.where(length > 0, length, 1.0)
+
+
+def _read(path: str) -> tuple[trimesh.Trimesh, np.ndarray | None]:
+    """One triangle mesh from a file as stored (no merging or repair), scenes flattened, and
+    the (V, 3) vertex normals the file carries (OBJ ``vn``, PLY ``nx ny nz``, glTF ``NORMAL``;
+    None where it carries none)."""
     loaded = trimesh.load(path, process=False)
+    normals = None
     if isinstance(loaded, trimesh.Scene):
         if not loaded.geometry:
             raise ValueError("the file holds no geometry")
+        # Scene.to_mesh bakes each instance's transform but drops the normals: move them alike.
+        parts = []
+        for node in loaded.graph.nodes_geometry:
+            transform, name = loaded.graph[node]
+            geometry = loaded.geometry[name]
+            if isinstance(geometry, trimesh.Trimesh):
+                own = _file_normals(geometry)
+                parts.append(None if own is None else _moved_normals(own, transform))
         loaded = loaded.to_mesh()
+        if parts and all(p is not None for p in parts):
+            normals = np.concatenate(parts)
+    elif isinstance(loaded, trimesh.Trimesh):
+        normals = _file_normals(loaded)
     if not isinstance(loaded, trimesh.Trimesh):
         raise ValueError(f"not a triangle mesh ({type(loaded).__name__})")
+    if normals is not None and normals.shape != loaded.vertices.shape:
+        normals = None
     if path.lower().endswith((".glb", ".gltf")):
         loaded.apply_transform(_GLTF_TO_Z_UP)
-    return loaded
+        normals = None if normals is None else _moved_normals(normals, _GLTF_TO_Z_UP)
+    return loaded, normals
 
 
 def _validate_raw(vertices: np.ndarray, faces: np.ndarray) -> None:
@@ -365,7 +398,7 @@ def load_user_meshes(folder: str, units: str = "m", size_range: Range | None = N
 def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> UserMesh:
     if os.path.getsize(path) == 0:
         raise ValueError("empty file")
-    raw = _read(path)
+    raw, normals = _read(path)
     look, note = extract_look(raw, path) if looks else (None, "")
     if looks and path.lower().endswith(".obj"):
         missing = missing_material_files(path)
@@ -381,6 +414,7 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
         n = len(faces)
         verts, faces, keep = decimate(verts, faces, max_faces)
         look = look.subset(keep) if look is not None else None
+        normals = None if normals is None else normals[keep]
         _warn(f"{path}: {n} faces is over the budget of {max_faces} (objects.max_faces); "
               f"decimated to {len(faces)} faces")
     raw = trimesh.Trimesh(verts, faces, process=False)
@@ -396,10 +430,15 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
                   f"objects.mesh_units (m, cm, mm, or fit to scale it into objects.mesh_size_m)")
     if look is not None:
         look = look.subset(kept)
+    if normals is not None:
+        normals = normals[kept]
+        # Normals that face into the surface prepare_mesh turned outwards face out with it.
+        if np.einsum("ij,ij->", normals[mesh.faces].mean(axis=1), mesh.face_normals * mesh.area_faces[:, None]) < 0:
+            normals = -normals
     hull = mesh.convex_hull.volume if watertight else 0.0
     concave = bool(watertight and volume < 0.7 * hull)
     return UserMesh(path=path, rel=rel, mesh=mesh, look=look, volume_m3=volume, concave=concave,
-                    signature=geometry_signature(mesh.vertices, mesh.faces), bop_obj_id=bop_id)
+                    signature=geometry_signature(mesh.vertices, mesh.faces), bop_obj_id=bop_id, normals=normals)
 
 
 def split_user_meshes(loaded: list, val_fraction: float, seed: int) -> dict:
