@@ -1,10 +1,11 @@
 """Check an exported dataset and draw pictures of it.
 
-    python -m pipeline.check DIR [--pictures OUTDIR] [--no-pictures]
+    python -m pipeline.check DIR [--pictures OUTDIR] [--no-pictures] [--reproject-images N]
 
 Prints the images and instances per split and the occlusion-rate distribution in the
 paper's bins, writes overlays, a contact sheet and a histogram (default ``DIR/check/``),
-then lists every violation. Exit status: 0 clean, 1 violations, 2 no readable folder.
+then lists every violation. Exit status: 0 clean, 1 violations, 2 bad input: no readable
+folder, a bad flag, or pictures that cannot be written (the data's verdict is printed first).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import argparse
 import os
 import sys
 
-from .core.checks import OCCLUSION_BINS, CHECKS, Report, check_dataset, load_dataset
+from .core.checks import CHECKS, OCCLUSION_BINS, REPROJECT_IMAGES, Report, check_dataset, load_dataset
 
 __all__ = ["build_parser", "format_report", "main"]
 
@@ -23,6 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset folder (holds config.toml, images/, annotations/ ...)")
     p.add_argument("--pictures", metavar="OUTDIR", help="where to write pictures (default DATASET/check)")
     p.add_argument("--no-pictures", action="store_true", help="only check, draw nothing")
+    p.add_argument("--reproject-images", type=int, default=REPROJECT_IMAGES, metavar="N",
+                   help=f"draw each exported mesh with K and its pose over its amodal mask in up to N images "
+                        f"spread over the dataset (default {REPROJECT_IMAGES}; 0 skips the reprojection check)")
     p.add_argument("--target", metavar="LOW,MEDIUM,HIGH",
                    help="print the occlusion distribution's difference to this one, in percent "
                         "(e.g. the paper's ViTA-SimData: 43.50,33.69,22.81)")
@@ -75,7 +79,9 @@ def format_report(report: Report) -> str:
     lines.append("")
     for name in CHECKS:
         n = len(report.violations[name])
-        lines.append(f"  {'ok  ' if not n else 'FAIL'} {name}" + (f" ({n} violations)" if n else ""))
+        note = report.notes.get(name)
+        lines.append(f"  {'ok  ' if not n else 'FAIL'} {name}" + (f" ({n} violations)" if n else "")
+                     + (f" [{note}]" if note else ""))
     return "\n".join(lines)
 
 
@@ -89,26 +95,30 @@ def main(argv=None) -> int:
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+    if args.reproject_images < 0:
+        print(f"error: --reproject-images {args.reproject_images}: expected 0 (skip) or a number of images",
+              file=sys.stderr)
+        return 2
     if not os.path.isdir(root):
         print(f"error: dataset folder not found: {root}", file=sys.stderr)
         return 2
     if not os.access(root, os.R_OK | os.X_OK):
         print(f"error: dataset folder is not readable: {root}", file=sys.stderr)
         return 2
-    report = check_dataset(root)
+    report = check_dataset(root, args.reproject_images)
     print(format_report(report))
     if target is not None:
         print(format_target(report, target))
-    pictures_failed = False
+    pictures_failed = None
     if not args.no_pictures:
         from .core.pictures import write_pictures
 
         out = args.pictures or os.path.join(root, "check")
         try:
             pics = write_pictures(load_dataset(root), out)
-        except OSError as exc:  # an unwritable --pictures folder: bad input, not a bad dataset
-            print(f"error: cannot write pictures to {out}: {exc}", file=sys.stderr)
-            pictures_failed = True
+        except OSError as exc:  # an unwritable pictures folder (a read-only dataset): bad input, not a bad dataset
+            pictures_failed = (f"error: cannot write the pictures to {out} ({exc.strerror or exc}); pass "
+                               f"--pictures OUTDIR to write them elsewhere, or --no-pictures")
         except Exception as exc:  # data the checks below name; still report them
             print(f"\npictures not drawn: {type(exc).__name__}: {exc}", file=sys.stderr)
         else:
@@ -120,12 +130,18 @@ def main(argv=None) -> int:
         for w in warned:
             print(f"  {w}")
     if report.ok:
+        if pictures_failed:
+            print("\nno violations in the data, but the pictures were not written (see the error)")
+            print(pictures_failed, file=sys.stderr)
+            return 2
         print("\nno violations")
-        return 2 if pictures_failed else 0
+        return 0
     vs = report.all_violations
     print(f"\n{len(vs)} violations:", file=sys.stderr)
     for v in vs:
         print(f"  {v}", file=sys.stderr)
+    if pictures_failed:
+        print(pictures_failed, file=sys.stderr)
     return 1
 
 

@@ -316,6 +316,133 @@ def test_unwritable_pictures_folder_exits_2_after_checking(quick_dataset, tmp_pa
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     proc = subprocess.run([sys.executable, "-m", "pipeline.check", str(quick_dataset), "--pictures",
-                           str(blocker / "pics")], capture_output=True, text=True, cwd=ROOT)
+                           str(blocker / "pics"), "--reproject-images", "0"], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2
-    assert "cannot write pictures" in proc.stderr and "no violations" in proc.stdout
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and f"cannot write the pictures to {blocker / 'pics'}" in errors[0]
+    assert proc.stdout.rstrip().endswith("no violations in the data, but the pictures were not written (see the error)")
+
+
+# ---------------------------------------------------------------- geometry
+
+GEOMETRY = ["--set", "camera.width_px=160", "--set", "camera.height_px=120",
+            "--set", "camera.focal_length_mm=[50.0, 50.0]", "--set", "objects.count=[4,5]", "--set", "lighting.hdris=[]", "--set", "output.num_train=1",
+            "--set", "output.num_val=1"]
+
+
+@pytest.fixture(scope="module")
+def large_instances(tmp_path_factory):
+    """Two 160x120 images whose objects are large enough (>= 400 px) for the reprojection check."""
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    from support import render_cli
+
+    out = tmp_path_factory.mktemp("geometry") / "dataset"
+    proc = render_cli(out, *GEOMETRY)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return out
+
+
+@pytest.fixture
+def geo(large_instances, tmp_path):
+    dst = tmp_path / "geo"
+    shutil.copytree(large_instances, dst)
+    return dst
+
+
+def _large(root, n=1):
+    with open(os.path.join(root, "annotations", "train.json")) as fh:
+        anns = [a for a in json.load(fh)["annotations"] if a["area"] >= 400]
+    assert len(anns) >= n, "the geometry render has too few instances of 400 px or more"
+    return anns[:n]
+
+
+def test_the_reprojection_check_passes_a_real_render_and_says_what_it_drew(geo):
+    proc = run_check(geo, "--no-pictures")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "ok   reprojection [2 of 2 images]" in proc.stdout and "ok   geometry" in proc.stdout
+    proc = run_check(geo, "--no-pictures", "--reproject-images", "0")
+    assert proc.returncode == 0 and "ok   reprojection [not run (--reproject-images 0)]" in proc.stdout
+    proc = run_check(geo, "--no-pictures", "--reproject-images", "-1")
+    assert proc.returncode == 2 and proc.stderr.strip() == ("error: --reproject-images -1: expected 0 (skip) or a "
+                                                            "number of images")
+
+
+def test_a_wrong_t_cam_fails_the_reprojection(geo):
+    (ann,) = _large(geo)
+    edit_ann(geo, ann["id"], lambda a: a["pose"]["t_cam"].__setitem__(0, a["pose"]["t_cam"][0] + 0.03))
+    report = checks.check_dataset(str(geo))
+    assert failing(report) == {"reprojection"}, report.all_violations
+    (v,) = report.violations["reprojection"]
+    assert v.startswith(f"train image {ann['image_id']} annotation {ann['id']}: its mesh {ann['mesh_file']} drawn "
+                        f"with K and its pose covers its amodal mask ({ann['area']} px) with IoU")
+    assert checks.check_dataset(str(geo), reproject_images=0).ok, "--reproject-images 0 draws nothing"
+
+
+MASK_KEYS = ("segmentation", "area", "bbox", "visible_mask", "visible_bbox", "visible_area", "occluded_mask",
+             "occluded_area", "occlude_rate", "occluded_rate", "inmodal_seg", "inmodal_bbox")
+
+
+def test_two_annotations_with_swapped_masks_fail_the_reprojection(geo):
+    a, b = _large(geo, 2)
+
+    def swap(images, anns):
+        if not any(n["id"] == a["id"] for n in anns):
+            return  # the val split file and records
+        x, y = (next(n for n in anns if n["id"] == i) for i in (a["id"], b["id"]))
+        for key in MASK_KEYS:
+            x[key], y[key] = y[key], x[key]
+    edit(geo, swap)
+    report = checks.check_dataset(str(geo))
+    assert failing(report) == {"reprojection"}, report.all_violations
+    assert {v.split(":")[0] for v in report.violations["reprojection"]} == {
+        f"train image {a['image_id']} annotation {a['id']}", f"train image {b['image_id']} annotation {b['id']}"}
+
+
+def test_a_scaled_rotation_fails_the_geometry_check(geo):
+    (ann,) = _large(geo)
+    edit_ann(geo, ann["id"], lambda a: a["pose"].update(R_cam=[[2.0, 0, 0], [0, 2.0, 0], [0, 0, 2.0]]))
+    report = checks.check_dataset(str(geo))
+    assert (f"train image {ann['image_id']} annotation {ann['id']}: pose R_cam is not orthonormal (R^T R differs "
+            f"from the identity by up to 3)") in report.violations["geometry"]
+    edit_ann(geo, ann["id"], lambda a: a["pose"].update(R_cam=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]]))
+    assert any("pose R_cam has determinant -1.0000, not +1 (a reflection)" in v
+               for v in checks.check_dataset(str(geo)).violations["geometry"])
+
+
+@pytest.mark.parametrize("change, expected", [
+    (lambda K: K[0].__setitem__(1, 0.5), "K has skew (0.5, 0)"),
+    (lambda K: K[2].__setitem__(2, 2.0), "K last row is [0.0, 0.0, 2.0], not [0, 0, 1]"),
+    (lambda K: K[0].__setitem__(2, 500.0), "K principal point (500, 47.5) lies outside the 128x96 image"),
+    (lambda K: K[1].__setitem__(1, -1.0), "K focal lengths"),
+])
+def test_a_matrix_that_is_no_camera_fails_the_geometry_check(copy, change, expected):
+    def apply(images, anns):
+        for im in images:
+            if im["id"] == 1:
+                change(im["K"])
+    edit(copy, apply)
+    report = checks.check_dataset(str(copy))
+    assert any(v.startswith("train image 1: ") and expected in v for v in report.violations["geometry"]), \
+        report.violations["geometry"]
+
+
+def test_cam_rotation_must_be_a_rotation(copy):
+    def apply(images, anns):
+        for im in images:
+            if im["id"] == 1:
+                im["cam_R_world_from_cam"][0] = [1.0, 1.0, 0.0]
+    edit(copy, apply)
+    assert any(v.startswith("train image 1: cam_R_world_from_cam is not orthonormal")
+               for v in checks.check_dataset(str(copy)).violations["geometry"])
+
+
+def test_a_crowd_annotation_and_unknown_keys_are_reported(copy):
+    ann = first_ann(copy)
+    edit_ann(copy, ann["id"], lambda a: a.update(iscrowd=1, note="hi", extra_mask={}))
+    report = checks.check_dataset(str(copy))
+    assert failing(report) == {"numbers", "annotation_keys"}, report.all_violations
+    where = f"annotations/train.json image {ann['image_id']} annotation {ann['id']}"
+    assert f"{where}: iscrowd is 1, not 0 (every annotation is one object, not a crowd; pycocotools scores a " \
+           f"crowd differently)" in report.violations["numbers"]
+    assert report.violations["annotation_keys"] == [
+        f"{where}: unknown keys 'extra_mask', 'note' (not one Amodal Studio writes)"]

@@ -15,11 +15,18 @@ import numpy as np
 from .masks import ObjectMasks, occluders
 from .rle import encode_rle, mask_bbox
 
-__all__ = ["ObjectFacts", "CATEGORY", "annotation_id", "build_annotations", "build_image_record",
+__all__ = ["ObjectFacts", "CATEGORY", "ANNOTATION_KEYS", "annotation_id", "build_annotations", "build_image_record",
            "build_coco", "depth_order", "categories_of"]
 
 CATEGORY = {"id": 1, "name": "object", "supercategory": "object"}
 MAX_OBJECTS_PER_IMAGE = 1000  # annotation ids are image_id * 1000 + pass index
+# Every key of an annotation ``build_annotations`` writes (``bop_obj_id`` only for a model from
+# a BOP folder); the checker reports any other key, and a test holds the two to each other.
+ANNOTATION_KEYS = ("id", "image_id", "category_id", "category", "iscrowd", "segmentation", "area", "bbox",
+                   "visible_mask", "visible_bbox", "visible_area", "occluded_mask", "occluded_area", "occlude_rate",
+                   "occluded_rate", "inmodal_seg", "inmodal_bbox", "order", "occluded_by", "occluded_by_bin_px",
+                   "truncated", "pass_index", "asset", "family", "mesh_file", "material", "scale", "pose",
+                   "bop_obj_id", "occludes")
 
 
 @dataclass(frozen=True)

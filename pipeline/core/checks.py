@@ -17,12 +17,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .annotations import ANNOTATION_KEYS
 from .dataset import DatasetView, load_dataset, read_dataset_config
 from .fileio import sha256_file
+from .geometry_checks import REPROJECT_IMAGES, check_geometry, check_reprojection
 from .rle import decode_checked, mask_bbox
 
 __all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS", "OCCLUSION_BINS",
-           "occlusion_bin", "check_dataset"]
+           "IMAGE_CHECKS", "REPROJECT_IMAGES", "occlusion_bin", "check_dataset", "check_image"]
 
 MASK_FIELDS = ("segmentation", "visible_mask", "occluded_mask", "inmodal_seg")
 # The paper's Table 1 bins; each is [lo, hi) except the last, which includes 1.0.
@@ -41,6 +43,7 @@ class Report:
         rates: {split: [occlusion rate of every instance]}, fractions in [0, 1].
         violations: {check name: [violation strings]} for every check, empty when it passed.
         warnings: {name: [strings]} for the ``WARNINGS`` checks, which do not fail a dataset.
+        notes: {check name: how much it covered, e.g. "20 of 583 images"} for checks that sample.
     """
 
     root: str
@@ -49,6 +52,7 @@ class Report:
     rates: dict
     violations: dict
     warnings: dict = field(default_factory=dict)
+    notes: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -439,8 +443,9 @@ def _check_annotation_numbers(split: str, im: dict, ann: dict, category_ids: set
             out.append(f"{where}: {key} is {ann.get(key)!r}, not an integer")
     if category_ids and ann.get("category_id") not in category_ids:
         out.append(f"{where}: category_id {ann.get('category_id')!r} is not in the split's categories")
-    if "iscrowd" in ann and ann["iscrowd"] not in (0, 1):
-        out.append(f"{where}: iscrowd is {ann['iscrowd']!r}, not 0 or 1")
+    if "iscrowd" in ann and not (_is_int(ann["iscrowd"]) and ann["iscrowd"] == 0):
+        out.append(f"{where}: iscrowd is {ann['iscrowd']!r}, not 0 (every annotation is one object, "
+                   f"not a crowd; pycocotools scores a crowd differently)")
     for key in ("area", "visible_area", "occluded_area", "occluded_by_bin_px"):
         if key in ann:
             v = ann[key]
@@ -564,6 +569,20 @@ def check_file_hashes(view: DatasetView) -> list[str]:
     return out
 
 
+def check_annotation_keys(view: DatasetView) -> list[str]:
+    """Every annotation holds only the keys the writer writes (``annotations.ANNOTATION_KEYS``)."""
+    out, known = [], set(ANNOTATION_KEYS)
+    for split in view.splits:
+        for im, anns in view.image_annotations(split):
+            for ann in anns:
+                unknown = sorted(k for k in ann if k not in known)
+                if unknown:
+                    out.append(f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}: unknown "
+                               f"key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (not one "
+                               f"Amodal Studio writes)")
+    return out
+
+
 CHECKS = {
     "shapes": check_shapes,
     "file_hashes": check_file_hashes,
@@ -581,7 +600,15 @@ CHECKS = {
     "disjoint_geometry": check_disjoint_geometry,
     "order": check_order,
     "occluded_by": check_occluded_by,
+    "annotation_keys": check_annotation_keys,
+    "geometry": check_geometry,
+    "reprojection": check_reprojection,
 }
+
+# The checks that judge one image on its own, from its record and files (no split file, no
+# other image): a render's resume runs them on every finished image (``check_image``).
+IMAGE_CHECKS = ("numbers", "masks_decode", "visible_inside_amodal", "occluded_is_difference", "area_bbox",
+                "occlusion_rate", "unique_ids", "order", "occluded_by", "annotation_keys", "geometry")
 
 
 WARNINGS = {"order_vs_occlusion": check_order_vs_occlusion}
@@ -604,8 +631,17 @@ def _run(check, view: DatasetView) -> list[str]:
                 f"name what is malformed"]
 
 
-def check_dataset(root: str) -> Report:
+def check_image(root: str, split: str, record: dict) -> list[str]:
+    """The ``IMAGE_CHECKS`` violations of one image record of dataset folder ``root``, "[check] ..." each."""
+    view = DatasetView(root=root, splits=(split,), split_files={split: None}, records={split: [record]})
+    return [f"[{name}] {v}" for name in IMAGE_CHECKS for v in _run(CHECKS[name], view)]
+
+
+def check_dataset(root: str, reproject_images: int = REPROJECT_IMAGES) -> Report:
     """Run every check in ``CHECKS`` on a dataset folder and gather counts and occlusion bins.
+
+    Args:
+        reproject_images: images the reprojection check draws (spread over the dataset); 0 skips it.
 
     Raises:
         FileNotFoundError: when ``root`` is not a folder.
@@ -619,7 +655,11 @@ def check_dataset(root: str) -> Report:
         occlusion[split] = {name: 0 for name, _, _ in OCCLUSION_BINS}
         for r in rates[split]:
             occlusion[split][occlusion_bin(r)] += 1
-    violations = {name: _run(fn, view) for name, fn in CHECKS.items()}
+    runs = dict(CHECKS, reprojection=lambda v: check_reprojection(v, reproject_images))
+    violations = {name: _run(fn, view) for name, fn in runs.items()}
     warnings = {name: _run(fn, view) for name, fn in WARNINGS.items()}
+    total = sum(n for n, _ in counts.values())
+    notes = {"reprojection": f"{min(max(reproject_images, 0), total)} of {total} images" if reproject_images > 0
+             else "not run (--reproject-images 0)"}
     return Report(root=root, counts=counts, occlusion=occlusion, rates=rates, violations=violations,
-                  warnings=warnings)
+                  warnings=warnings, notes=notes)

@@ -106,26 +106,51 @@ def rasterize_silhouette(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndar
 
     An independent check of the rendered amodal masks: no Blender, no depth test.
     Triangles with a vertex behind the camera are skipped (never the case for bin scenes).
+    Every triangle's candidate pixels (its clipped box) are tested at once, in chunks of
+    about ``_RASTER_CHUNK`` pixels, so a mesh of thousands of faces takes milliseconds.
+
+    Args:
+        vertices_cam: (V, 3) camera-frame vertices, metres (OpenCV axes).
+        faces: (F, 3) vertex indices.
+        K: (3, 3) intrinsics.
     """
     out = np.zeros((height, width), bool)
     v = np.asarray(vertices_cam, float)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     front = v[:, 2] > 1e-6
     uv = np.zeros((len(v), 2))
     uv[front] = project(v[front], K)
-    for f in np.asarray(faces):
-        if not front[f].all():
-            continue
-        (x0, y0), (x1, y1), (x2, y2) = uv[f]
-        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if abs(area) < 1e-12:
-            continue
-        u_lo, u_hi = max(int(np.ceil(min(x0, x1, x2))), 0), min(int(np.floor(max(x0, x1, x2))), width - 1)
-        v_lo, v_hi = max(int(np.ceil(min(y0, y1, y2))), 0), min(int(np.floor(max(y0, y1, y2))), height - 1)
-        if u_lo > u_hi or v_lo > v_hi:
-            continue
-        xs, ys = np.meshgrid(np.arange(u_lo, u_hi + 1), np.arange(v_lo, v_hi + 1))
-        w0 = ((x1 - xs) * (y2 - ys) - (x2 - xs) * (y1 - ys)) / area
-        w1 = ((x2 - xs) * (y0 - ys) - (x0 - xs) * (y2 - ys)) / area
+    f = f[front[f].all(axis=1)]
+    tri = uv[f]  # (F, 3, 2)
+    x0, y0, x1, y1, x2, y2 = (tri[:, i // 2, i % 2] for i in range(6))
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    u_lo = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2)), 0)
+    u_hi = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2)), width - 1)
+    v_lo = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2)), 0)
+    v_hi = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2)), height - 1)
+    keep = (np.abs(area) >= 1e-12) & (u_lo <= u_hi) & (v_lo <= v_hi)
+    cols = np.where(keep, u_hi - u_lo + 1, 0).astype(np.int64)
+    rows = np.where(keep, v_hi - v_lo + 1, 0).astype(np.int64)
+    counts = cols * rows
+    ends = np.cumsum(counts)
+    start = 0
+    while start < len(f):
+        stop = int(np.searchsorted(ends, ends[start] - counts[start] + _RASTER_CHUNK, side="right"))
+        stop = max(stop, start + 1)
+        k = np.arange(start, stop)
+        n = counts[k]
+        idx = np.repeat(k, n)
+        offset = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        xs = u_lo[idx] + offset % cols[idx]
+        ys = v_lo[idx] + offset // cols[idx]
+        a = area[idx]
+        w0 = ((x1[idx] - xs) * (y2[idx] - ys) - (x2[idx] - xs) * (y1[idx] - ys)) / a
+        w1 = ((x2[idx] - xs) * (y0[idx] - ys) - (x0[idx] - xs) * (y2[idx] - ys)) / a
         inside = (w0 >= 0) & (w1 >= 0) & (1 - w0 - w1 >= 0)
-        out[v_lo:v_hi + 1, u_lo:u_hi + 1] |= inside
+        out[ys[inside].astype(np.int64), xs[inside].astype(np.int64)] = True
+        start = stop
     return out
+
+
+# Candidate pixels tested per step of rasterize_silhouette (bounds its memory to ~100 MB).
+_RASTER_CHUNK = 1 << 20

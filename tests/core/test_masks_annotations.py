@@ -114,3 +114,18 @@ def test_depth_order_puts_occluders_first_even_when_their_centre_is_deeper():
     # Interlocking pair (each hides the other) behind a third object: still a permutation.
     ranks = depth_order({1: 0.9, 2: 0.8, 3: 0.7}, {1: [2, 3], 2: [1, 3]})
     assert ranks[3] == 1 and sorted(ranks.values()) == [1, 2, 3]
+
+
+def test_the_writers_annotation_keys_are_exactly_the_checkers_known_set():
+    from dataclasses import replace
+
+    from pipeline.core.annotations import ANNOTATION_KEYS
+
+    ids, amodal, keys = scene_two_boxes()
+    masks = derive_masks(ids, amodal, keys)
+    plain = build_annotations(7, ids, masks, [facts(1, 0.8), facts(2, 0.9), facts(3, 0.95)])
+    bop = build_annotations(7, ids, masks, [replace(facts(k, z), bop_obj_id=k)
+                                            for k, z in ((1, 0.8), (2, 0.9), (3, 0.95))])
+    assert len(ANNOTATION_KEYS) == len(set(ANNOTATION_KEYS))
+    assert all(set(a) == set(ANNOTATION_KEYS) - {"bop_obj_id"} for a in plain)
+    assert all(set(a) == set(ANNOTATION_KEYS) for a in bop)

@@ -71,7 +71,21 @@ def test_every_image_and_depth_file_decodes(dataset_view):
     _assert_clean(checks.check_images_decode(dataset_view))
 
 
+def test_annotations_hold_only_the_keys_the_writer_writes(dataset_view):
+    _assert_clean(checks.check_annotation_keys(dataset_view))
+
+
+def test_camera_matrices_and_rotations_are_what_they_claim(dataset_view):
+    _assert_clean(checks.check_geometry(dataset_view))
+
+
+def test_meshes_drawn_with_their_poses_cover_their_amodal_masks(dataset_view):
+    _assert_clean(checks.check_reprojection(dataset_view))
+
+
 def test_every_check_has_a_test():
-    tested = {"shapes", "file_hashes", "numbers", "images_decode", "files", "split_files", "masks_decode", "visible_inside_amodal", "occluded_is_difference",
-              "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models", "disjoint_geometry", "order", "occluded_by"}
+    tested = {"annotation_keys", "geometry", "reprojection", "shapes", "file_hashes", "numbers",
+              "images_decode", "files", "split_files", "masks_decode", "visible_inside_amodal",
+              "occluded_is_difference", "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models",
+              "disjoint_geometry", "order", "occluded_by"}
     assert set(checks.CHECKS) == tested, f"checks without a test here: {sorted(set(checks.CHECKS) - tested)}"

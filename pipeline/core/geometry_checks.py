@@ -1,0 +1,161 @@
+"""Geometry checks: camera matrices and poses are what they claim, and each exported mesh,
+drawn with ``K`` and its pose, covers its own amodal mask.
+
+A dataset can pass every byte and mask check and still mislead a pose or amodal model: a
+translated ``t_cam``, a "rotation" that scales, two annotations whose masks were swapped
+with every derived field kept consistent. These checks judge the geometry itself, with the
+numpy rasteriser of ``geometry.rasterize_silhouette`` as an independent oracle (no Blender,
+no depth test); ``checks.CHECKS`` runs them with the others.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .dataset import DatasetView
+from .geometry import rasterize_silhouette
+from .rle import decode_checked
+
+__all__ = ["ROTATION_TOL", "REPROJECT_IOU", "REPROJECT_MIN_PX", "REPROJECT_IMAGES", "rotation_problem",
+           "camera_matrix_problem", "check_geometry", "check_reprojection"]
+
+# Poses are stored to 9 decimals from Blender's float32 matrices: about 3e-7 off orthonormal.
+ROTATION_TOL = 1e-4
+# An instance of at least REPROJECT_MIN_PX amodal pixels must be covered by its drawn mesh
+# with at least this IoU (the renders give 1.000; the margin is for edge pixels).
+REPROJECT_IOU = 0.9
+REPROJECT_MIN_PX = 400
+# Images the reprojection check draws by default (``pipeline.check --reproject-images``).
+REPROJECT_IMAGES = 20
+
+
+def _matrix3(value):
+    """``value`` as a (3, 3) float array of finite numbers, else None (the numbers check names it)."""
+    try:
+        m = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return m if m.shape == (3, 3) and np.isfinite(m).all() else None
+
+
+def _vector3(value):
+    try:
+        v = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return v if v.shape == (3,) and np.isfinite(v).all() else None
+
+
+def rotation_problem(R: np.ndarray) -> str:
+    """Why a (3, 3) matrix is not a rotation (orthonormal within ``ROTATION_TOL``, det +1), or ""."""
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    if off > ROTATION_TOL:
+        return f"is not orthonormal (R^T R differs from the identity by up to {off:.3g})"
+    det = float(np.linalg.det(R))
+    if abs(det - 1.0) > ROTATION_TOL:
+        return f"has determinant {det:.4f}, not +1 (a reflection)"
+    return ""
+
+
+def camera_matrix_problem(K: np.ndarray, width, height) -> str:
+    """Why a (3, 3) matrix is not a pinhole camera matrix for a ``width`` x ``height`` image, or "".
+
+    Positive focal lengths, zero skew, last row [0, 0, 1] and the principal point inside the
+    image (pixel centres on integers: -0.5 .. W - 0.5).
+    """
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        return f"focal lengths {K[0, 0]:g}, {K[1, 1]:g} are not both positive"
+    if K[0, 1] != 0 or K[1, 0] != 0:
+        return f"has skew ({K[0, 1]:g}, {K[1, 0]:g}); a camera matrix has zeros there"
+    if not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        return f"last row is {K[2].tolist()}, not [0, 0, 1]"
+    if isinstance(width, int) and isinstance(height, int):
+        cx, cy = K[0, 2], K[1, 2]
+        if not (-0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
+            return f"principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} image"
+    return ""
+
+
+def _where(split: str, im: dict, ann: dict | None = None) -> str:
+    s = f"{split} image {im.get('id')}"
+    return s if ann is None else f"{s} annotation {ann.get('id')}"
+
+
+def check_geometry(view: DatasetView) -> list[str]:
+    """``K`` is a camera matrix, ``cam_R_world_from_cam`` and every pose's ``R_cam`` are rotations.
+
+    Malformed values (not 3x3 finite numbers) are the numbers check's to name.
+    """
+    out = []
+    for split in view.splits:
+        for im, anns in view.image_annotations(split):
+            K = _matrix3(im.get("K"))
+            if K is not None:
+                why = camera_matrix_problem(K, im.get("width"), im.get("height"))
+                if why:
+                    out.append(f"{_where(split, im)}: K {why}")
+            R = _matrix3(im.get("cam_R_world_from_cam"))
+            if R is not None and (why := rotation_problem(R)):
+                out.append(f"{_where(split, im)}: cam_R_world_from_cam {why}")
+            for ann in anns:
+                pose = ann.get("pose")
+                R = _matrix3(pose.get("R_cam")) if isinstance(pose, dict) else None
+                if R is not None and (why := rotation_problem(R)):
+                    out.append(f"{_where(split, im, ann)}: pose R_cam {why}")
+    return out
+
+
+def _drawn_images(view: DatasetView, max_images: int) -> list:
+    """Up to ``max_images`` (split, image, annotations), spread evenly over all splits' images."""
+    every = [(split, im, anns) for split in view.splits for im, anns in view.image_annotations(split)]
+    if len(every) <= max_images:
+        return every
+    picks = sorted({int(round(i)) for i in np.linspace(0, len(every) - 1, max_images)})
+    return [every[i] for i in picks]
+
+
+def _load_mesh(path: str, cache: dict):
+    if path not in cache:
+        import trimesh
+
+        try:
+            mesh = trimesh.load(path, process=False, force="mesh")
+            cache[path] = (np.asarray(mesh.vertices, float), np.asarray(mesh.faces))
+        except Exception:  # a damaged mesh: the files and disjoint_geometry checks name it
+            cache[path] = None
+    return cache[path]
+
+
+def check_reprojection(view: DatasetView, max_images: int = REPROJECT_IMAGES) -> list[str]:
+    """Each exported mesh, drawn with ``K`` and its pose, covers its amodal mask (IoU >= 0.9).
+
+    Judged on the instances of at least ``REPROJECT_MIN_PX`` amodal pixels in up to
+    ``max_images`` images spread over the dataset (0 draws none). A wrong ``t_cam`` or
+    ``R_cam``, a wrong ``K``, or masks that belong to another annotation fail it.
+    """
+    out, meshes = [], {}
+    for split, im, anns in _drawn_images(view, max(max_images, 0)):
+        h, w = im.get("height"), im.get("width")
+        K = _matrix3(im.get("K"))
+        if K is None or not (isinstance(h, int) and isinstance(w, int)) or camera_matrix_problem(K, w, h):
+            continue  # the numbers and geometry checks name it
+        for ann in anns:
+            amodal, _ = decode_checked(ann.get("segmentation"), h, w)
+            pose = ann.get("pose")
+            rel = ann.get("mesh_file")
+            if amodal is None or int(amodal.sum()) < REPROJECT_MIN_PX or not isinstance(pose, dict) \
+                    or not isinstance(rel, str):
+                continue
+            R, t = _matrix3(pose.get("R_cam")), _vector3(pose.get("t_cam"))
+            path = os.path.join(view.root, rel)
+            mesh = _load_mesh(path, meshes) if os.path.isfile(path) else None
+            if R is None or t is None or mesh is None:
+                continue
+            drawn = rasterize_silhouette(mesh[0] @ R.T + t, mesh[1], K, h, w)
+            iou = (drawn & amodal).sum() / max(int((drawn | amodal).sum()), 1)
+            if iou < REPROJECT_IOU:
+                out.append(f"{_where(split, im, ann)}: its mesh {rel} drawn with K and its pose covers its "
+                           f"amodal mask ({int(amodal.sum())} px) with IoU {iou:.3f}, below {REPROJECT_IOU}")
+    return out
