@@ -25,10 +25,11 @@ from .core.lock import hold_folder
 from .core.geometry import intrinsics, project, world_to_camera
 from .core.masks import derive_masks
 from .core.plan import ImageJob, plan_images
+from .core.resume import inspect_finished
 from .core.sampling import sample_scene
 
-__all__ = ["ImageResult", "renderer_fingerprint", "check_libraries", "load_libraries", "build_and_drop", "render_scene", "write_image",
-           "generate_dataset"]
+__all__ = ["ImageResult", "renderer_fingerprint", "repair_finished", "check_resumed", "check_libraries",
+           "load_libraries", "build_and_drop", "render_scene", "write_image", "generate_dataset"]
 
 
 @dataclass
@@ -208,12 +209,74 @@ def check_libraries(cfg: SceneConfig, libraries: dict, jobs: list) -> None:
                               f"or set output.num_{split} = 0")
 
 
+def _model_bytes(cfg: SceneConfig, libraries: dict, job: ImageJob, rel: str) -> bytes | None:
+    """The PLY bytes this run writes for mesh ``rel`` of ``job``'s scene, or None if the scene has no such model.
+
+    Sampling a scene is pure and cheap (no Blender), and gives the exact models the image
+    was rendered with, scaled variants included.
+    """
+    spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+    for o in spec.objects:
+        if f"meshes/{o.asset.name}.ply" == rel:
+            return _mesh_ply(o.asset.mesh)
+    return None
+
+
+def repair_finished(cfg: SceneConfig, libraries: dict, out_dir: str, jobs: list, log=print) -> int:
+    """Verify every finished image of ``jobs`` and undo what damage it finds; returns how many are kept.
+
+    A finished image whose record, RGB or depth is damaged or missing loses its record, so
+    that the run renders it again (byte-identical: the render is deterministic per image).
+    A damaged or missing mesh is rewritten from the regenerated model; the images whose
+    records list other bytes for it are rendered again. One log line per image or mesh
+    says which file and what is wrong. Call it while holding the folder.
+    """
+    state = inspect_finished(out_dir, jobs)
+    again = dict(state.rerender)  # job -> why
+    for rel, mesh in sorted(state.meshes.items()):
+        data = next((d for d in (_model_bytes(cfg, libraries, job, rel) for job, _ in mesh.users) if d is not None),
+                    None)
+        digest = hashlib.sha256(data).hexdigest() if data is not None else None
+        if data is not None:
+            atomic_write(os.path.join(out_dir, rel), data)
+            log(f"rewriting {rel}: it {mesh.why} (listed by {len(mesh.users)} finished images)")
+        elif os.path.exists(os.path.join(out_dir, rel)):
+            os.remove(os.path.join(out_dir, rel))  # no model of this run has the name: its images go
+        for job, listed in mesh.users:
+            if listed is not None and listed != digest:
+                again.setdefault(job, f"{rel} {mesh.why}, and this run's model of it is not the one its record lists")
+    for job, why in again.items():
+        log(f"re-rendering {job.split} {job.image_id:06d}: {why}")
+        os.remove(record_path(out_dir, job.split, job.image_id))  # first: a killed repair leaves it to render
+    return sum(job not in again for job in state.keep)
+
+
+def check_resumed(out_dir: str) -> None:
+    """Refuse (ConfigError, exit 2) a resumed dataset that ``pipeline.check`` fails, naming what fails.
+
+    Every finished image was verified and repaired before rendering; what still fails here
+    (a file outside this run's images, a damaged image of another shard) re-rendering this
+    run's images cannot fix.
+    """
+    from .core.checks import check_dataset
+
+    report = check_dataset(out_dir)
+    if not report.ok:
+        vs = report.all_violations
+        more = f"; and {len(vs) - 3} more" if len(vs) > 3 else ""
+        raise ConfigError(f"{out_dir}: the resumed dataset fails pipeline.check ({'; '.join(vs[:3])}{more}), which "
+                          f"re-rendering this run's images cannot fix; python -m pipeline.check {out_dir} lists "
+                          f"every violation")
+
+
 def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, log=print,
                      amodal_method: str | None = None) -> dict:
     """Render every missing image of ``jobs`` (default: the whole plan) and rebuild the split files.
 
-    Finished images (their record exists) are skipped, so rerunning a killed command
-    resumes it. The folder is held for this process the whole time (a second run is
+    Finished images (their record exists) are verified against the sha256 their records
+    list and kept, repaired or rendered again (:func:`repair_finished`), so rerunning a killed
+    or damaged run resumes it; a resumed dataset must then pass ``pipeline.check``
+    (:func:`check_resumed`). The folder is held for this process the whole time (a second run is
     refused, naming this one), and everything that can be refused (the folder, the
     inputs, the object models) is checked before anything is written.
     Returns {split: (images, instances)} of the split files.
@@ -226,9 +289,11 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
     with hold_folder(out_dir):
         info = prepare_output(cfg, out_dir, renderer_fingerprint(), log=log)
         writer.remove_stray_temporaries(out_dir)
+        resumed = any(os.path.exists(record_path(out_dir, j.split, j.image_id)) for j in jobs)
+        kept = repair_finished(cfg, libraries, out_dir, jobs, log) if resumed else 0
         todo = [j for j in jobs if not os.path.exists(record_path(out_dir, j.split, j.image_id))]
-        if len(todo) < len(jobs):
-            log(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} images already done")
+        if resumed:
+            log(f"resuming: {kept} of {len(jobs)} images already done")
         scene = bpy.context.scene
         t0 = time.perf_counter()
         for n, job in enumerate(todo, 1):
@@ -244,6 +309,8 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
                 f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
                 f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
         counts = writer.write_split_files(out_dir, info)
+        if resumed:
+            check_resumed(out_dir)
     for split, (ni, na) in counts.items():
         log(f"{split}: {ni} images, {na} instances -> {os.path.join(out_dir, 'annotations', split + '.json')}")
     return counts

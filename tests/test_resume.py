@@ -81,3 +81,68 @@ def test_run_refuses_a_count_that_renumbers_rendered_images(tiny_dataset, tmp_pa
     assert "holds images numbered for 3 train + 2 val" in proc.stderr
     assert "would renumber its val image 000004" in proc.stderr and "--num 5" in proc.stderr
     assert dataset_files(out) == before
+
+
+def _truncate(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _check(root):
+    return subprocess.run([sys.executable, "-m", "pipeline.check", str(root), "--no-pictures"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.slow
+def test_a_resume_verifies_finished_images_and_restores_damaged_files(tiny_dataset, tmp_path):
+    """The issue's damage (a truncated PNG, a deleted depth file, a deleted mesh) and a hostile
+    record edit that keeps every hash valid: each is named, repaired, and the folder equals the
+    uninterrupted run's."""
+    import json
+
+    out = tmp_path / "damaged"
+    shutil.copytree(tiny_dataset, out)
+    _truncate(out / "images" / "train" / "000002.png")
+    os.remove(out / "depth" / "val" / "000004.png")
+    record = json.loads((out / "records" / "train" / "000001.json").read_text())
+    shared = sorted({a["mesh_file"] for a in record["annotations"]})[0]
+    os.remove(out / shared)
+    flipped = sorted((out / "meshes").glob("*.ply"))[-1]
+    data = bytearray(flipped.read_bytes())
+    data[-9] ^= 0x55
+    flipped.write_bytes(bytes(data))
+    val = out / "records" / "val" / "000005.json"
+    edited = json.loads(val.read_text())
+    edited["annotations"][0]["area"] += 1  # as a hostile user would: no file hash covers the record
+    val.write_text(json.dumps(edited))
+    assert _check(out).returncode == 1
+
+    rerun = render_cli(out, *TINY)
+    assert rerun.returncode == 0, rerun.stdout[-2000:] + rerun.stderr[-2000:]
+    lines = rerun.stdout.splitlines()
+    assert "re-rendering train 000002: images/train/000002.png does not match its sha256" in lines
+    assert "re-rendering val 000004: depth/val/000004.png is missing" in lines
+    assert any(line.startswith(f"rewriting {shared}: it is missing (listed by ") for line in lines), rerun.stdout
+    assert any(line.startswith(f"rewriting meshes/{flipped.name}: it does not match its sha256") for line in lines)
+    assert any(line.startswith("re-rendering val 000005: records/val/000005.json fails a check ([area_bbox] val "
+                               "image 5 annotation 5") for line in lines), rerun.stdout
+    assert "resuming: 2 of 5 images already done" in lines
+    assert sum(line.startswith("[") for line in lines) == 3, "only the damaged images are rendered again"
+    resumed, whole = dataset_files(out), dataset_files(tiny_dataset)
+    assert sorted(resumed) == sorted(whole)
+    assert [rel for rel in whole if resumed[rel] != whole[rel]] == []
+    assert _check(out).returncode == 0
+
+
+@pytest.mark.blender
+def test_a_resume_refuses_damage_it_cannot_repair_naming_it(tiny_dataset, tmp_path):
+    """Shard 1/2 resumed in a folder that also holds shard 2's images: a damaged image of the
+    other shard is not this run's to render, so the run exits 2 naming it, never 0."""
+    out = tmp_path / "shared"
+    shutil.copytree(tiny_dataset, out)
+    _truncate(out / "images" / "train" / "000002.png")  # image 2 is shard 2/2's
+    proc = render_cli(out, *TINY, "--shard", "1/2")
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in proc.stderr
+    assert "the resumed dataset fails pipeline.check" in errors[0] and "images/train/000002.png" in errors[0]
+    assert "resuming: 3 of 3 images already done" in proc.stdout
