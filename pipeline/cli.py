@@ -71,6 +71,9 @@ def main(argv=None) -> int:
     show_mesh_warnings_plainly()
     args = build_parser().parse_args(_blender_argv(argv))
     try:
+        for flag, value in (("--preset", args.preset), ("--out", args.out)):
+            if not value:
+                raise ConfigError(f"{flag}: empty path")
         cfg = resolve_config(args)
         k, n = parse_shard(args.shard)
         jobs = shard_jobs(plan_images(cfg), k, n)

@@ -21,8 +21,8 @@ from .strict_toml import ConfigError, apply_sets, check_number, dump_tables, rea
 __all__ = [
     "ConfigError", "Range", "IntRange", "BinConfig", "ObjectsConfig", "PhysicsConfig",
     "CameraConfig", "LightingConfig", "RenderConfig", "OutputConfig", "SceneConfig",
-    "load_preset", "config_from_dict", "config_to_dict", "dump_toml", "FAMILIES", "DEFAULT_FAMILIES",
-    "HDRI_NAMES", "MATERIAL_KINDS", "apply_overrides", "check_override", "field_docs",
+    "load_preset", "DEFAULTS_MARKER", "config_from_dict", "config_to_dict", "dump_toml", "FAMILIES",
+    "DEFAULT_FAMILIES", "HDRI_NAMES", "MATERIAL_KINDS", "apply_overrides", "check_override", "field_docs",
 ]
 
 # Procedural object families (see pipeline/core/assets.py) and the studio-light HDRIs
@@ -357,9 +357,24 @@ def _check_cross_fields(cfg: SceneConfig, source: str) -> None:
         raise ConfigError(f"{source}: output.num_train and output.num_val are both 0: nothing to render")
 
 
+# The line that makes a preset which sets nothing a deliberate "the built-in defaults".
+DEFAULTS_MARKER = "# amodal: defaults"
+
+
 def load_preset(path: str) -> SceneConfig:
-    """Read a TOML preset strictly; relative paths in it are relative to the file."""
+    """Read a TOML preset strictly; relative paths in it are relative to the file.
+
+    A preset that sets no value (0 bytes, only comments or empty tables) is refused, since
+    it is far more often a truncated or wrong file than a wish for the defaults; a file that
+    means the defaults says so with a ``DEFAULTS_MARKER`` line.
+    """
     data = read_toml(path, "preset")
+    if all(isinstance(v, dict) and not v for v in data.values()):
+        with open(path, encoding="utf-8") as fh:
+            deliberate = any(line.strip() == DEFAULTS_MARKER for line in fh)
+        if not deliberate:
+            raise ConfigError(f"{path}: the preset sets no value (it is empty or only comments); to render the "
+                              f"built-in defaults, give it a line {DEFAULTS_MARKER!r} or use presets/default.toml")
     return config_from_dict(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)))
 
 

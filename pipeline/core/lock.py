@@ -106,8 +106,10 @@ def hold_folder(folder: str):
 
     Raises:
         FolderBusy: another process holds it (exit 2).
-        ConfigError: ``folder`` is a file or cannot be created or written.
+        ConfigError: ``folder`` is empty, a file, or cannot be created or written.
     """
+    if not folder:
+        raise ConfigError("the output folder is an empty path")
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise ConfigError(f"{folder}: is a file, not a dataset folder")
     real = os.path.realpath(folder)

@@ -86,8 +86,9 @@ def extract_look(mesh, source: str) -> tuple[SurfaceLook | None, str]:
     """The file's own look from a trimesh mesh as loaded (before any vertex reordering).
 
     Returns:
-        (look, note): ``look`` is None when the file carries none; ``note`` says what was
-        dropped (a texture without texture coordinates), else "".
+        (look, note): ``look`` is None when the file carries none or its texture does not
+        decode (as for a missing texture, the object then gets a random look); ``note`` says
+        what was dropped (a texture without texture coordinates, one that does not decode), else "".
     """
     visual = getattr(mesh, "visual", None)
     n = len(mesh.vertices)
@@ -109,9 +110,12 @@ def extract_look(mesh, source: str) -> tuple[SurfaceLook | None, str]:
     metallic = _factor(getattr(material, "metallicFactor", None), 0.0, 1)
     roughness = _factor(getattr(material, "roughnessFactor", None), 0.5, 1)
     uv = getattr(visual, "uv", None)
-    textures = {k: _image(getattr(material, a, None)) for k, a in (
-        ("base_color_texture", "baseColorTexture"), ("metallic_roughness_texture", "metallicRoughnessTexture"),
-        ("normal_texture", "normalTexture"))}
+    try:  # trimesh opens images lazily: a truncated or corrupt texture fails only here
+        textures = {k: _image(getattr(material, a, None)) for k, a in (
+            ("base_color_texture", "baseColorTexture"), ("metallic_roughness_texture", "metallicRoughnessTexture"),
+            ("normal_texture", "normalTexture"))}
+    except Exception as exc:  # Pillow raises OSError, SyntaxError, ValueError... for damaged image data
+        return None, f"its texture does not decode as an image ({type(exc).__name__}: {exc}); it gets a random look"
     note = ""
     if uv is None or len(uv) != n or not np.all(np.isfinite(uv)):
         if any(t is not None for t in textures.values()):
@@ -127,11 +131,27 @@ _MTLLIB = re.compile(rb"^\s*mtllib\s+(.+?)\s*$", re.M)
 _MAPS = re.compile(r"^\s*(map_Kd|map_Ka|map_Ks|map_Bump|bump|map_d|norm|map_Pr|map_Pm)\s+(.+?)\s*$", re.M)
 
 
+def _undecodable(path: str) -> str:
+    """Why Pillow cannot decode the image file at ``path``, or "" when it decodes whole."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            im.load()
+    except UnidentifiedImageError:
+        return "not an image format Pillow reads"
+    except Exception as exc:  # truncated or corrupt data: Pillow raises OSError, SyntaxError, ValueError...
+        return f"{type(exc).__name__}: {exc}"
+    return ""
+
+
 def missing_material_files(obj_path: str) -> str:
-    """For an OBJ file: a sentence naming its missing .mtl or texture, or "" when all are there.
+    """For an OBJ file: a sentence naming its missing .mtl or a texture that is missing or does
+    not decode, or "" when all are there and whole.
 
     trimesh (like most readers) silently falls back to no material when the library or a
-    map is missing; this reads the file's own ``mtllib`` and ``map_*`` statements.
+    map is missing, and to no texture when a map's bytes are not an image; this reads the
+    file's own ``mtllib`` and ``map_*`` statements and decodes every map.
     """
     folder = os.path.dirname(obj_path)
     with open(obj_path, "rb") as fh:
@@ -146,6 +166,10 @@ def missing_material_files(obj_path: str) -> str:
             text = fh.read()
         for _, value in _MAPS.findall(text):
             name = value.split()[-1]  # options such as -bm 1.0 come before the file name
-            if not os.path.isfile(os.path.join(os.path.dirname(path), name)):
+            texture = os.path.join(os.path.dirname(path), name)
+            if not os.path.isfile(texture):
                 return f"uses the texture {name} (in {lib}), which is not there"
+            why = _undecodable(texture)
+            if why:
+                return f"uses the texture {name} (in {lib}), which does not decode as an image ({why})"
     return ""

@@ -400,12 +400,13 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
         raise ValueError("empty file")
     raw, normals = _read(path)
     look, note = extract_look(raw, path) if looks else (None, "")
+    missing = ""
     if looks and path.lower().endswith(".obj"):
         missing = missing_material_files(path)
         if missing:
             _warn(f"{path}: {missing}; it gets a random look", MeshLookWarning)
             look = None if look is None or look.vertex_colors is None else look
-    if note:
+    if note and not missing:  # one warning per file: the .mtl's own account names the texture
         _warn(f"{path}: {note}", MeshLookWarning)
     verts = np.asarray(raw.vertices, np.float64)
     faces = np.asarray(raw.faces, np.int64)
