@@ -17,10 +17,11 @@ import numpy as np
 from .core import writer
 from .core.annotations import ObjectFacts, build_annotations, build_image_record
 from .core.assets import build_library
+from .core.checks import check_dataset
 from .core.config import ConfigError, SceneConfig
 from .core.dataset import prepare_output
 from .core.fileio import atomic_write, write_json
-from .core.layout import SPLITS, image_paths, record_path
+from .core.layout import SPLITS, image_paths, record_ids, record_path
 from .core.lock import hold_folder
 from .core.geometry import intrinsics, project, world_to_camera
 from .core.masks import derive_masks
@@ -258,8 +259,6 @@ def check_resumed(out_dir: str) -> None:
     (a file outside this run's images, a damaged image of another shard) re-rendering this
     run's images cannot fix.
     """
-    from .core.checks import check_dataset
-
     report = check_dataset(out_dir)
     if not report.ok:
         vs = report.all_violations
@@ -289,7 +288,7 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
     with hold_folder(out_dir):
         info = prepare_output(cfg, out_dir, renderer_fingerprint(), log=log)
         writer.remove_stray_temporaries(out_dir)
-        resumed = any(os.path.exists(record_path(out_dir, j.split, j.image_id)) for j in jobs)
+        resumed = any(record_ids(out_dir, split) for split in SPLITS)  # this run's images or another shard's
         kept = repair_finished(cfg, libraries, out_dir, jobs, log) if resumed else 0
         todo = [j for j in jobs if not os.path.exists(record_path(out_dir, j.split, j.image_id))]
         if resumed:
