@@ -446,3 +446,22 @@ def test_a_crowd_annotation_and_unknown_keys_are_reported(copy):
            f"crowd differently)" in report.violations["numbers"]
     assert report.violations["annotation_keys"] == [
         f"{where}: unknown keys 'extra_mask', 'note' (not one Amodal Studio writes)"]
+
+
+@pytest.mark.slow
+def test_a_resume_renders_an_image_whose_pose_was_edited_again(geo, large_instances):
+    """A wrong t_cam keeps every file hash valid; the resume's reprojection finds it and renders the image again."""
+    from support import dataset_files, render_cli
+
+    (ann,) = _large(geo)
+    record = geo / "records" / "train" / f"{ann['image_id']:06d}.json"  # the split files are rebuilt from it
+    data = json.loads(record.read_text())
+    edited = next(a for a in data["annotations"] if a["id"] == ann["id"])
+    edited["pose"]["t_cam"][1] -= 0.03
+    record.write_text(json.dumps(data))
+    proc = render_cli(geo, *GEOMETRY)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert (f"re-rendering train {ann['image_id']:06d}: records/train/{ann['image_id']:06d}.json fails a check "
+            f"([reprojection] train image {ann['image_id']} annotation {ann['id']}: its mesh") in proc.stdout
+    resumed, whole = dataset_files(geo), dataset_files(large_instances)
+    assert sorted(resumed) == sorted(whole) and [rel for rel in whole if resumed[rel] != whole[rel]] == []

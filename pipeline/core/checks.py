@@ -605,10 +605,11 @@ CHECKS = {
     "reprojection": check_reprojection,
 }
 
-# The checks that judge one image on its own, from its record and files (no split file, no
-# other image): a render's resume runs them on every finished image (``check_image``).
+# The checks that judge one image on its own, from its record and the meshes it names (no
+# split file, no other image): a render's resume runs them on every finished image
+# (``check_image``), the reprojection included.
 IMAGE_CHECKS = ("numbers", "masks_decode", "visible_inside_amodal", "occluded_is_difference", "area_bbox",
-                "occlusion_rate", "unique_ids", "order", "occluded_by", "annotation_keys", "geometry")
+                "occlusion_rate", "unique_ids", "order", "occluded_by", "annotation_keys", "geometry", "reprojection")
 
 
 WARNINGS = {"order_vs_occlusion": check_order_vs_occlusion}
