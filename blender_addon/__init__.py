@@ -13,6 +13,20 @@ def _classes():
     return (*props.CLASSES, *operators.CLASSES, *panels.CLASSES)
 
 
+def _on_load_pre(*_args):
+    """Another file is being loaded: its jobs end with it, as a modal operator's would."""
+    from . import background
+
+    background.stop_all()
+
+
+def _on_load_post(*_args):
+    """A file saved while a job ran carries its 'running' state: nothing runs in a freshly loaded file."""
+    from . import background
+
+    background.reset_states()
+
+
 def register():
     import bpy
     from bpy.props import PointerProperty
@@ -25,14 +39,19 @@ def register():
     bpy.types.Scene.amodal_session = PointerProperty(type=props.AMODAL_PG_session, name="Amodal Studio session")
     bpy.types.WindowManager.amodal_job = PointerProperty(type=props.AMODAL_PG_job, name="Amodal Studio job")
     bpy.types.WindowManager.amodal_preview = PointerProperty(type=props.AMODAL_PG_job, name="Amodal Studio preview")
+    bpy.app.handlers.load_pre.append(bpy.app.handlers.persistent(_on_load_pre))  # kept while files load
+    bpy.app.handlers.load_post.append(bpy.app.handlers.persistent(_on_load_post))
 
 
 def unregister():
     import bpy
 
-    from . import operators
+    from . import background
 
-    operators.stop_active_job()
+    for handlers, fn in ((bpy.app.handlers.load_pre, _on_load_pre), (bpy.app.handlers.load_post, _on_load_post)):
+        if fn in handlers:
+            handlers.remove(fn)
+    background.stop_all()  # the running jobs' processes are stopped and reaped, their folders removed
     del bpy.types.WindowManager.amodal_preview
     del bpy.types.WindowManager.amodal_job
     del bpy.types.Scene.amodal_session

@@ -22,6 +22,7 @@ __all__ = ["dataset_command", "preview_command", "DatasetJob", "PreviewJob", "PR
 PROGRESS = re.compile(r"^\[(\d+)/(\d+)\]")
 _PLANNED = re.compile(r"^Amodal Studio: (\d+) images")
 _RESUMED = re.compile(r"^resuming: (\d+) of (\d+) images already done")
+_EXCEPTION = re.compile(r"^(?:[A-Za-z_][\w.]*\.)?[A-Z]\w*(?:Error|Exception|Interrupt)\b")
 _KEEP_LINES = 200
 
 
@@ -54,6 +55,7 @@ class DatasetJob:
         state: "running", "done", "failed" or "cancelled".
         done, total: images finished and images to render in this run (from "[n/N]").
         lines: the last output lines, stdout and stderr interleaved.
+        pid: the process id.
     """
 
     def __init__(self, argv: list, cwd: str | None = None):
@@ -69,6 +71,7 @@ class DatasetJob:
         self._proc = subprocess.Popen(self.argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL, text=True, bufsize=1, env=env,
                                       errors="replace")
+        self.pid = self._proc.pid
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -135,12 +138,16 @@ class DatasetJob:
                 self._proc.wait()
 
     def error_summary(self) -> str:
-        """The lines that say what went wrong, for the UI."""
+        """The one line that says what went wrong, for the UI: the last ``error:`` line, else the
+        last exception line of a traceback, else the last line printed."""
         errors = [ln for ln in self.lines if ln.startswith("error:")]
         if errors:
             return errors[-1][len("error:"):].strip()
-        tail = [ln for ln in self.lines if ln.strip()][-3:]
-        return " | ".join(tail) or f"exit code {self.returncode}"
+        raised = [ln.strip() for ln in self.lines if _EXCEPTION.match(ln)]
+        if raised:
+            return raised[-1]
+        tail = [ln.strip() for ln in self.lines if ln.strip() and not ln.startswith("Fra:")]
+        return tail[-1] if tail else f"exit code {self.returncode}"
 
     def status_line(self) -> str:
         """One line for the panel."""

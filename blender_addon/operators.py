@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import functools
 import os
-import shlex
 import shutil
 import tempfile
 
@@ -11,12 +11,12 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 from bpy.types import Operator
 
-from . import browser, jobs, overlay, preview, props, studio
+from . import background, browser, jobs, overlay, preview, props, studio
 from ._pipeline import ROOT, pipeline, render_script
 
 config = pipeline("core.config")
 
-__all__ = ["CLASSES", "active_job", "stop_active_job", "draw_statusbar", "show_browser_image"]
+__all__ = ["CLASSES", "browsed", "show_browser_image"]
 
 
 def _settings(context):
@@ -158,6 +158,7 @@ are): the chosen image of the dataset, exactly as the batch command builds it"""
             _, built, settle = pipeline("generate").build_and_drop(cfg, libraries, job, target)
         finally:
             scene_mod.tag_new_ids(before)  # whatever the drop added (e.g. its rigid-body group) is ours too
+        target[studio.IMAGE_TAG] = job.image_id
         preview.forget()
         studio.show_studio(context, target)
         studio.frame_built_scene(context, built)
@@ -196,143 +197,40 @@ your scene"""
         return {"FINISHED"}
 
 
-_ACTIVE: dict = {}  # "job": the running DatasetJob, "tmp": its temporary preset folder
-_PREVIEW: dict = {}  # the same for Render Preview's PreviewJob
-
-
-def _running(slot: dict):
-    """The job in ``slot`` while it runs, else None."""
-    job = slot.get("job")
-    return job if job is not None and job.running else None
-
-
-def active_job():
-    """The running DatasetJob, or None."""
-    return _running(_ACTIVE)
-
-
-def active_preview():
-    """The running PreviewJob, or None."""
-    return _running(_PREVIEW)
-
-
 def preview_running(op_class) -> bool:
     """For an operator's poll: whether a preview renders now (then the poll message says so)."""
-    if active_preview() is None:
+    if background.running(background.PREVIEW) is None:
         return False
     op_class.poll_message_set("A preview is rendering: wait for it or Cancel it")
     return True
 
 
-def stop_active_job() -> None:
-    """Cancel running jobs (unregistering the add-on must not leave a render behind)."""
-    for slot in (_ACTIVE, _PREVIEW):
-        job = slot.get("job")
-        if job is not None and job.running:
-            job.cancel()
-            job.poll()
-
-
-def draw_statusbar(self, context):
-    """Progress in Blender's status bar, visible from every workspace while a job runs."""
-    for st, what in ((context.window_manager.amodal_job, "Amodal Studio"),
-                     (context.window_manager.amodal_preview, "Amodal Studio preview")):
-        if st.running:
-            self.layout.progress(factor=st.progress, type="BAR", text=f"{what}: {st.status}")
-
-
-def _redraw(context) -> None:
-    for win in context.window_manager.windows:
-        for area in win.screen.areas:
-            if area.type in ("VIEW_3D", "STATUSBAR", "IMAGE_EDITOR"):
-                area.tag_redraw()
-
-
 class _BackgroundJob:
-    """A job in another process, followed from a timer: progress in the panel and status bar, Cancel.
+    """Start a job in another process and return; background.py follows it (panel, status bar, Cancel).
 
-    Subclasses set ``slot`` (the module dict holding the job), ``state_prop`` (the
-    WindowManager property group) and ``title``, and define ``start`` (returns a job and its
-    temporary folder) and ``finished``. Without a UI (``blender -b``, the ``bpy`` module) the
-    operator waits for the job instead, so scripts and tests run the same process.
+    Subclasses set ``kind`` (a background.Kind) and define ``start``, which returns a
+    background.Run or None after reporting why not. Without a UI (``blender -b``, the ``bpy``
+    module) the operator waits for the job instead, so scripts and tests run the same process.
     """
 
-    slot: dict
-    state_prop: str
-    title: str
+    kind: background.Kind
     wait_s = 3600.0
 
     def execute(self, context):
-        started = self.start(context)
-        if started is None:
+        run = self.start(context)
+        if run is None:
             return {"CANCELLED"}
-        job, tmp = started
-        self.slot.update(job=job, tmp=tmp)
-        st = getattr(context.window_manager, self.state_prop)
-        st.running, st.failed, st.done, st.total, st.progress = True, False, 0, 0, 0.0
-        st.status, st.command = job.status_line(), shlex.join(job.argv)
-        print(f"Amodal Studio: {st.command}", flush=True)
-        if bpy.app.background or context.window is None:
-            job.wait(self.wait_s)
-            if job.running:
-                job.cancel()
-            return self._end(context, job)
-        if draw_statusbar not in getattr(bpy.types.STATUSBAR_HT_header.draw, "_draw_funcs", []):
-            bpy.types.STATUSBAR_HT_header.append(draw_statusbar)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context, event):
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        job = self.slot["job"]
-        for line in job.poll():
-            if not line.startswith("Fra:"):
-                print(f"[amodal] {line}", flush=True)
-        st = getattr(context.window_manager, self.state_prop)
-        st.done, st.total, st.progress, st.status = job.done, job.total, job.fraction, job.status_line()
-        _redraw(context)
-        if job.running:
-            return {"PASS_THROUGH"}
-        context.window_manager.event_timer_remove(self._timer)
-        return self._end(context, job)
-
-    def cancel(self, context):
-        job = self.slot.get("job")
-        if job is not None and job.running:
-            job.cancel()
-            job.poll()
-        context.window_manager.event_timer_remove(self._timer)
-        self._cleanup(context)
-
-    def _cleanup(self, context) -> None:
-        getattr(context.window_manager, self.state_prop).running = False
-        if active_job() is None and active_preview() is None:
-            try:
-                bpy.types.STATUSBAR_HT_header.remove(draw_statusbar)
-            except ValueError:
-                pass
-        tmp = self.slot.pop("tmp", None)
-        if tmp and os.path.isdir(tmp):
-            shutil.rmtree(tmp, ignore_errors=True)
-        _redraw(context)
-
-    def _end(self, context, job):
-        st = getattr(context.window_manager, self.state_prop)
-        st.done, st.total, st.progress, st.status = job.done, job.total, job.fraction, job.status_line()
-        try:
-            if job.state == "done":
-                message = self.finished(context, job)
-                st.status = message
-                self.report({"INFO"}, f"{self.title}: {message}")
-                return {"FINISHED"}
-            st.failed = job.state == "failed"
-            self.report({"ERROR"} if st.failed else {"WARNING"}, f"{self.title}: {st.status}")
+        background.start(run)
+        if not bpy.app.background:
+            self.report({"INFO"}, f"{self.kind.title}: started in the background")
+            return {"FINISHED"}
+        message = background.wait(run, self.wait_s)
+        st = background.state(self.kind)
+        if st.failed or run.job.state != "done":
+            self.report({"ERROR"} if st.failed else {"WARNING"}, f"{self.kind.title}: {message}")
             return {"CANCELLED"}
-        finally:
-            self._cleanup(context)
+        self.report({"INFO"}, f"{self.kind.title}: {message}")
+        return {"FINISHED"}
 
 
 class AMODAL_OT_render_preview(_BackgroundJob, Operator):
@@ -342,7 +240,7 @@ Editor"""
 
     bl_idname = "amodal.render_preview"
     bl_label = "Render Preview"
-    slot, state_prop, title = _PREVIEW, "amodal_preview", "Render Preview"
+    kind = background.PREVIEW
 
     @classmethod
     def poll(cls, context):
@@ -373,49 +271,45 @@ Editor"""
             fh.write(config.dump_toml(cfg, header="Written by the Amodal Studio panel for Render Preview."))
         # Only the add-on's scene and what it uses: the artist's data stays out of the copy.
         bpy.data.libraries.write(blend, {scene}, path_remap="ABSOLUTE", compress=False)
-        self.npz = os.path.join(tmp, "preview.npz")
+        npz = os.path.join(tmp, "preview.npz")
         script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "preview_job.py")
-        argv = jobs.preview_command(script, blend, preset, self.npz, blender=bpy.app.binary_path or None)
+        argv = jobs.preview_command(script, blend, preset, npz, blender=bpy.app.binary_path or None)
         try:
-            return jobs.PreviewJob(argv, cwd=ROOT), tmp
+            job = jobs.PreviewJob(argv, cwd=ROOT)
         except OSError as exc:
             shutil.rmtree(tmp)
             self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
             return None
+        window = context.window.as_pointer() if context.window is not None else None
+        return background.Run(self.kind, job, tmp, functools.partial(_preview_finished, npz, window))
 
-    def finished(self, context, job) -> str:
-        import numpy as np
 
-        scene = studio.find_studio()
-        with np.load(self.npz) as data:
-            rgb, ids, amodal = data["rgb"], data["instance_ids"], data["amodal"]
-            keys = [int(k) for k in data["pass_indices"]]
-        masks = pipeline("core.masks").derive_masks(ids, amodal, keys)
-        result = preview.PreviewResult(scene.name if scene else "", rgb, ids, keys, masks,
-                                       overlay.compose_overlay(rgb, masks, ids=keys))
-        preview.set_image(preview.RGB_IMAGE, rgb)
-        image = preview.set_image(preview.OVERLAY_IMAGE, result.overlay)
-        preview.remember(result)
-        shown = preview.show_in_image_editor(context, image)
-        where = "" if shown else f" (images '{preview.RGB_IMAGE}' and '{preview.OVERLAY_IMAGE}')"
-        return f"{result.summary()}{where}"
+def _preview_finished(npz: str, window_pointer, job) -> str:
+    """Render Preview's result: the overlay and RGB images, shown in an Image Editor."""
+    result = preview.load_result(npz, studio.find_studio())
+    preview.set_image(preview.RGB_IMAGE, result.rgb)
+    image = preview.set_image(preview.OVERLAY_IMAGE, result.overlay)
+    preview.remember(result)
+    shown = preview.show_image(image, window_pointer)
+    where = "" if shown else f" (images '{preview.RGB_IMAGE}' and '{preview.OVERLAY_IMAGE}')"
+    return f"{result.summary()}{where}"
 
 
 class _CancelJob:
-    """Stop the background job in ``slot``; the button is greyed out, saying ``idle``, when none runs."""
+    """Stop the background job of ``kind``; the button is greyed out, saying ``idle``, when none runs."""
 
-    slot: dict
+    kind: background.Kind
     idle: str
 
     @classmethod
     def poll(cls, context):
-        if _running(cls.slot) is None:
+        if background.running(cls.kind) is None:
             cls.poll_message_set(cls.idle)
             return False
         return True
 
     def execute(self, context):
-        self.slot["job"].cancel()
+        background.cancel(self.kind)
         return {"FINISHED"}
 
 
@@ -424,7 +318,7 @@ class AMODAL_OT_cancel_preview(_CancelJob, Operator):
 
     bl_idname = "amodal.cancel_preview"
     bl_label = "Cancel Preview"
-    slot, idle = _PREVIEW, "No preview is being rendered"
+    kind, idle = background.PREVIEW, "No preview is being rendered"
 
 
 class AMODAL_OT_generate_dataset(_BackgroundJob, Operator):
@@ -433,12 +327,12 @@ stays usable meanwhile, and finished images are kept if it stops"""
 
     bl_idname = "amodal.generate_dataset"
     bl_label = "Generate Dataset"
-    slot, state_prop, title = _ACTIVE, "amodal_job", "Generate Dataset"
+    kind = background.DATASET
     wait_s = 7 * 24 * 3600.0
 
     @classmethod
     def poll(cls, context):
-        if active_job() is not None:
+        if background.running(background.DATASET) is not None:
             cls.poll_message_set("A dataset is being rendered: wait for it or Cancel it")
             return False
         if context.scene is None or not _session(context).output_dir.strip():
@@ -461,17 +355,20 @@ stays usable meanwhile, and finished images are kept if it stops"""
             fh.write(config.dump_toml(cfg, header="Written by the Amodal Studio panel for Generate Dataset."))
         argv = jobs.dataset_command(render_script(), preset, out_dir, blender=bpy.app.binary_path or None)
         try:
-            return jobs.DatasetJob(argv, cwd=ROOT), tmp
+            job = jobs.DatasetJob(argv, cwd=ROOT)
         except OSError as exc:
             shutil.rmtree(tmp)
             self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
             return None
+        return background.Run(self.kind, job, tmp, functools.partial(_dataset_finished, context.scene.name, out_dir))
 
-    def finished(self, context, job) -> str:
-        out = _session(context).output_dir.strip()
-        if out and not _session(context).browse_dir:
-            _session(context).browse_dir = out
-        return job.status_line()
+
+def _dataset_finished(scene_name: str, out_dir: str, job) -> str:
+    """Generate Dataset's result: the browser's folder is the new dataset unless one was chosen."""
+    scene = bpy.data.scenes.get(scene_name)
+    if scene is not None and not scene.amodal_session.browse_dir:
+        scene.amodal_session.browse_dir = out_dir
+    return job.status_line()
 
 
 class AMODAL_OT_cancel_dataset(_CancelJob, Operator):
@@ -479,7 +376,7 @@ class AMODAL_OT_cancel_dataset(_CancelJob, Operator):
 
     bl_idname = "amodal.cancel_dataset"
     bl_label = "Cancel"
-    slot, idle = _ACTIVE, "No dataset is being rendered"
+    kind, idle = background.DATASET, "No dataset is being rendered"
 
 
 _BROWSER: dict = {}  # "dataset": the open browser.Dataset
@@ -499,7 +396,7 @@ def show_browser_image(context) -> bool:
     index = min(max(session.browse_index, 1), len(ds)) - 1
     layers = tuple(l for l in overlay.LAYERS if l in session.browse_layers)
     image = preview.set_image(preview.BROWSER_IMAGE, ds.picture(index, layers))
-    preview.show_in_image_editor(context, image)
+    preview.show_image(image, context.window.as_pointer() if context.window is not None else None)
     return True
 
 

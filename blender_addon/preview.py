@@ -8,15 +8,17 @@ pipeline made in the "Amodal Studio" collection, by the pass index the pipeline 
 from __future__ import annotations
 
 import contextlib
+import functools
 from dataclasses import dataclass
 
 import bpy
 import numpy as np
 
+from . import overlay, studio
 from ._pipeline import pipeline
 
-__all__ = ["PreviewResult", "built_collection", "BROWSER_IMAGE", "find_built_scene", "only_built_rendered", "set_image",
-           "show_in_image_editor", "last_preview", "RGB_IMAGE", "OVERLAY_IMAGE"]
+__all__ = ["PreviewResult", "load_result", "built_collection", "BROWSER_IMAGE", "find_built_scene", "only_built_rendered", "set_image",
+           "show_image", "last_preview", "RGB_IMAGE", "OVERLAY_IMAGE"]
 
 RGB_IMAGE = "Amodal Preview RGB"
 OVERLAY_IMAGE = "Amodal Preview Masks"
@@ -29,19 +31,34 @@ class PreviewResult:
 
     Attributes:
         rgb: (H, W, 3) uint8; instance_ids: (H, W) int32; pass_indices: K ints;
-        masks: K pipeline.core.masks.ObjectMasks; overlay: (H, W, 3) uint8.
+        ids: K annotation ids, the ids the dataset's annotations and the browser give these
+            objects (pipeline.core.annotations.annotation_id of the built image and pass index);
+        masks: K pipeline.core.masks.ObjectMasks; overlay: (H', W', 3) uint8, labelled with ``ids``.
     """
 
     scene_name: str
     rgb: np.ndarray
     instance_ids: np.ndarray
     pass_indices: list
+    ids: list
     masks: list
     overlay: np.ndarray
 
     def summary(self) -> str:
         hidden = sum(1 for m in self.masks if m.occlusion_rate > 0.5)
         return f"{len(self.masks)} objects, {hidden} over half occluded"
+
+
+def load_result(npz_path: str, scene) -> PreviewResult:
+    """Read what ``preview_job.py`` wrote for ``scene`` (the add-on's scene) and paint its overlay."""
+    with np.load(npz_path) as data:
+        rgb, instance_ids, amodal = data["rgb"], data["instance_ids"], data["amodal"]
+        keys = [int(k) for k in data["pass_indices"]]
+    masks = pipeline("core.masks").derive_masks(instance_ids, amodal, keys)
+    image_id = studio.built_image_id(scene)
+    ids = [pipeline("core.annotations").annotation_id(image_id, k) for k in keys]
+    return PreviewResult(scene.name if scene is not None else "", rgb, instance_ids, keys, ids, masks,
+                         overlay.compose_overlay(rgb, masks, ids=ids))
 
 
 _LAST: list = []
@@ -126,20 +143,85 @@ def set_image(name: str, rgb: np.ndarray):
     return img
 
 
-def show_in_image_editor(context, image) -> bool:
-    """Show ``image`` in an open Image Editor, or open one (Blender's render window). False when headless."""
-    def editors():
-        for win in context.window_manager.windows:
-            for area in win.screen.areas:
-                if area.type == "IMAGE_EDITOR":
-                    yield area
-    area = next(editors(), None)
-    if area is None and context.window is not None and not bpy.app.background:
-        with context.temp_override(window=context.window):
-            bpy.ops.render.view_show("INVOKE_DEFAULT")
-        area = next(editors(), None)
-    if area is None:
+def _find_window(pointer: int | None):
+    """The open window whose ``as_pointer()`` is ``pointer``, else the first window (None without one)."""
+    windows = list(bpy.context.window_manager.windows)
+    return next((w for w in windows if w.as_pointer() == pointer), windows[0] if windows else None)
+
+
+def _editor_for(image, window):
+    """An open Image Editor to show ``image`` in: one showing an add-on image, else a free viewer
+    (nothing shown, or a render result) in ``window`` or any window. None when there is none."""
+    ours = {RGB_IMAGE, OVERLAY_IMAGE, BROWSER_IMAGE}
+    windows = [window] + [w for w in bpy.context.window_manager.windows if w != window]
+    areas = [a for w in windows if w is not None for a in w.screen.areas if a.type == "IMAGE_EDITOR"]
+    for a in areas:
+        if a.spaces.active.image is not None and a.spaces.active.image.name in ours:
+            return a
+    for a in areas:
+        space = a.spaces.active
+        if space.mode == "VIEW" and (space.image is None or space.image.type == "RENDER_RESULT"):
+            return a
+    return None
+
+
+def show_image(image, window_pointer: int | None = None) -> bool:
+    """Show ``image`` where the user sees it; False without a UI.
+
+    An open Image Editor is reused (see ``_editor_for``). Without one, the largest 3D Viewport
+    of the window (``window_pointer``: ``Window.as_pointer()`` of the window the user works
+    in) is split in two and its right half becomes an Image Editor. The split is made from a timer,
+    never from inside an operator or a property update: an operator that changes the screen
+    or the context window under Blender's event handling is what left Render Preview's
+    operator running after it had finished (see background.py).
+    """
+    if bpy.app.background or bpy.context.window_manager is None:
         return False
+    area = _editor_for(image, _find_window(window_pointer))
+    if area is not None:
+        area.spaces.active.image = image
+        area.tag_redraw()
+        return True
+    bpy.app.timers.register(functools.partial(_open_editor, image.name, window_pointer), first_interval=0.0)
+    return True
+
+
+def _open_editor(image_name: str, window_pointer: int | None):
+    image = bpy.data.images.get(image_name)
+    window = _find_window(window_pointer)
+    if image is None or window is None:
+        return None
+    area = _editor_for(image, window)
+    if area is None:
+        areas = [a for a in window.screen.areas if a.type == "VIEW_3D"] or \
+                [a for a in window.screen.areas if a.type not in ("TOPBAR", "STATUSBAR")]
+        if not areas:
+            return None
+        big = max(areas, key=lambda a: a.width * a.height)
+        before = {a.as_pointer() for a in window.screen.areas}
+        region = next(r for r in big.regions if r.type == "WINDOW")
+        with bpy.context.temp_override(window=window, screen=window.screen, area=big, region=region):
+            bpy.ops.screen.area_split(direction="VERTICAL", factor=0.5)
+        # The new area is the right part (its x is not laid out yet): the viewport the artist
+        # works in keeps its place and its sidebar, now beside the image.
+        area = next((a for a in window.screen.areas if a.as_pointer() not in before), None)
+        if area is None:
+            return None
+        area.type = "IMAGE_EDITOR"
+        area.spaces.active.mode = "VIEW"
     area.spaces.active.image = image
     area.tag_redraw()
-    return True
+    bpy.app.timers.register(functools.partial(_fit, area.as_pointer(), window_pointer), first_interval=0.05)
+    return None
+
+
+def _fit(area_pointer: int, window_pointer: int | None):
+    """Fit the image to its new editor once the editor has been laid out."""
+    window = _find_window(window_pointer)
+    area = next((a for a in window.screen.areas if a.as_pointer() == area_pointer), None) if window else None
+    if area is None or area.type != "IMAGE_EDITOR":
+        return None
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    with bpy.context.temp_override(window=window, screen=window.screen, area=area, region=region):
+        bpy.ops.image.view_all(fit_view=True)
+    return None

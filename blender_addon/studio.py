@@ -14,11 +14,12 @@ import bpy
 
 from ._pipeline import pipeline
 
-__all__ = ["SCENE_TAG", "RETURN_TAG", "find_studio", "ensure_studio", "copy_settings", "remove_studio",
-           "show_studio", "frame_built_scene", "tag"]
+__all__ = ["SCENE_TAG", "RETURN_TAG", "IMAGE_TAG", "find_studio", "built_image_id", "ensure_studio", "copy_settings",
+           "remove_studio", "show_studio", "frame_built_scene", "tag"]
 
 SCENE_TAG = "amodal_studio_scene"
 RETURN_TAG = "amodal_studio_return_scene"
+IMAGE_TAG = "amodal_studio_image_id"  # the dataset image id Build Scene built (annotation ids derive from it)
 SCENE_NAME = "Amodal Studio"
 
 
@@ -31,6 +32,11 @@ def tag(ident):
 def find_studio():
     """The add-on's scene, or None."""
     return next((s for s in bpy.data.scenes if s.get(SCENE_TAG)), None)
+
+
+def built_image_id(scene) -> int:
+    """The dataset image id of the scene Build Scene made in ``scene`` (0 when unknown)."""
+    return int(scene.get(IMAGE_TAG, 0)) if scene is not None else 0
 
 
 def copy_settings(src, dst) -> None:

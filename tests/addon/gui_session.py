@@ -1,19 +1,28 @@
 """Drive the installed extension in a real Blender GUI (under Xvfb), as an artist would.
 
 Run as ``blender FILE.blend --python gui_session.py`` with the extension installed in
-$BLENDER_USER_RESOURCES; FILE.blend is the factory start-up file (cube, light, camera). Once
-the window is up it enables the extension, loads presets/quick.toml, builds the scene (the
-add-on's own scene, seen through the studio camera), starts Render Preview as a background
-job while a 0.1 s timer counts UI ticks, waits for the overlay to reach the Image Editor,
-then (when $AMODAL_GUI_DATASET is set) runs Generate Dataset into that folder, opens the
-result in the dataset browser and steps to its second image. Every step rewrites $AMODAL_GUI_MARKER (JSON); when all is done it writes
-$AMODAL_GUI_READY, and real-blender --gui-shot-when takes the final screenshot. Nothing waits a
-fixed time: each step polls for the state it needs.
+$BLENDER_USER_RESOURCES; FILE.blend is the factory start-up file (cube, light, camera) in
+the default Layout workspace, with no Image Editor open. Once the window is up it enables
+the extension, opens the 3D Viewport's sidebar (what pressing N does), loads
+presets/quick.toml, builds the scene (the add-on's own scene, seen through the studio
+camera), starts Render Preview as a background job while a 0.1 s timer counts UI ticks and
+waits until the overlay shows in an Image Editor the add-on opened. When $AMODAL_GUI_DATASET
+is set it then runs Generate Dataset into that folder until "Done", starts a second Generate
+Dataset into $AMODAL_GUI_DATASET-cancel and cancels it once it renders, opens the first
+dataset in the dataset browser and steps to its second image.
+
+Every step rewrites $AMODAL_GUI_MARKER (JSON); when all is done it lists the session's child
+processes (none may be left, not even a zombie) and writes $AMODAL_GUI_READY, and
+real-blender --gui-shot-when takes the final screenshot. All of Blender's output goes to
+$AMODAL_GUI_MARKER.log and every Python exception reaching ``sys.excepthook`` (which is how
+Blender reports an operator's or a timer's traceback) is recorded. Nothing waits a fixed
+time: each step polls for the state it needs.
 """
 
 import json
 import os
 import sys
+import time
 import traceback
 
 import addon_utils
@@ -23,7 +32,21 @@ MODULE = "bl_ext.user_default.amodal_studio"
 MARKER = os.environ["AMODAL_GUI_MARKER"]
 READY = os.environ.get("AMODAL_GUI_READY", "")
 DATASET = os.environ.get("AMODAL_GUI_DATASET", "")
-seen = {"draws": 0, "statuses": [], "preview_statuses": [], "steps": [], "errors": [], "ticks": 0}
+seen = {"draws": 0, "statuses": [], "preview_statuses": [], "cancel_statuses": [], "steps": [], "errors": [],
+        "tracebacks": [], "ticks": 0}
+
+_log = open(MARKER + ".log", "w", buffering=1)
+os.dup2(_log.fileno(), 1)
+os.dup2(_log.fileno(), 2)
+
+
+def _excepthook(kind, value, tb, _default=sys.excepthook):
+    seen["tracebacks"].append("".join(traceback.format_exception(kind, value, tb)))
+    write_marker()
+    _default(kind, value, tb)
+
+
+sys.excepthook = _excepthook
 
 
 def write_marker():
@@ -62,7 +85,17 @@ def region_of(area, kind="WINDOW"):
     return next(r for r in area.regions if r.type == kind)
 
 
+def in_viewport():
+    """Context of a click in the 3D Viewport (the panel lives in its sidebar)."""
+    view = area_of("VIEW_3D")
+    return bpy.context.temp_override(window=win(), area=view, region=region_of(view, "UI"))
+
+
+T0 = time.monotonic()
+
+
 def step(name, fn):
+    seen.setdefault("times", []).append([name, round(time.monotonic() - T0, 2)])
     seen["steps"].append(f"start {name}")
     write_marker()
     try:
@@ -104,28 +137,24 @@ def setup():
     bpy.types.VIEW3D_PT_amodal_studio.append(on_draw)
     seen["user_scene"] = bpy.context.scene.name
     seen["user_objects"] = sorted(ob.name for ob in bpy.context.scene.objects)
-    view = area_of("VIEW_3D")
-    with bpy.context.temp_override(window=win(), screen=win().screen, area=view, region=region_of(view)):
-        bpy.ops.screen.area_split(direction="VERTICAL", factor=0.62)
+    seen["areas_at_start"] = sorted(a.type for a in win().screen.areas)
+    seen["workspace"] = win().workspace.name
+    space = area_of("VIEW_3D").spaces.active
+    space.show_region_ui = True  # the artist presses N
+    space.shading.type = "SOLID"
+    space.shading.color_type = "RANDOM"
     bpy.app.timers.register(tick, first_interval=0.1, persistent=True)
 
 
-def arrange():
-    views = sorted((a for a in win().screen.areas if a.type == "VIEW_3D"), key=lambda a: a.x)
-    views[-1].type = "IMAGE_EDITOR"
-    space = views[0].spaces.active
-    space.show_region_ui = True
-    space.shading.type = "SOLID"
-    space.shading.color_type = "RANDOM"
-
-
 def build():
-    view = area_of("VIEW_3D")
     quick = os.path.join(os.path.dirname(sys.modules[MODULE].__file__), "presets", "quick.toml")
-    with bpy.context.temp_override(window=win(), area=view, region=region_of(view)):
+    with in_viewport():
         assert bpy.ops.amodal.load_preset(filepath=quick) == {"FINISHED"}
-        out = bpy.context.scene.amodal_settings.output
-        out.num_train, out.num_val = 2, 0
+        settings = bpy.context.scene.amodal_settings
+        settings.output.num_train, settings.output.num_val = 2, 0
+        settings.camera.width_px, settings.camera.height_px = 64, 48  # tiny: the test is about the UI
+        settings.objects.count = (4, 5)
+        seen["preset_shown"] = bpy.context.scene.amodal_session.preset
         assert bpy.ops.amodal.build_scene() == {"FINISHED"}
     scene = win().scene
     r3d = area_of("VIEW_3D").spaces.active.region_3d
@@ -138,28 +167,35 @@ def build():
 
 
 def start_preview():
-    view = area_of("VIEW_3D")
-    with bpy.context.temp_override(window=win(), area=view, region=region_of(view)):
-        seen["preview_started"] = list(bpy.ops.amodal.render_preview("INVOKE_DEFAULT"))
+    with in_viewport():
+        seen["preview_started"] = sorted(bpy.ops.amodal.render_preview("INVOKE_DEFAULT"))
     seen["ticks_at_preview_start"] = seen["ticks"]
 
 
-def preview_done():
+def editor_image():
+    """(name, area width, area height) of what the first Image Editor of the window shows, else None."""
+    editor = area_of("IMAGE_EDITOR")
+    if editor is None or editor.spaces.active.image is None:
+        return None
+    return [editor.spaces.active.image.name, editor.width, editor.height]
+
+
+def preview_shown():
     st = bpy.context.window_manager.amodal_preview
     if st.status and st.status not in seen["preview_statuses"]:
         seen["preview_statuses"].append(st.status)
-    return not st.running
+    if st.running:
+        return False
+    seen.setdefault("ticks_at_preview_end", seen["ticks"])
+    return st.failed or editor_image() is not None
 
 
 def after_preview():
-    seen["ticks_at_preview_end"] = seen["ticks"]
-    editor = area_of("IMAGE_EDITOR")
-    image = editor.spaces.active.image if editor else None
-    seen["image_editor_shows"] = image.name if image else None
+    seen["image_editor_shows"] = editor_image()
+    seen["windows_after_preview"] = len(bpy.context.window_manager.windows)
+    seen["areas_after_preview"] = sorted(a.type for a in win().screen.areas)
+    image = bpy.data.images.get("Amodal Preview Masks")
     seen["image_size"] = list(image.size) if image else None
-    if editor:
-        with bpy.context.temp_override(window=win(), area=editor, region=region_of(editor)):
-            bpy.ops.image.view_all(fit_view=True)
     if DATASET:
         step("generate", generate)
         poll(generate_done, after_generate, name="generate")
@@ -175,36 +211,87 @@ def generate_done():
 
 
 def generate():
-    view = area_of("VIEW_3D")
     bpy.context.scene.amodal_session.output_dir = DATASET
-    with bpy.context.temp_override(window=win(), area=view, region=region_of(view)):
-        assert bpy.ops.amodal.generate_dataset("INVOKE_DEFAULT") == {"RUNNING_MODAL"}
+    with in_viewport():
+        seen["generate_started"] = sorted(bpy.ops.amodal.generate_dataset("INVOKE_DEFAULT"))
 
 
 def after_generate():
     st = bpy.context.window_manager.amodal_job
     if st.status not in seen["statuses"]:
         seen["statuses"].append(st.status)
+    seen["generate_failed"], seen["generate_final"] = st.failed, st.status
+    step("generate again", generate_to_cancel)
+    poll(rendering, cancel, name="second generate")
+
+
+def generate_to_cancel():
+    session = bpy.context.scene.amodal_session
+    session.output_dir = DATASET + "-cancel"
+    bpy.context.scene.amodal_settings.output.num_train = 50
+    with in_viewport():
+        assert bpy.ops.amodal.generate_dataset("INVOKE_DEFAULT") == {"FINISHED"}
+
+
+def rendering():
+    st = bpy.context.window_manager.amodal_job
+    if st.status and st.status not in seen["cancel_statuses"]:
+        seen["cancel_statuses"].append(st.status)
+    return st.running and st.status.startswith("Rendering image")
+
+
+def cancel():
+    def press():
+        with in_viewport():
+            assert bpy.ops.amodal.cancel_dataset("INVOKE_DEFAULT") == {"FINISHED"}
+    step("cancel", press)
+    poll(generate_stopped, after_cancel, name="cancel")
+
+
+def generate_stopped():
+    st = bpy.context.window_manager.amodal_job
+    if st.status and st.status not in seen["cancel_statuses"]:
+        seen["cancel_statuses"].append(st.status)
+    return not st.running
+
+
+def after_cancel():
+    bpy.context.scene.amodal_session.output_dir = DATASET
+    bpy.context.scene.amodal_settings.output.num_train = 2
     step("browse", browse)
-    finish()
+    poll(lambda: (editor_image() or [""])[0] == "Amodal Dataset Browser", finish, name="browser shown")
 
 
 def browse():
-    view = area_of("VIEW_3D")
-    with bpy.context.temp_override(window=win(), area=view, region=region_of(view)):
+    with in_viewport():
         assert bpy.ops.amodal.browse_open(directory=DATASET) == {"FINISHED"}
         assert bpy.ops.amodal.browse_step(step=1) == {"FINISHED"}
-    mod = sys.modules[MODULE + ".operators"]
-    ds = mod.browsed()
+    ds = sys.modules[MODULE + ".operators"].browsed()
     idx = bpy.context.scene.amodal_session.browse_index
-    editor = area_of("IMAGE_EDITOR")
     seen["browser"] = {"images": len(ds), "index": idx, "title": ds.title(idx - 1),
                        "instances": [[i.id, i.category, i.occlusion_rate, list(i.occluders)]
-                                     for i in ds.instances(idx - 1)],
-                       "editor_image": editor.spaces.active.image.name if editor else None}
+                                     for i in ds.instances(idx - 1)]}
+
+
+def children():
+    """This Blender's child processes: [pid, state letter, command name]."""
+    found = []
+    for pid in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        name, rest = stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2:].split()
+        if pid.isdigit() and int(rest[1]) == os.getpid():
+            found.append([int(pid), rest[0], name])
+    return found
 
 
 def finish():
+    seen.setdefault("times", []).append(["finish", round(time.monotonic() - T0, 2)])
+    seen["editor_at_end"] = editor_image()
+    seen["children_at_end"] = children()
     bpy.app.timers.register(open_tab, first_interval=0.3)
 
 
@@ -237,15 +324,10 @@ def ready():
 
 def start():
     step("setup", setup)
-    poll(lambda: sum(a.type == "VIEW_3D" for a in win().screen.areas) >= 2, then, name="split")
-    return None
-
-
-def then():
-    step("arrange", arrange)
     step("build", build)
     step("preview", start_preview)
-    poll(preview_done, after_preview, name="preview")
+    poll(preview_shown, after_preview, name="preview")
+    return None
 
 
 write_marker()

@@ -154,6 +154,7 @@ def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_modu
     bpy = bpy_module
     from pipeline import generate
     from pipeline.blender.scene import COLLECTION
+    from pipeline.core.annotations import annotation_id
     from pipeline.core.masks import derive_masks
     from pipeline.core.plan import plan_images
 
@@ -190,7 +191,9 @@ def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_modu
     overlay_img = bpy.data.images[addon.preview.OVERLAY_IMAGE]
     assert tuple(overlay_img.size) == (512, 384)  # enlarged 8x, so the hatching stays legible
     pixels = np.array(overlay_img.pixels[:]).reshape(384, 512, 4)[::-1, :, :3]
-    expected = addon.overlay.compose_overlay(result.rgb, result.masks, ids=result.pass_indices)
+    # Labelled with the annotation ids the dataset gives these objects (image_id * 1000 + pass index).
+    assert result.ids == [annotation_id(job.image_id, k) for k in batch.passes.pass_indices]
+    expected = addon.overlay.compose_overlay(result.rgb, result.masks, ids=result.ids)
     np.testing.assert_allclose(pixels * 255, expected, atol=0.51)
     rgb_img = bpy.data.images[addon.preview.RGB_IMAGE]
     np.testing.assert_allclose(np.array(rgb_img.pixels[:]).reshape(48, 64, 4)[::-1, :, :3] * 255, result.rgb,
@@ -220,7 +223,7 @@ def test_dataset_job_reports_bad_input(addon, tmp_path):
 @pytest.mark.slow
 def test_dataset_job_cancels_and_parses_progress(addon, bpy_module, tmp_path):
     """A running dataset job reports its progress, and the panel's Cancel button stops it."""
-    jobs, where, ops = addon.jobs, addon._pipeline, addon.operators
+    jobs, where, background = addon.jobs, addon._pipeline, addon.background
     argv = jobs.dataset_command(where.render_script(), QUICK, str(tmp_path / "ds"),
                                 extra=("--num", "3", "--set", "camera.width_px=64", "--set", "camera.height_px=48"))
     job = jobs.DatasetJob(argv, cwd=where.ROOT)
@@ -228,14 +231,14 @@ def test_dataset_job_cancels_and_parses_progress(addon, bpy_module, tmp_path):
         job.wait(0.2)
     assert job.running, job.lines[-20:]
     assert (job.done, job.total) == (1, 3) and abs(job.fraction - 1 / 3) < 1e-9
+    assert not bpy_module.ops.amodal.cancel_dataset.poll()  # not followed by the panel yet
+    run = background.Run(background.DATASET, job, None)
+    background.start(run)
+    assert bpy_module.ops.amodal.cancel_dataset.poll()
     assert not bpy_module.ops.amodal.cancel_preview.poll()  # the other slot is idle
-    ops._ACTIVE["job"] = job
-    try:
-        assert bpy_module.ops.amodal.cancel_dataset.poll()
-        assert bpy_module.ops.amodal.cancel_dataset() == {"FINISHED"}
-    finally:
-        ops._ACTIVE.pop("job", None)
-    job.wait(30)
-    assert job.state == "cancelled"
-    assert job.status_line().startswith("Cancelled")
+    assert bpy_module.ops.amodal.cancel_dataset() == {"FINISHED"}
+    assert not os.path.exists(f"/proc/{job.pid}")  # stopped and reaped (a zombie stays listed) by Cancel
+    assert background.wait(run, 30).startswith("Cancelled")
+    assert job.state == "cancelled" and background.running(background.DATASET) is None
+    assert not bpy_module.context.window_manager.amodal_job.running
     assert os.path.isfile(tmp_path / "ds" / "records" / "train" / "000001.json")  # kept for resuming

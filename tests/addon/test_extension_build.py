@@ -88,7 +88,7 @@ def test_every_platform_zip_builds_validates_and_fits(extension_zips):
         generated = manifest.get("build", {}).get("generated", {})  # what the split build wrote for this zip
         assert generated.get("platforms") == [platform]
         assert {"__init__.py", "props.py", "operators.py", "panels.py", "_pipeline.py", "preview_job.py",
-                "studio.py", "browser.py", "pipeline/__init__.py", "pipeline/render.py",
+                "studio.py", "browser.py", "background.py", "pipeline/__init__.py", "pipeline/render.py",
                 "pipeline/core/config.py", "pipeline/core/hull.py", "pipeline/blender/scene.py",
                 "presets/quick.toml", "presets/default.toml"} <= set(names)
         tops = {n.split("/")[0] for n in names}

@@ -69,7 +69,8 @@ GUI_TIMEOUT_S = int(os.environ.get("AMODAL_GUI_TIMEOUT_S", "1500"))  # generous:
 
 @pytest.fixture(scope="module")
 def gui_session(real_blender, install_extension):
-    """One GUI session under Xvfb running gui_session.py; returns what it recorded and its files.
+    """One GUI session under Xvfb running gui_session.py on the factory start-up file in its default
+    layout; returns what it recorded, its log and its files.
 
     The screenshot is taken when the session writes its ready file (every step done), not
     after a fixed time; only a session that is still not done after GUI_TIMEOUT_S fails.
@@ -91,8 +92,14 @@ def gui_session(real_blender, install_extension):
     assert os.path.isfile(marker), proc.stdout[-3000:] + proc.stderr[-3000:]
     with open(marker) as fh:
         seen = json.load(fh)
-    assert proc.returncode == 0, (proc.stdout[-3000:] + proc.stderr[-3000:], seen["steps"], seen["errors"])
-    yield {"seen": seen, "dataset": dataset, "shot": shot}
+    with open(marker + ".log", errors="replace") as fh:
+        log = fh.read()
+    assert proc.returncode == 0, (proc.stdout[-3000:] + proc.stderr[-3000:], seen["steps"], seen["errors"],
+                                  log[-3000:])
+    yield {"seen": seen, "log": log, "dataset": dataset, "shot": shot}
+    if os.environ.get("AMODAL_GUI_KEEP"):
+        print(f"gui session kept in {scratch}")
+        return
     shutil.rmtree(scratch, ignore_errors=True)
 
 
@@ -106,7 +113,8 @@ def test_panel_is_registered_and_drawn_in_the_gui(gui_session):
     seen = gui_session["seen"]
     assert not seen["errors"], seen["errors"]
     assert seen["panel"] == "VIEW3D_PT_amodal_studio" and seen["category"] == "Amodal" and seen["draws"] >= 1
-    assert {"setup", "arrange", "build", "preview", "generate", "browse", "ready"} <= set(seen["steps"])
+    assert {"setup", "build", "preview", "generate", "generate again", "cancel", "browse", "ready"} <= \
+        set(seen["steps"])
 
     from PIL import Image
 
@@ -114,6 +122,16 @@ def test_panel_is_registered_and_drawn_in_the_gui(gui_session):
     with Image.open(gui_session["shot"]) as im:
         pixels = np.asarray(im.convert("RGB"))
     assert pixels.shape == (900, 1600, 3) and pixels.std() > 20  # a drawn screen, not a blank one
+
+
+@pytest.mark.slow
+def test_no_python_traceback_and_no_child_process_is_left(gui_session):
+    """Nothing the artist did raised (Blender reports an operator's or a timer's exception through
+    sys.excepthook and prints it), and every background Blender was reaped, the cancelled one too."""
+    seen = gui_session["seen"]
+    assert not seen["tracebacks"], seen["tracebacks"]
+    assert "Traceback (most recent call last)" not in gui_session["log"], gui_session["log"][-4000:]
+    assert seen["children_at_end"] == [], seen["children_at_end"]
 
 
 @pytest.mark.slow
@@ -129,36 +147,50 @@ def test_build_scene_shows_the_bin_in_its_own_scene(gui_session):
 
 
 @pytest.mark.slow
-def test_render_preview_runs_in_the_background(gui_session):
-    """The UI timer kept ticking while the preview rendered, progress showed, and the overlay reached
-    the Image Editor."""
+def test_render_preview_runs_in_the_background_and_opens_an_image_editor(gui_session):
+    """Default layout, no Image Editor: the UI timer kept ticking while the preview rendered, progress
+    showed, and the overlay appeared in an Image Editor of the main window that the add-on opened
+    (no second window)."""
     seen = gui_session["seen"]
-    assert seen["preview_started"] == ["RUNNING_MODAL"]
+    assert seen["workspace"] == "Layout" and "IMAGE_EDITOR" not in seen["areas_at_start"], seen["areas_at_start"]
+    assert seen["preview_started"] == ["FINISHED"]
     ticks = seen["ticks_at_preview_end"] - seen["ticks_at_preview_start"]
     assert ticks >= 3, f"the UI event loop ran only {ticks} timer ticks during the preview"  # 0 when it blocks
     # Read by a UI timer while the job ran: the loop kept running while Cycles rendered the image.
     assert "Rendering the image (step 1 of 2)" in seen["preview_statuses"], seen["preview_statuses"]
-    assert seen["image_editor_shows"] == "Amodal Preview Masks" and seen["image_size"][0] >= 512
+    assert seen["preview_statuses"][-1].endswith("over half occluded"), seen["preview_statuses"]
+    name, width, height = seen["image_editor_shows"]
+    assert name == "Amodal Preview Masks" and width >= 400 and height >= 300, seen["image_editor_shows"]
+    assert seen["windows_after_preview"] == 1 and seen["image_size"][0] >= 512
+    assert seen["areas_after_preview"] == sorted(seen["areas_at_start"] + ["IMAGE_EDITOR"])  # the viewport split
 
 
 @pytest.mark.slow
-def test_generate_dataset_runs_from_the_gui(gui_session):
-    """The modal operator: progress from the background process, then the finished dataset."""
-    statuses = gui_session["seen"]["statuses"]
-    assert {"Rendering image 1 of 2", "Rendering image 2 of 2"} & set(statuses) and statuses[-1] == "Done: 2 train + 0 val images", statuses
-    check_dataset(gui_session["dataset"], size=(128, 96))
+def test_generate_dataset_runs_from_the_gui_and_cancels(gui_session):
+    """Progress from the background process, "Done" with the finished dataset; a second run stops at
+    Cancel and says so."""
+    seen = gui_session["seen"]
+    statuses = seen["statuses"]
+    assert seen["generate_started"] == ["FINISHED"] and not seen["generate_failed"], statuses
+    assert {"Rendering image 1 of 2", "Rendering image 2 of 2"} & set(statuses), statuses
+    assert seen["generate_final"] == "Done: 2 train + 0 val images", statuses
+    check_dataset(gui_session["dataset"], size=(64, 48))
+    cancelled = seen["cancel_statuses"]
+    assert any(s.startswith("Rendering image") and s.endswith(" of 50") for s in cancelled), cancelled
+    assert cancelled[-1].startswith("Cancelled"), cancelled
 
 
 @pytest.mark.slow
 def test_dataset_browser_steps_through_the_generated_dataset(gui_session):
-    browser = gui_session["seen"]["browser"]
+    seen = gui_session["seen"]
+    browser = seen["browser"]
     from pycocotools.coco import COCO
 
     coco = COCO(os.path.join(gui_session["dataset"], "annotations", "train.json"))
     second = sorted(coco.getImgIds())[1]
     assert browser["images"] == 2 and browser["index"] == 2
     assert browser["title"].startswith(f"train image {second}:")
-    assert browser["editor_image"] == "Amodal Dataset Browser"
+    assert seen["editor_at_end"][0] == "Amodal Dataset Browser", seen["editor_at_end"]
     anns = coco.loadAnns(coco.getAnnIds(imgIds=[second]))
     expected = sorted([a["id"], coco.cats[a["category_id"]]["name"], a["occlude_rate"], a["occluded_by"]]
                       for a in anns)

@@ -1,0 +1,70 @@
+"""The background-job machinery (blender_addon/background.py) with real child processes, under the bpy module."""
+
+import os
+import sys
+
+import pytest
+
+
+def _job(addon, code: str):
+    return addon.jobs.DatasetJob([sys.executable, "-c", code])
+
+
+def _reaped(job) -> bool:
+    """The process is gone from the process table: exited and waited for (a zombie stays listed)."""
+    return not os.path.exists(f"/proc/{job.pid}")
+
+
+def test_a_failing_finished_callback_is_one_line_and_frees_the_slot(addon, bpy_module, tmp_path):
+    bg = addon.background
+    tmp = tmp_path / "job-folder"
+    tmp.mkdir()
+    calls = []
+
+    def finished(job):
+        calls.append(job)
+        raise FileNotFoundError(2, "No such file or directory", "preview.npz")
+
+    run = bg.Run(bg.PREVIEW, _job(addon, "print('[0/2] Rendering the image'); print('[2/2] Done')"), str(tmp),
+                 finished)
+    bg.start(run)
+    assert bg.running(bg.PREVIEW) is run.job and bpy_module.context.window_manager.amodal_preview.running
+    status = bg.wait(run, 60)
+    st = bpy_module.context.window_manager.amodal_preview
+    assert status == st.status == "Render Preview failed: FileNotFoundError: [Errno 2] No such file or " \
+                                  "directory: 'preview.npz'"
+    assert st.failed and not st.running and "\n" not in st.status
+    assert len(calls) == 1 and bg.running(bg.PREVIEW) is None
+    assert not tmp.exists() and _reaped(run.job)
+    # The slot is free: the next job runs and finishes normally.
+    again = bg.Run(bg.PREVIEW, _job(addon, "print('[2/2] Done')"), None, lambda job: "shown")
+    bg.start(again)
+    assert bg.wait(again, 60) == "shown" and not st.failed
+
+
+def test_a_child_that_raises_is_one_readable_line(addon, bpy_module):
+    bg = addon.background
+    run = bg.Run(bg.DATASET, _job(addon, "import sys\nprint('[0/2] x')\nraise ValueError('mesh folder is empty')"),
+                 None)
+    bg.start(run)
+    status = bg.wait(run, 60)
+    assert status == "Failed (exit 1): ValueError: mesh folder is empty"
+    assert bpy_module.context.window_manager.amodal_job.failed and _reaped(run.job)
+
+
+@pytest.mark.parametrize("how", ["unregister", "load a file"])
+def test_running_jobs_are_stopped_and_reaped_when_the_addon_goes_or_a_file_loads(addon, bpy_module, tmp_path, how):
+    bg = addon.background
+    tmp = tmp_path / "job-folder"
+    tmp.mkdir()
+    run = bg.Run(bg.DATASET, _job(addon, "import time; print('[0/3] x', flush=True); time.sleep(120)"), str(tmp))
+    bg.start(run)
+    assert run.job.running
+    if how == "unregister":
+        addon.unregister()
+        addon.register()  # for the fixture, which unregisters again
+    else:
+        bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    assert _reaped(run.job) and not tmp.exists() and bg.running(bg.DATASET) is None
+    assert run.job.state == "cancelled"
+    assert not bpy_module.context.window_manager.amodal_job.running
