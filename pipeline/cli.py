@@ -13,6 +13,7 @@ import sys
 from .core.config import (ConfigError, SceneConfig, apply_overrides, check_override, config_from_dict,
                           config_to_dict, load_preset)
 from .core.plan import parse_shard, plan_images, shard_jobs, split_counts
+from .core.quiet import set_verbose
 
 __all__ = ["main", "build_parser", "resolve_config"]
 
@@ -31,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard", metavar="K/N", help="render only part K of N of the images (1-based)")
     p.add_argument("--amodal-method", choices=("single_pass", "per_object"),
                    help="override [render] amodal_method")
+    p.add_argument("--verbose", action="store_true",
+                   help="also show Blender's own output (per-frame Fra: lines, GPU-library probes), "
+                        "which is filtered out by default")
     return p
 
 
@@ -70,6 +74,7 @@ def main(argv=None) -> int:
 
     show_mesh_warnings_plainly()
     args = build_parser().parse_args(_blender_argv(argv))
+    set_verbose(args.verbose)
     try:
         for flag, value in (("--preset", args.preset), ("--out", args.out)):
             if not value:

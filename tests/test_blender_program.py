@@ -24,12 +24,18 @@ def scratch():
     shutil.rmtree(path, ignore_errors=True)
 
 
+_VENDORED = []
+
+
 def blender_deps(real_blender):
-    """Vendor the pipeline's packages for that Blender's Python (once; needs PyPI)."""
+    """Vendor the pipeline's packages for that Blender's Python (once per session; needs PyPI)."""
+    if _VENDORED:
+        return
     proc = subprocess.run([sys.executable, "-m", "pipeline.deps", "--blender", " ".join(real_blender)],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     if proc.returncode != 0:
         pytest.skip(f"could not vendor packages for the real Blender: {proc.stderr[-500:]}")
+    _VENDORED.append(True)
 
 
 def test_blender_b_renders_the_same_kind_of_dataset(real_blender, scratch):
@@ -48,6 +54,24 @@ def test_blender_b_renders_the_same_kind_of_dataset(real_blender, scratch):
         amodal, visible = coco.annToMask(ann).astype(bool), decode_rle(ann["visible_mask"])
         assert visible.any() and not (visible & ~amodal).any()
         assert np.array_equal(decode_rle(ann["occluded_mask"]), amodal & ~visible)
+
+
+def test_blender_b_keeps_blenders_noise_out_unless_verbose(real_blender, scratch):
+    """No per-frame Fra: lines and no enum warnings by default; --verbose brings Blender's lines back."""
+    blender_deps(real_blender)
+    outputs = {}
+    for flags in ((), ("--verbose",)):
+        cmd = [*real_blender, "-b", "--python-exit-code", "1", "--python", "pipeline/render.py", "--",
+               "--preset", "presets/quick.toml", "--out", os.path.relpath(os.path.join(scratch, "verbose" if flags else "quiet"), ROOT),
+               "--num", "1", "--set", "camera.width_px=64", "--set", "camera.height_px=48", *flags]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        outputs[flags] = (proc.stdout + proc.stderr).splitlines()
+    quiet, verbose = outputs[()], outputs[("--verbose",)]
+    assert not [line for line in quiet if line.startswith("Fra:") or "pyrna" in line or "initialization failed" in line]
+    assert any(line.startswith("[1/1] train image 000001:") and "s/image (physics" in line for line in quiet)
+    assert sum(line.startswith("Fra:") for line in verbose) > 10
+    assert not [line for line in verbose if "pyrna" in line]  # the denoiser enum is no longer read
 
 
 def test_blender_b_bad_preset_exits_2(real_blender, scratch):

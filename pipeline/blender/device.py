@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import bpy
 
+from ..core.quiet import blender_quiet
+
 __all__ = ["cycles_preferences", "device_state", "set_device_state", "pick_device", "gpu_backend",
            "forget_device_choice", "denoiser_available"]
 
@@ -62,7 +64,8 @@ def pick_device(preference: str) -> str:
                 prefs.compute_device_type = backend
             except TypeError:
                 continue
-            prefs.refresh_devices() if hasattr(prefs, "refresh_devices") else prefs.get_devices()
+            with blender_quiet():  # bpy 5.0 prints each GPU library it does not find
+                prefs.refresh_devices() if hasattr(prefs, "refresh_devices") else prefs.get_devices()
             gpus = [d for d in prefs.devices if d.type != "CPU"]
             if gpus:
                 for d in prefs.devices:

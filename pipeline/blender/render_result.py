@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from ..core.exr import read_exr
+from ..core.quiet import blender_quiet
 
 __all__ = ["render_to_arrays", "save_exr", "save_png", "read_render_exr", "set_border"]
 
@@ -59,7 +60,8 @@ def render_to_arrays(scene, tmpdir: str, tag: str, png: bool = False, half: bool
     """Render ``scene`` as it is set up. Returns (passes, rgb): every pass as
     {"<pass>.<channel>": (H, W) float array}, and with ``png`` the (H, W, 3) uint8 display-referred
     image (else None). ``half`` writes the passes as half floats (exact for small integers)."""
-    bpy.ops.render.render(write_still=False, scene=scene.name)
+    with blender_quiet():  # a Blender program's Fra: status lines; the first render's GPU probe
+        bpy.ops.render.render(write_still=False, scene=scene.name)
     exr = os.path.join(tmpdir, f"{tag}.exr")
     save_exr(scene, exr, half)
     channels = read_render_exr(exr)
