@@ -14,10 +14,11 @@ def _classes():
 
 
 def _on_load_pre(*_args):
-    """Another file is being loaded: its jobs end with it, as a modal operator's would."""
-    from . import background
+    """Another file is being loaded: its jobs and the open dataset end with it."""
+    from . import background, browser_state
 
     background.stop_all()
+    browser_state.close()
 
 
 def _on_load_post(*_args):
@@ -46,12 +47,13 @@ def register():
 def unregister():
     import bpy
 
-    from . import background
+    from . import background, browser_state
 
     for handlers, fn in ((bpy.app.handlers.load_pre, _on_load_pre), (bpy.app.handlers.load_post, _on_load_post)):
         if fn in handlers:
             handlers.remove(fn)
     background.stop_all()  # the running jobs' processes are stopped and reaped, their folders removed
+    browser_state.close()
     del bpy.types.WindowManager.amodal_preview
     del bpy.types.WindowManager.amodal_job
     del bpy.types.Scene.amodal_session

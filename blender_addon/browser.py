@@ -1,6 +1,6 @@
 """The dataset browser's data: an exported dataset folder read with the pipeline's bpy-free reader.
 
-Nothing here imports ``bpy``: the panel and operators (operators.py, panels.py) call it, and
+Nothing here imports ``bpy``: the browser state (browser_state.py) and the panel call it, and
 tests call it directly.
 """
 

@@ -11,12 +11,12 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 from bpy.types import Operator
 
-from . import background, browser, jobs, overlay, preview, props, studio
+from . import background, browser_state, jobs, preview, props, studio
 from ._pipeline import ROOT, pipeline, render_script
 
 config = pipeline("core.config")
 
-__all__ = ["CLASSES", "browsed", "show_browser_image"]
+__all__ = ["CLASSES"]
 
 
 def _settings(context):
@@ -71,8 +71,7 @@ class AMODAL_OT_load_preset(Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         _settings(context).from_config(cfg)
-        if path in props.bundled_presets():
-            _session(context).preset = path
+        props.show_preset(_session(context), path)
         self.report({"INFO"}, f"Loaded preset {self.filepath}")
         return {"FINISHED"}
 
@@ -112,6 +111,7 @@ class AMODAL_OT_save_preset(Operator):
         except OSError as exc:
             self.report({"ERROR"}, f"cannot write {path}: {exc}")
             return {"CANCELLED"}
+        props.show_preset(_session(context), path)
         self.report({"INFO"}, f"Saved preset {path}")
         return {"FINISHED"}
 
@@ -281,18 +281,7 @@ Editor"""
             self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
             return None
         window = context.window.as_pointer() if context.window is not None else None
-        return background.Run(self.kind, job, tmp, functools.partial(_preview_finished, npz, window))
-
-
-def _preview_finished(npz: str, window_pointer, job) -> str:
-    """Render Preview's result: the overlay and RGB images, shown in an Image Editor."""
-    result = preview.load_result(npz, studio.find_studio())
-    preview.set_image(preview.RGB_IMAGE, result.rgb)
-    image = preview.set_image(preview.OVERLAY_IMAGE, result.overlay)
-    preview.remember(result)
-    shown = preview.show_image(image, window_pointer)
-    where = "" if shown else f" (images '{preview.RGB_IMAGE}' and '{preview.OVERLAY_IMAGE}')"
-    return f"{result.summary()}{where}"
+        return background.Run(self.kind, job, tmp, functools.partial(preview.show_rendered, npz, window))
 
 
 class _CancelJob:
@@ -379,27 +368,6 @@ class AMODAL_OT_cancel_dataset(_CancelJob, Operator):
     kind, idle = background.DATASET, "No dataset is being rendered"
 
 
-_BROWSER: dict = {}  # "dataset": the open browser.Dataset
-
-
-def browsed():
-    """The dataset open in the browser, or None."""
-    return _BROWSER.get("dataset")
-
-
-def show_browser_image(context) -> bool:
-    """Draw the browser's current image with the chosen layers into its Image Editor image."""
-    ds = browsed()
-    if ds is None:
-        return False
-    session = _session(context)
-    index = min(max(session.browse_index, 1), len(ds)) - 1
-    layers = tuple(l for l in overlay.LAYERS if l in session.browse_layers)
-    image = preview.set_image(preview.BROWSER_IMAGE, ds.picture(index, layers))
-    preview.show_image(image, context.window.as_pointer() if context.window is not None else None)
-    return True
-
-
 class AMODAL_OT_browse_open(Operator):
     """Open an exported dataset folder in the browser: step through its images with their masks"""
 
@@ -419,15 +387,15 @@ class AMODAL_OT_browse_open(Operator):
     def execute(self, context):
         try:
             path = _abspath(self.directory or _session(context).browse_dir)
-            ds = browser.open_dataset(path)
+            ds = browser_state.open_dataset(path)
         except (ValueError, OSError, config.ConfigError) as exc:
             self.report({"ERROR"}, f"Dataset browser: {exc}")
             return {"CANCELLED"}
-        _BROWSER["dataset"] = ds
         session = _session(context)
-        session.browse_dir = path
+        if self.directory and self.directory != session.browse_dir:
+            session.browse_dir = self.directory  # the field keeps the path as given (relative stays relative)
         session.browse_index = 1
-        show_browser_image(context)
+        browser_state.show_image(context)
         self.report({"INFO"}, f"Opened {path}: {len(ds)} images")
         return {"FINISHED"}
 
@@ -442,15 +410,15 @@ class AMODAL_OT_browse_step(Operator):
 
     @classmethod
     def poll(cls, context):
-        if browsed() is None:
+        if browser_state.browsed() is None:
             cls.poll_message_set("Open a dataset folder first")
             return False
         return True
 
     def execute(self, context):
-        session, n = _session(context), len(browsed())
+        session, n = _session(context), len(browser_state.browsed())
         session.browse_index = (session.browse_index - 1 + self.step) % n + 1
-        show_browser_image(context)
+        browser_state.show_image(context)
         return {"FINISHED"}
 
 

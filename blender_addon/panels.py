@@ -2,12 +2,45 @@
 
 from __future__ import annotations
 
+import blf
 from bpy.types import Panel
 
-from . import preview
+from . import background, browser_state, preview
 from .props import FIELDS, SECTIONS
 
-__all__ = ["CLASSES", "draw_section"]
+__all__ = ["CLASSES", "draw_section", "wrap_text"]
+
+
+def wrap_text(text: str, width_px: float, scale: float = 1.0) -> list:
+    """``text`` broken at spaces into lines no wider than ``width_px`` in Blender's UI font at ``scale``
+    (a word wider than a line stays whole: its label cuts it)."""
+    blf.size(0, 11 * scale)
+    lines, line = [], ""
+    for word in text.split():
+        candidate = f"{line} {word}" if line else word
+        if line and blf.dimensions(0, candidate)[0] > width_px:
+            lines.append(line)
+            candidate = word
+        line = candidate
+    return lines + [line] if line else lines or [""]
+
+
+def _message(layout, context, text: str, icon: str) -> None:
+    """A status message in full, on as many lines as the sidebar's width needs (a label cuts it)."""
+    scale = context.preferences.system.ui_scale
+    col = layout.column(align=True)
+    for i, line in enumerate(wrap_text(text, context.region.width - 50 * scale, scale)):
+        col.label(text=line, icon=icon if i == 0 else "BLANK1")
+
+
+def _job_rows(layout, kind, start: str, start_icon: str, cancel: str) -> None:
+    """The start button, or while the job runs its progress bar and Cancel; then its last message."""
+    st = background.state(kind)
+    if background.running(kind) is not None:
+        layout.progress(factor=st.progress, type="BAR", text=st.status)
+        layout.operator(cancel, icon="CANCEL")
+    else:
+        layout.operator(start, icon=start_icon)
 
 
 class _Sidebar:
@@ -23,8 +56,7 @@ class VIEW3D_PT_amodal_studio(_Sidebar, Panel):
 
     def draw(self, context):
         layout = self.layout
-        session, wm = context.scene.amodal_session, context.window_manager
-        st, pst = wm.amodal_job, wm.amodal_preview
+        session = context.scene.amodal_session
         out = context.scene.amodal_settings.output
 
         col = layout.column(align=True)
@@ -33,29 +65,23 @@ class VIEW3D_PT_amodal_studio(_Sidebar, Panel):
         split = "train" if session.preview_image <= out.num_train else "val"
         row.label(text=f"({split})" if session.preview_image <= out.num_train + out.num_val else "(none)")
         col.operator("amodal.build_scene", icon="PHYSICS")
-        if pst.running:
-            col.progress(factor=pst.progress, type="BAR", text=pst.status)
-            col.operator("amodal.cancel_preview", icon="CANCEL")
-        else:
-            col.operator("amodal.render_preview", icon="RENDER_STILL")
+        _job_rows(col, background.PREVIEW, "amodal.render_preview", "RENDER_STILL", "amodal.cancel_preview")
         col.operator("amodal.remove_scene", icon="TRASH")
-        last = preview.last_preview()
+        pst, last = background.state(background.PREVIEW), preview.last_preview()
         if pst.failed and pst.status:
-            col.label(text=pst.status, icon="ERROR")
+            _message(layout, context, pst.status, "ERROR")
         elif last is not None:
-            col.label(text=last.summary(), icon="INFO")
+            _message(layout, context, last.summary(), "INFO")
 
         layout.separator()
         col = layout.column(align=True)
         col.label(text="Output folder")
         col.prop(session, "output_dir", text="")
-        if st.running:
-            col.progress(factor=st.progress, type="BAR", text=st.status)
-            col.operator("amodal.cancel_dataset", icon="CANCEL")
-        else:
-            col.operator("amodal.generate_dataset", icon="RENDER_ANIMATION")
-            if st.status:
-                col.label(text=st.status, icon="ERROR" if st.failed else "INFO")
+        _job_rows(col, background.DATASET, "amodal.generate_dataset", "RENDER_ANIMATION",
+                  "amodal.cancel_dataset")
+        st = background.state(background.DATASET)
+        if st.status and background.running(background.DATASET) is None:
+            _message(layout, context, st.status, "ERROR" if st.failed else "INFO")
 
 
 class VIEW3D_PT_amodal_browser(_Sidebar, Panel):
@@ -65,15 +91,13 @@ class VIEW3D_PT_amodal_browser(_Sidebar, Panel):
     bl_parent_id = "VIEW3D_PT_amodal_studio"
 
     def draw(self, context):
-        from . import operators
-
         layout, session = self.layout, context.scene.amodal_session
         col = layout.column(align=True)
         col.label(text="Dataset folder")
         row = col.row(align=True)
         row.prop(session, "browse_dir", text="")
         row.operator("amodal.browse_open", text="Open", icon="FILEBROWSER").directory = session.browse_dir
-        ds = operators.browsed()
+        ds = browser_state.browsed()
         if ds is None:
             return
         row = layout.row(align=True)
@@ -83,15 +107,30 @@ class VIEW3D_PT_amodal_browser(_Sidebar, Panel):
         layout.row(align=True).prop(session, "browse_layers", expand=True)
         index = min(max(session.browse_index, 1), len(ds)) - 1
         layout.label(text=ds.title(index), icon="IMAGE_DATA")
-        box = layout.box()
-        col = box.column(align=True)
-        for cells in [("Id", "Category", "Occluded", "Occluders")] + [
-                (str(i.id), i.category,
-                 "-" if i.occlusion_rate != i.occlusion_rate else f"{100 * i.occlusion_rate:.0f} %",
-                 ", ".join(str(o) for o in i.occluders) or "none") for i in ds.instances(index)]:
-            row = col.row(align=True)
-            for text in cells:
-                row.label(text=text)
+        _instance_table(layout.box(), context, ds.instances(index))
+
+
+def _instance_table(layout, context, instances) -> None:
+    """One row per object (id, category, occluded share), and under an occluded one the ids of the
+    objects in front of it: three short columns stay readable at the sidebar's default width."""
+    scale = context.preferences.system.ui_scale
+    col = layout.column(align=True)
+
+    def row(id_text, category, occluded):
+        cells = col.split(factor=0.27)
+        cells.label(text=id_text)
+        rest = cells.split(factor=0.55)
+        rest.label(text=category)
+        rest.label(text=occluded)
+
+    row("Id", "Category", "Occluded")
+    for inst in instances:
+        rate = inst.occlusion_rate
+        row(str(inst.id), inst.category, "-" if rate != rate else f"{100 * rate:.0f} %")
+        if inst.occluders:
+            text = "hidden by " + ", ".join(str(o) for o in inst.occluders)
+            for line in wrap_text(text, context.region.width - 70 * scale, scale):
+                col.label(text=line, icon="BLANK1")
 
 
 def draw_section(layout, pg, section: str) -> None:

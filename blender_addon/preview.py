@@ -17,8 +17,8 @@ import numpy as np
 from . import overlay, studio
 from ._pipeline import pipeline
 
-__all__ = ["PreviewResult", "load_result", "built_collection", "BROWSER_IMAGE", "find_built_scene", "only_built_rendered", "set_image",
-           "show_image", "last_preview", "RGB_IMAGE", "OVERLAY_IMAGE"]
+__all__ = ["PreviewResult", "load_result", "show_rendered", "built_collection", "BROWSER_IMAGE", "find_built_scene",
+           "only_built_rendered", "set_image", "show_image", "last_preview", "RGB_IMAGE", "OVERLAY_IMAGE"]
 
 RGB_IMAGE = "Amodal Preview RGB"
 OVERLAY_IMAGE = "Amodal Preview Masks"
@@ -59,6 +59,17 @@ def load_result(npz_path: str, scene) -> PreviewResult:
     ids = [pipeline("core.annotations").annotation_id(image_id, k) for k in keys]
     return PreviewResult(scene.name if scene is not None else "", rgb, instance_ids, keys, ids, masks,
                          overlay.compose_overlay(rgb, masks, ids=ids))
+
+
+def show_rendered(npz_path: str, window_pointer: int | None, job=None) -> str:
+    """Render Preview's last step, once its job is done: the overlay and RGB images, the overlay
+    shown in an Image Editor (see ``show_image``). Returns the panel's message."""
+    result = load_result(npz_path, studio.find_studio())
+    set_image(RGB_IMAGE, result.rgb)
+    image = set_image(OVERLAY_IMAGE, result.overlay)
+    remember(result)
+    shown = show_image(image, window_pointer)
+    return result.summary() + ("" if shown else f" (images '{RGB_IMAGE}' and '{OVERLAY_IMAGE}')")
 
 
 _LAST: list = []
@@ -170,7 +181,7 @@ def show_image(image, window_pointer: int | None = None) -> bool:
 
     An open Image Editor is reused (see ``_editor_for``). Without one, the largest 3D Viewport
     of the window (``window_pointer``: ``Window.as_pointer()`` of the window the user works
-    in) is split in two and its right half becomes an Image Editor. The split is made from a timer,
+    in) is split in two and its left half becomes an Image Editor. The split is made from a timer,
     never from inside an operator or a property update: an operator that changes the screen
     or the context window under Blender's event handling is what left Render Preview's
     operator running after it had finished (see background.py).
@@ -202,8 +213,8 @@ def _open_editor(image_name: str, window_pointer: int | None):
         region = next(r for r in big.regions if r.type == "WINDOW")
         with bpy.context.temp_override(window=window, screen=window.screen, area=big, region=region):
             bpy.ops.screen.area_split(direction="VERTICAL", factor=0.5)
-        # The new area is the right part (its x is not laid out yet): the viewport the artist
-        # works in keeps its place and its sidebar, now beside the image.
+        # Blender gives the new area the left half (its x is not laid out yet): the viewport the
+        # artist works in keeps the right half and its sidebar stays where it was, beside the image.
         area = next((a for a in window.screen.areas if a.as_pointer() not in before), None)
         if area is None:
             return None

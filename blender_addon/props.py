@@ -25,18 +25,19 @@ import numpy as np
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
                        IntVectorProperty, PointerProperty, StringProperty)
 
+from . import browser_state
 from ._pipeline import pipeline, presets_dir
 
 config = pipeline("core.config")
 
 __all__ = ["Field", "FIELDS", "SECTIONS", "CLASSES", "AMODAL_PG_settings", "AMODAL_PG_session",
-           "AMODAL_PG_job", "bundled_presets"]
+           "AMODAL_PG_job", "bundled_presets", "show_preset"]
 
 INT_MAX = 2**31 - 1
 SOURCE = "Amodal Studio panel"
 _UNITS = (("_kg_m3", "kg/m³"), ("_m_s", "m/s"), ("_rad_s", "rad/s"), ("_mm", "mm"), ("_deg", "°"),
           ("_px", "px"), ("_m", "m"), ("_w", "W"), ("_k", "K"))
-_WORDS = {"xy": "XY", "hdri": "HDRI", "hdris": "HDRIs"}
+_WORDS = {"xy": "XY", "hdri": "HDRI", "hdris": "HDRIs", "cpu": "CPU", "gpu": "GPU", "sobol": "Sobol"}
 # Where the key alone reads badly: (section, key) -> label, unit included.
 _LABELS = {
     ("objects", "count"): "Objects per bin",
@@ -57,6 +58,19 @@ _LABELS = {
     ("output", "num_train"): "Train images",
     ("output", "num_val"): "Val images",
     ("output", "depth_scale_mm"): "Depth PNG unit (mm)",
+}
+
+
+# Choices whose identifier is a unit, so that capitalising it would misname it: (section, key) ->
+# {choice: (label, description)}.
+_CHOICES = {
+    ("objects", "mesh_units"): {
+        "m": ("m", "Metres: the mesh files' numbers are metres, each mesh keeps its real size"),
+        "cm": ("cm", "Centimetres: the mesh files' numbers are centimetres, each mesh keeps its real size"),
+        "mm": ("mm", "Millimetres: the mesh files' numbers are millimetres (as in BOP model folders), each mesh "
+                     "keeps its real size"),
+        "fit": ("fit", "Scale each mesh so that its longest side is drawn from Mesh size (m)"),
+    },
 }
 
 
@@ -142,8 +156,10 @@ def _shortest_float32(value: float) -> float:
     return float(str(np.float32(value)))
 
 
-def _title(choice: str) -> str:
-    return choice.replace("_", " ").capitalize()
+def _choice_items(f: Field) -> list:
+    """(identifier, label, description) of each choice of ``f``."""
+    named = _CHOICES.get((f.section, f.key), {})
+    return [(c, *named.get(c, (_words(c), f"{tooltip(f.doc)}: {c}"))) for c in f.choices]
 
 
 def _limits(f: Field, cast) -> dict:
@@ -189,11 +205,11 @@ def _property(f: Field):
     if f.kind == "bool":
         return BoolProperty(**common, default=f.default)
     if f.kind == "choice":
-        return EnumProperty(**common, items=[(c, _title(c), tooltip(f.doc)) for c in f.choices], default=f.default)
+        return EnumProperty(**common, items=_choice_items(f), default=f.default)
     if f.kind == "path":
         return StringProperty(**common, default=f.default, subtype="DIR_PATH")
     if f.kind == "set":
-        items = [(c, _title(c), f"{tooltip(f.doc)}: {c}", 1 << i) for i, c in enumerate(f.choices)]
+        items = [(*item, 1 << i) for i, item in enumerate(_choice_items(f))]
 
         def getter(self):
             return sum(1 << f.choices.index(c) for c in _ordered(self, f))
@@ -288,23 +304,33 @@ def bundled_presets() -> list:
 
 
 def _preset_items(self, context):
-    _PRESET_ITEMS[:] = [(p, os.path.splitext(os.path.basename(p))[0], f"Preset {p}")
-                        for p in bundled_presets()] or [("", "(none shipped)", "No presets folder found")]
+    """The shipped presets, and the preset file last loaded or saved when it is not one of them."""
+    bundled = bundled_presets()
+    items = [(p, os.path.splitext(os.path.basename(p))[0], f"Preset {p}", i) for i, p in enumerate(bundled)]
+    if self.preset_file and self.preset_file not in bundled:
+        name = os.path.splitext(os.path.basename(self.preset_file))[0]
+        items.append((self.preset_file, f"{name} (file)", f"Preset file {self.preset_file}", len(bundled)))
+    _PRESET_ITEMS[:] = items or [("", "(none shipped)", "No presets folder found", 0)]
     return _PRESET_ITEMS
 
 
-def _browser_changed(self, context):
-    from . import operators
+def show_preset(session, path: str) -> None:
+    """Make the preset dropdown of ``session`` show the preset file ``path`` (just loaded or saved)."""
+    session.preset_file = path
+    session.preset = path
 
-    if operators.browsed() is not None:
-        operators.show_browser_image(context)
+
+def _browser_changed(self, context):
+    browser_state.show_image(context)
 
 
 class AMODAL_PG_session(bpy.types.PropertyGroup):
     """Panel state that is not part of a preset: which preset, which image, where to write"""
 
-    preset: EnumProperty(name="Preset", description="A preset shipped with Amodal Studio; Load copies it "
-                         "into the settings below", items=_preset_items)
+    preset: EnumProperty(name="Preset", description="A preset shipped with Amodal Studio, or the preset file "
+                         "loaded or saved last; Load copies it into the settings below", items=_preset_items)
+    preset_file: StringProperty(name="Preset file", subtype="FILE_PATH", default="",
+                                description="The preset file loaded or saved last")
     preview_image: IntProperty(name="Image", min=1, default=1,
                                description="Which image of the dataset Build Scene makes: ids 1..num_train are "
                                            "the train images, the next num_val the val images, as in the batch "

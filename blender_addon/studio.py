@@ -42,8 +42,10 @@ def built_image_id(scene) -> int:
 def copy_settings(src, dst) -> None:
     """The panel settings and session of scene ``src`` onto scene ``dst``."""
     dst.amodal_settings.from_config(src.amodal_settings.to_config())
-    for key in ("preview_image", "output_dir"):
+    for key in ("preview_image", "output_dir", "preset_file"):
         setattr(dst.amodal_session, key, getattr(src.amodal_session, key))
+    if src.amodal_session.preset:  # the dropdown shows the same preset there
+        dst.amodal_session.preset = src.amodal_session.preset
 
 
 def ensure_studio(source):

@@ -58,6 +58,37 @@ def test_labels_are_readable_and_carry_units(addon):
             assert label.endswith(f"({unit})"), (key, label)
 
 
+def test_choice_labels_name_units_and_acronyms(addon, bpy_module):
+    """Mesh units show "m", "cm", "mm", "fit" (not "M", "Cm"), each with its own description."""
+    objects = bpy_module.context.scene.amodal_settings.objects
+    items = objects.bl_rna.properties["mesh_units"].enum_items
+    assert [i.name for i in items] == ["m", "cm", "mm", "fit"]
+    assert len({i.description for i in items}) == 4 and "real size" in items["cm"].description
+    device = bpy_module.context.scene.amodal_settings.render.bl_rna.properties["device"].enum_items
+    assert [i.name for i in device] == ["Auto", "CPU", "GPU"]
+
+
+def test_the_preset_dropdown_follows_the_loaded_preset(addon, bpy_module, tmp_path):
+    """Loading quick.toml shows "quick", in the scene Build Scene makes too; a file of one's own shows its name."""
+    bpy = bpy_module
+    session = bpy.context.scene.amodal_session
+    bundled = addon.props.bundled_presets()
+    quick = next(p for p in bundled if p.endswith("quick.toml"))
+    assert session.preset != quick
+    assert bpy.ops.amodal.load_preset(filepath=quick) == {"FINISHED"}
+    assert session.preset == quick
+    studio = addon.studio.ensure_studio(bpy.context.scene)
+    addon.studio.copy_settings(bpy.context.scene, studio)
+    assert studio.amodal_session.preset == quick
+    mine = str(tmp_path / "my_bins.toml")
+    assert bpy.ops.amodal.save_preset(filepath=mine) == {"FINISHED"}
+    shown = bpy.types.UILayout.enum_item_name
+    assert session.preset == mine and shown(session, "preset", session.preset) == "my_bins (file)"
+    assert bpy.ops.amodal.load_preset(filepath=quick) == {"FINISHED"} and session.preset == quick
+    assert shown(session, "preset", session.preset) == "quick"
+    assert bpy.ops.amodal.load_preset(filepath=mine) == {"FINISHED"} and session.preset == mine
+
+
 def _random_config(rng, mesh_dir):
     """A valid SceneConfig with every field drawn at random within its bounds (full float precision)."""
     data = {}
@@ -242,3 +273,16 @@ def test_dataset_job_cancels_and_parses_progress(addon, bpy_module, tmp_path):
     assert job.state == "cancelled" and background.running(background.DATASET) is None
     assert not bpy_module.context.window_manager.amodal_job.running
     assert os.path.isfile(tmp_path / "ds" / "records" / "train" / "000001.json")  # kept for resuming
+
+
+def test_long_panel_messages_wrap_to_the_sidebar_width(addon, bpy_module):
+    """A status line longer than the sidebar is shown whole, on lines that each fit (a label cuts it)."""
+    import blf
+
+    text = "Cancelled: finished images are kept; Generate again to resume (3 of 50 images on disk)"
+    for scale in (1.0, 2.0):
+        lines = addon.panels.wrap_text(text, 200 * scale, scale)
+        assert len(lines) >= 2 and " ".join(lines) == text
+        blf.size(0, 11 * scale)
+        assert all(blf.dimensions(0, line)[0] <= 200 * scale for line in lines), lines
+    assert addon.panels.wrap_text("Done", 200) == ["Done"]

@@ -14,7 +14,7 @@ def test_browser_steps_through_a_dataset_with_its_facts_and_layers(addon, bpy_mo
     ops, session = bpy.ops.amodal, bpy.context.scene.amodal_session
     assert not ops.browse_step.poll()  # nothing open yet
     assert bpy.ops.amodal.browse_open(directory=str(quick_dataset)) == {"FINISHED"}
-    ds = addon.operators.browsed()
+    ds = addon.browser_state.browsed()
     cocos = {s: COCO(os.path.join(quick_dataset, "annotations", f"{s}.json")) for s in ("train", "val")}
     order = [(s, i) for s in ("train", "val") for i in sorted(cocos[s].getImgIds())]
     assert len(ds) == len(order) == 3

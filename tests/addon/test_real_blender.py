@@ -149,8 +149,8 @@ def test_build_scene_shows_the_bin_in_its_own_scene(gui_session):
 @pytest.mark.slow
 def test_render_preview_runs_in_the_background_and_opens_an_image_editor(gui_session):
     """Default layout, no Image Editor: the UI timer kept ticking while the preview rendered, progress
-    showed, and the overlay appeared in an Image Editor of the main window that the add-on opened
-    (no second window)."""
+    showed, and the overlay appeared in an Image Editor of the main window that the add-on opened by
+    splitting the 3D Viewport (no second window)."""
     seen = gui_session["seen"]
     assert seen["workspace"] == "Layout" and "IMAGE_EDITOR" not in seen["areas_at_start"], seen["areas_at_start"]
     assert seen["preview_started"] == ["FINISHED"]
@@ -163,6 +163,7 @@ def test_render_preview_runs_in_the_background_and_opens_an_image_editor(gui_ses
     assert name == "Amodal Preview Masks" and width >= 400 and height >= 300, seen["image_editor_shows"]
     assert seen["windows_after_preview"] == 1 and seen["image_size"][0] >= 512
     assert seen["areas_after_preview"] == sorted(seen["areas_at_start"] + ["IMAGE_EDITOR"])  # the viewport split
+    assert seen["editor_left_of_viewport"]  # the viewport and its sidebar keep their place on the right
 
 
 @pytest.mark.slow
