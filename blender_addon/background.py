@@ -24,6 +24,7 @@ the job to its end in the caller: scripts and tests run the same code.
 
 from __future__ import annotations
 
+import atexit
 import os
 import shlex
 import shutil
@@ -71,6 +72,13 @@ class Run:
 
 
 _RUNNING: dict = {}  # Kind.key -> Run
+
+
+@atexit.register
+def _stop_processes() -> None:
+    """Blender quits with jobs running (it unregisters no add-on then): stop their processes too."""
+    for run in list(_RUNNING.values()):
+        run.job.cancel(grace_s=2.0)
 
 
 def state(kind: Kind):

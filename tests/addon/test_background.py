@@ -1,7 +1,9 @@
 """The background-job machinery (blender_addon/background.py) with real child processes, under the bpy module."""
 
 import os
+import subprocess
 import sys
+import time
 
 import pytest
 
@@ -13,6 +15,15 @@ def _job(addon, code: str):
 def _reaped(job) -> bool:
     """The process is gone from the process table: exited and waited for (a zombie stays listed)."""
     return not os.path.exists(f"/proc/{job.pid}")
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and has not exited (a zombie has)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def test_a_failing_finished_callback_is_one_line_and_frees_the_slot(addon, bpy_module, tmp_path):
@@ -68,3 +79,24 @@ def test_running_jobs_are_stopped_and_reaped_when_the_addon_goes_or_a_file_loads
     assert _reaped(run.job) and not tmp.exists() and bg.running(bg.DATASET) is None
     assert run.job.state == "cancelled"
     assert not bpy_module.context.window_manager.amodal_job.running
+
+
+def test_quitting_with_a_job_running_stops_its_process(tmp_path):
+    """Blender calls no unregister when it quits; the job's process must not outlive it."""
+    script = tmp_path / "quit.py"
+    script.write_text(
+        "import sys, bpy, blender_addon\n"
+        "blender_addon.register()\n"
+        "bg, jobs = blender_addon.background, blender_addon.jobs\n"
+        "job = jobs.DatasetJob([sys.executable, '-c', 'import time; time.sleep(120)'])\n"
+        "bg.start(bg.Run(bg.DATASET, job, None))\n"
+        "print(job.pid, flush=True)\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, PYTHONPATH=root))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    pid = int(proc.stdout.split()[-1])
+    deadline = time.monotonic() + 30  # stopped at exit; then reaped by init (or a zombie where init does not)
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid), "the job's process outlived the Blender that started it"
