@@ -16,7 +16,6 @@ Blender program (``blender --command extension validate``).
 
 from __future__ import annotations
 
-import argparse
 import glob
 import importlib.util
 import os
@@ -25,6 +24,8 @@ import shutil
 import subprocess
 import sys
 import tomllib
+
+from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, run
 
 __all__ = ["ROOT", "find_blender_ext", "wheel_download_args", "fetch_wheels", "stage", "build", "main"]
 
@@ -162,26 +163,24 @@ def build(out_dir: str, wheel_cache: str, blender_ext: str | None = None, blende
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m blender_addon.build", description=__doc__.split("\n\n")[0])
+    """The build command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_build, argv, what="building the extension")
+
+
+def _build(argv) -> None:
+    p = ArgumentParser(prog="python -m blender_addon.build", description=__doc__.split("\n\n")[0])
     p.add_argument("--out-dir", default=os.path.join(ROOT, "dist"), help="where the zips go (default: dist/)")
     p.add_argument("--wheel-cache", default=os.environ.get("AMODAL_WHEEL_CACHE", os.path.join(ROOT, "build", "wheels")),
                    help="folder of downloaded wheels (default: build/wheels, or $AMODAL_WHEEL_CACHE)")
     p.add_argument("--blender-ext", help="path of Blender's blender_ext.py (default: the one in the bpy wheel)")
     p.add_argument("--blender", help="also validate with this Blender program (a command, may include arguments)")
     args = p.parse_args(argv)
-    # Exit codes as every command's: 0 built, 1 a failure (pip, validation), 2 bad input; one error line.
+    check_output_folder(args.out_dir, "--out-dir")
+    check_output_folder(args.wheel_cache, "--wheel-cache")
     try:
         build(args.out_dir, args.wheel_cache, args.blender_ext, args.blender)
-    except subprocess.CalledProcessError as exc:
-        print(f"error: {shlex.join(map(str, exc.cmd))} failed with exit code {exc.returncode}", file=sys.stderr)
-        return 1
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: cannot write {exc.filename or args.out_dir}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    return 0
+    except ValueError as exc:  # a wheel name or the manifest: bad input (2)
+        raise BadInput(str(exc)) from None
 
 
 if __name__ == "__main__":

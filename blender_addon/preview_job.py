@@ -6,8 +6,9 @@
 The Render Preview operator writes the add-on's scene (as the artist left it, objects moved
 or not) to a temporary .blend and runs this in another process, so Blender's UI keeps
 running while Cycles renders. It prints ``[n/2] <what>`` progress lines and writes
-``OUT.npz`` (rgb, instance_ids, pass_indices, amodal) atomically. Exit 2: the file holds
-no built scene or the preset is bad; 1: the render failed.
+``OUT.npz`` (rgb, instance_ids, pass_indices, amodal) atomically. Exit status
+(``pipeline.core.runner``): 2 the file holds no built scene or the preset is bad; 1 the
+render failed.
 """
 
 import importlib
@@ -21,32 +22,39 @@ def _addon():
     return importlib.import_module(os.path.basename(here))
 
 
+runner = importlib.import_module(f"{_addon().__name__}._pipeline").pipeline("core.runner")  # exit codes
+BadInput = runner.BadInput
+
+
 def main(argv) -> int:
+    if argv in (["-h"], ["--help"]):
+        print(__doc__.strip())
+        return 0
+    if len(argv) not in (2, 3):
+        raise BadInput("usage: preview_job.py [SCENE.blend] PRESET OUT.npz")
     import bpy
     import numpy as np
 
     if len(argv) == 3:
         blend, preset, out = argv
+        if not os.path.isfile(blend):
+            raise BadInput(f"{blend}: no such .blend file")
         bpy.ops.wm.open_mainfile(filepath=blend)
-    elif len(argv) == 2:
-        preset, out = argv
     else:
-        print("error: usage: preview_job.py [SCENE.blend] PRESET OUT.npz", file=sys.stderr)
-        return 2
+        preset, out = argv
     name = _addon().__name__
     preview = importlib.import_module(f"{name}.preview")
     studio = importlib.import_module(f"{name}.studio")
     pl = importlib.import_module(f"{name}._pipeline")
     config, passes = pl.pipeline("core.config"), pl.pipeline("blender.passes")
+    cfg = config.load_preset(preset)
+    scene = studio.find_studio()
+    if scene is None:
+        raise BadInput("the file holds no Amodal Studio scene: press Build Scene")
     try:
-        cfg = config.load_preset(preset)
-        scene = studio.find_studio()
-        if scene is None:
-            raise ValueError("the file holds no Amodal Studio scene: press Build Scene")
         built = preview.find_built_scene(scene)
-    except (config.ConfigError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
     print("[0/2] Rendering the image", flush=True)
     with preview.only_built_rendered(scene, built), passes.settings_preserved(scene):
         rgb, ids, _depth = passes.render_photoreal(built, cfg.render)
@@ -61,13 +69,6 @@ def main(argv) -> int:
 
 if __name__ == "__main__":
     args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
-    try:
-        code = main(args)
-    except Exception as exc:  # a render failure: say what broke
-        import traceback
-
-        traceback.print_exc()
-        print(f"error: preview failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        code = 1
+    code = runner.run(main, args, what="preview")
     sys.stdout.flush()
     sys.exit(code)

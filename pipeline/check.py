@@ -15,12 +15,13 @@ import os
 import sys
 
 from .core.checks import CHECKS, OCCLUSION_BINS, REPROJECT_IMAGES, Report, check_dataset, load_dataset
+from .core.runner import ArgumentParser, BadInput, MissingInput, run
 
 __all__ = ["build_parser", "format_report", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pipeline.check", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m pipeline.check", description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", help="dataset folder (holds config.toml, images/, annotations/ ...)")
     p.add_argument("--pictures", metavar="OUTDIR", help="where to write pictures (default DATASET/check)")
     p.add_argument("--no-pictures", action="store_true", help="only check, draw nothing")
@@ -86,6 +87,11 @@ def format_report(report: Report) -> str:
 
 
 def main(argv=None) -> int:
+    """The checker's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_check, argv, what="checking")
+
+
+def _check(argv) -> int:
     args = build_parser().parse_args(argv)
     root = args.dataset
     target = None
@@ -93,18 +99,13 @@ def main(argv=None) -> int:
         try:
             target = parse_target(args.target)
         except ValueError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
+            raise BadInput(str(exc)) from None
     if args.reproject_images < 0:
-        print(f"error: --reproject-images {args.reproject_images}: expected 0 (skip) or a number of images",
-              file=sys.stderr)
-        return 2
+        raise BadInput(f"--reproject-images {args.reproject_images}: expected 0 (skip) or a number of images")
     if not os.path.isdir(root):
-        print(f"error: dataset folder not found: {root}", file=sys.stderr)
-        return 2
+        raise MissingInput(f"dataset folder not found: {root}")
     if not os.access(root, os.R_OK | os.X_OK):
-        print(f"error: dataset folder is not readable: {root}", file=sys.stderr)
-        return 2
+        raise BadInput(f"dataset folder is not readable: {root}")
     report = check_dataset(root, args.reproject_images)
     print(format_report(report))
     if target is not None:

@@ -1,7 +1,8 @@
 """Command line of the dataset renderer (``pipeline/render.py`` runs this).
 
-Exit codes: 0 success, 1 a failure while rendering, 2 bad input (preset, flags, meshes,
-output folder, a folder another run holds), each with one ``error:`` line naming it.
+Exit codes (``pipeline.core.runner``): 0 success, 1 a failure while rendering, 2 bad input
+(preset, flags, meshes, output folder, a folder another run holds), each with one ``error:``
+line naming it, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ from .core.config import (ConfigError, SceneConfig, apply_overrides, check_overr
                           config_to_dict, load_preset)
 from .core.plan import parse_shard, plan_images, shard_jobs, split_counts
 from .core.quiet import set_verbose
+from .core.runner import ArgumentParser, run
 
 __all__ = ["main", "build_parser", "resolve_config"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="render.py",
         description="Render bin-picking scenes with visible, amodal and occluded masks as COCO JSON.",
         epilog="example: python pipeline/render.py --preset presets/quick.toml --out out/quick")
@@ -70,53 +72,37 @@ def _blender_argv(argv):
 
 
 def main(argv=None) -> int:
+    """The renderer's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_render, argv, what="rendering",
+               interrupted="finished images are kept; rerun the same command to resume")
+
+
+def _render(argv) -> None:
     from .core.user_meshes import show_mesh_warnings_plainly
 
     show_mesh_warnings_plainly()
     args = build_parser().parse_args(_blender_argv(argv))
     set_verbose(args.verbose)
-    try:
-        for flag, value in (("--preset", args.preset), ("--out", args.out)):
-            if not value:
-                raise ConfigError(f"{flag}: empty path")
-        cfg = resolve_config(args)
-        k, n = parse_shard(args.shard)
-        jobs = shard_jobs(plan_images(cfg), k, n)
-        if os.path.exists(args.out) and not os.path.isdir(args.out):
-            raise ConfigError(f"--out {args.out}: is a file, not a dataset folder")
-        if not jobs:
-            total = cfg.output.num_train + cfg.output.num_val
-            raise ConfigError(f"--shard {k}/{n}: holds no images ({total} images in {n} shards leave shards "
-                              f"{total + 1}..{n} empty); use at most {total} shards")
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    for flag, value in (("--preset", args.preset), ("--out", args.out)):
+        if not value:
+            raise ConfigError(f"{flag}: empty path")
+    cfg = resolve_config(args)
+    k, n = parse_shard(args.shard)
+    jobs = shard_jobs(plan_images(cfg), k, n)
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ConfigError(f"--out {args.out}: is a file, not a dataset folder")
+    if not jobs:
+        total = cfg.output.num_train + cfg.output.num_val
+        raise ConfigError(f"--shard {k}/{n}: holds no images ({total} images in {n} shards leave shards "
+                          f"{total + 1}..{n} empty); use at most {total} shards")
     from .generate import generate_dataset
 
-    try:
-        import bpy
+    import bpy
 
-        # An empty factory scene without factory *preferences*: resetting preferences would
-        # disable installed extensions and make Blender uninstall their wheels mid-run.
-        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-        print(f"Amodal Studio: {len(jobs)} images ({cfg.output.num_train} train + {cfg.output.num_val} val"
-              f"{f', shard {k}/{n}' if n > 1 else ''}) -> {args.out}, Blender {bpy.app.version_string}",
-              flush=True)
-        generate_dataset(cfg, args.out, jobs, log=lambda m: print(m, flush=True))
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: finished images are kept; rerun the same command to resume", file=sys.stderr)
-        return 130
-    except OSError as exc:  # disk full, a folder made read-only mid-run: a failure, said in one line
-        print(f"error: rendering failed: cannot write {exc.filename or args.out}: {exc.strerror or exc}",
-              file=sys.stderr)
-        return 1
-    except Exception as exc:  # a render failure: say what broke and exit non-zero
-        import traceback
-
-        traceback.print_exc()
-        print(f"error: rendering failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    # An empty factory scene without factory *preferences*: resetting preferences would
+    # disable installed extensions and make Blender uninstall their wheels mid-run.
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    print(f"Amodal Studio: {len(jobs)} images ({cfg.output.num_train} train + {cfg.output.num_val} val"
+          f"{f', shard {k}/{n}' if n > 1 else ''}) -> {args.out}, Blender {bpy.app.version_string}",
+          flush=True)
+    generate_dataset(cfg, args.out, jobs, log=lambda m: print(m, flush=True))

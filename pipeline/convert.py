@@ -20,15 +20,16 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .core.convert_targets import IMAGE_MODES, MASK_CHOICES, TARGETS, BadInput, convert_dataset
+from .core.convert_targets import IMAGE_MODES, MASK_CHOICES, TARGETS, convert_dataset
+from .core.runner import ArgumentParser, Failed, run
 
 __all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pipeline.convert", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="targets:\n" + "\n".join(f"  {t.name:14s} {t.summary}" for t in TARGETS.values()))
+    p = ArgumentParser(prog="python -m pipeline.convert", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="targets:\n" + "\n".join(f"  {t.name:14s} {t.summary}" for t in TARGETS.values()))
     p.add_argument("dataset", help="dataset folder written by pipeline/render.py")
     p.add_argument("--to", required=True, metavar="TARGET", help=f"one of {', '.join(TARGETS)} (below)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write (must not exist or be empty)")
@@ -50,18 +51,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The converter's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_convert, argv, what="converting")
+
+
+def _convert(argv) -> int:
     args = build_parser().parse_args(argv)
     try:
         done = convert_dataset(args.dataset, args.to, args.out, args.split, images=args.images,
                                list_root=args.list_root, force=args.force,
                                gt_visible_eval=args.gt_visible_eval, yolo_masks=args.yolo_masks,
                                log=lambda line: print(line, flush=True))
-    except BadInput as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     except OSError as exc:
-        print(f"error: writing {args.out} failed, nothing was left there: {exc}", file=sys.stderr)
-        return 1
+        raise Failed(f"writing {args.out} failed, nothing was left there: {exc}") from None
     for w in done.warnings:
         print(f"warning: {w}", file=sys.stderr)
     made = ", ".join(f"{n} {how}" for how, n in (("hard-linked", done.images["link"]), ("copied", done.images["copy"]),

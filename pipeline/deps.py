@@ -11,12 +11,13 @@ program for its Python version and installs matching binary wheels into
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import shlex
 import subprocess
 import sys
+
+from .core.runner import ArgumentParser, BadInput, run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MANIFEST = os.path.join(ROOT, "blender_manifest.toml")
@@ -63,11 +64,16 @@ def vendor(major: int, minor: int, numpy_version: str, target: str | None = None
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    """The vendoring command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_vendor, argv, what="vendoring")
+
+
+def _vendor(argv) -> None:
+    p = ArgumentParser(prog="python -m pipeline.deps", description=__doc__.split("\n\n")[0])
     p.add_argument("--blender", default="blender", help="Blender program (a command, may include arguments)")
     p.add_argument("--python-version", help="skip asking Blender: vendor for this X.Y")
     args = p.parse_args(argv)
-    # Exit codes as every command's: 0 done, 1 a failure (pip), 2 bad input (a flag, the Blender program).
+    # A flag or the Blender program it names is bad input (2); pip failing is a failure (1).
     try:
         if args.python_version:
             try:
@@ -78,19 +84,9 @@ def main(argv=None) -> int:
         else:
             major, minor, numpy_version = blender_python_version(shlex.split(args.blender))
     except (ValueError, RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
-        print(f"error: {exc if not isinstance(exc, OSError) else f'--blender {args.blender}: {exc.strerror}'}",
-              file=sys.stderr)
-        return 2
+        raise BadInput(exc if not isinstance(exc, OSError) else f"--blender {args.blender}: {exc.strerror}") from None
     print(f"Blender's Python is {major}.{minor} with numpy {numpy_version}")
-    try:
-        print(f"vendored into {vendor(major, minor, numpy_version)}")
-    except subprocess.CalledProcessError as exc:
-        print(f"error: pip failed with exit code {exc.returncode} (its output is above)", file=sys.stderr)
-        return 1
-    except OSError as exc:
-        print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
-        return 2
-    return 0
+    print(f"vendored into {vendor(major, minor, numpy_version)}")
 
 
 if __name__ == "__main__":

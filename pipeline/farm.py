@@ -30,7 +30,8 @@ from .core.dataset import prepare_output
 from .core.layout import SPLITS, record_ids
 from .core.lock import hold_folder
 from .core.plan import plan_images, shard_jobs
-from .merge import run_merge
+from .core.runner import ArgumentParser, BadInput, Failed, run
+from .merge import merge_shards
 
 __all__ = ["build_parser", "shard_command", "main"]
 
@@ -38,7 +39,7 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pipeline.farm", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m pipeline.farm", description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", required=True, help="TOML preset (see presets/default.toml)")
     p.add_argument("--out", required=True, help="merged dataset folder; shards go to OUT/shards/K")
     p.add_argument("--shards", type=int, required=True, help="number of shards (Ray tasks)")
@@ -129,30 +130,27 @@ def _run_shard(cmd: list[str], log_path: str, cwd: str, timeout: float = 0.0) ->
 
 
 def main(argv=None) -> int:
+    """The farm's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_farm, argv, what="the farm",
+               interrupted="finished images are kept; rerun the same command to resume")
+
+
+def _farm(argv) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        if args.shards < 1:
-            raise ConfigError(f"--shards: expected at least 1, got {args.shards}")
-        if args.retries < 0:
-            raise ConfigError(f"--retries: expected 0 or more, got {args.retries}")
-        if not args.shard_timeout >= 0:
-            raise ConfigError(f"--shard-timeout: expected 0 (no limit) or more seconds, got {args.shard_timeout:g}")
-        cfg = resolve_config(args)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    if args.shards < 1:
+        raise ConfigError(f"--shards: expected at least 1, got {args.shards}")
+    if args.retries < 0:
+        raise ConfigError(f"--retries: expected 0 or more, got {args.retries}")
+    if not args.shard_timeout >= 0:
+        raise ConfigError(f"--shard-timeout: expected 0 (no limit) or more seconds, got {args.shard_timeout:g}")
+    cfg = resolve_config(args)
     try:
         import ray
     except ImportError:
-        print("error: pipeline.farm needs Ray, an optional extra: pip install -r requirements-farm.txt "
-              "(or run render.py --shard K/N yourself and merge with python -m pipeline.merge)", file=sys.stderr)
-        return 2
-    try:
-        with hold_folder(args.out):  # refuses a folder another run holds, or of another dataset, before any work
-            prepare_output(cfg, args.out)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise BadInput("pipeline.farm needs Ray, an optional extra: pip install -r requirements-farm.txt "
+                       "(or run render.py --shard K/N yourself and merge with python -m pipeline.merge)") from None
+    with hold_folder(args.out):  # refuses a folder another run holds, or of another dataset, before any work
+        prepare_output(cfg, args.out)
     jobs = plan_images(cfg)
     n = args.shards
     expected = {k: len(shard_jobs(jobs, k, n)) for k in range(1, n + 1)}
@@ -164,13 +162,11 @@ def main(argv=None) -> int:
         try:
             ray.init(address=args.address, log_to_driver=False)
         except ray.exceptions.AuthenticationError:
-            print(f"error: the Ray cluster at {args.address} uses token authentication and this machine has "
-                  f"no token: copy the head's token (`ray get-auth-token` there) to ~/.ray/auth_token or to a "
-                  f"file RAY_AUTH_TOKEN_PATH names", file=sys.stderr)
-            return 2
+            raise BadInput(f"the Ray cluster at {args.address} uses token authentication and this machine has "
+                           f"no token: copy the head's token (`ray get-auth-token` there) to ~/.ray/auth_token or "
+                           f"to a file RAY_AUTH_TOKEN_PATH names") from None
         except ConnectionError as exc:
-            print(f"error: no Ray cluster at --address {args.address}: {exc}", file=sys.stderr)
-            return 2
+            raise BadInput(f"no Ray cluster at --address {args.address}: {exc}") from None
     else:
         ray.init(num_cpus=args.num_cpus or os.cpu_count(), include_dashboard=False, log_to_driver=False)
     task = ray.remote(num_cpus=args.cpus_per_shard, num_gpus=args.gpus_per_shard, max_retries=0)(_run_shard)
@@ -221,14 +217,12 @@ def main(argv=None) -> int:
             ray.wait(list(running), num_returns=len(running), timeout=30)
         ray.shutdown()
     if failed:
-        for k, (rc, last) in sorted(failed.items()):
-            print(f"error: shard {k}/{n} failed {attempts[k]} times (exit {rc}: {last}); log: {log_path[k]}",
-                  file=sys.stderr)
-        print(f"error: not merged; rerun the same command to retry the failed shards "
-              f"(finished images are kept)", file=sys.stderr)
-        return 1
+        raise Failed("; ".join(f"shard {k}/{n} failed {attempts[k]} times (exit {rc}: {last}); log: {log_path[k]}"
+                               for k, (rc, last) in sorted(failed.items()))
+                     + "; not merged; rerun the same command to retry the failed shards (finished images are kept)")
 
-    return run_merge(out, [shard_dir[k] for k in expected if expected[k]])
+    merge_shards(out, [shard_dir[k] for k in expected if expected[k]])
+    return 0
 
 
 if __name__ == "__main__":

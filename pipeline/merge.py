@@ -14,7 +14,6 @@ before anything is written.
 
 from __future__ import annotations
 
-import argparse
 import filecmp
 import json
 import os
@@ -28,6 +27,7 @@ from .core.fingerprint import fingerprint_changes, read_fingerprint
 from .core.layout import SPLITS, record_ids, record_path
 from .core.lock import hold_folder
 from .core.plan import plan_images
+from .core.runner import ArgumentParser, Failed, run
 
 __all__ = ["MergeError", "IncompleteDataset", "merge_shards", "run_merge", "main"]
 
@@ -36,7 +36,7 @@ class MergeError(ConfigError):
     """Shards that cannot form one dataset; the message names the folders and the clash."""
 
 
-class IncompleteDataset(Exception):
+class IncompleteDataset(Failed):
     """Planned images that no shard holds yet."""
 
 
@@ -216,25 +216,22 @@ def _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_parti
 
 def run_merge(out_dir: str, shards: list[str], allow_partial: bool = False) -> int:
     """``merge_shards`` as a command: prints why it failed and returns the exit code (module docstring)."""
-    try:
-        merge_shards(out_dir, shards, allow_partial)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except IncompleteDataset as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    return run(lambda _: merge_shards(out_dir, shards, allow_partial), what="merging")
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pipeline.merge", description=__doc__.split("\n\n")[0])
+    """The merge command; returns its exit code (``pipeline.core.runner``'s table)."""
+    return run(_merge, argv, what="merging")
+
+
+def _merge(argv) -> None:
+    p = ArgumentParser(prog="python -m pipeline.merge", description=__doc__.split("\n\n")[0])
     p.add_argument("out", help="dataset folder to create or extend")
     p.add_argument("shards", nargs="+", help="shard folders (render.py --shard K/N --out ...)")
     p.add_argument("--allow-partial", action="store_true",
                    help="exit 0 even if some planned images are in no shard yet")
     args = p.parse_args(argv)
-    return run_merge(args.out, args.shards, args.allow_partial)
+    merge_shards(args.out, args.shards, args.allow_partial)
 
 
 if __name__ == "__main__":

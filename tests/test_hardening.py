@@ -413,15 +413,11 @@ def _evaluate(*args):
 
 
 def _evaluate_here(capsys, *args):
-    """``python -m train.evaluate`` in this process (its run_cli wrapper included): torch loads once."""
-    from train.cli import run_cli
+    """``python -m train.evaluate`` in this process (through the command runner): torch loads once."""
+    from pipeline.core.runner import run
     from train.evaluate import main
 
-    try:
-        run_cli(lambda: main([str(a) for a in args]))
-        rc = 0
-    except SystemExit as exc:
-        rc = exc.code
+    rc = run(main, [str(a) for a in args])
     out = capsys.readouterr()
     return subprocess.CompletedProcess(args, rc, out.out, out.err)
 

@@ -1,27 +1,16 @@
-"""Shared command-line plumbing: clear one-line errors and a non-zero exit."""
+"""Shared command-line plumbing of the trainer's commands.
+
+Every ``python -m train.*`` command ends through ``pipeline.core.runner.run`` (one exit-code
+table for the whole project: 0 done, 1 failed while working, 2 bad input, 130 interrupted).
+"""
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
-from typing import Callable
 
-from .config import ConfigError
 from .data import resolve_split
-from .errors import InputError
-
-
-def run_cli(main: Callable[[], object]) -> None:
-    """Run ``main``; a bad input (missing file, bad config, unreadable data file or
-    checkpoint: ``FileNotFoundError``, ``ConfigError``, ``InputError``) prints ``error: ...``
-    naming it and exits with status 2. Anything else is a failure, not the user's input: it
-    propagates, so Python prints its traceback and exits with status 1."""
-    try:
-        main()
-    except (FileNotFoundError, ConfigError, InputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+from .errors import InputError, MissingInput
 
 
 def annotation_source(args: argparse.Namespace) -> tuple[Path, Path]:
@@ -31,3 +20,18 @@ def annotation_source(args: argparse.Namespace) -> tuple[Path, Path]:
     if args.data:
         return resolve_split(args.data, args.split)
     raise InputError("give --data DIR (with annotations/<split>.json) or --ann FILE")
+
+
+def check_model_files(paths, flag: str = "--checkpoint") -> None:
+    """Each trainer checkpoint or exported model named by ``flag`` exists (before any work)."""
+    for path in [paths] if isinstance(paths, (str, Path)) else paths:
+        if not Path(path).is_file():
+            raise MissingInput(f"checkpoint not found: {path}" if Path(path).suffix != ".onnx"
+                               else f"ONNX model not found: {path}")
+
+
+def check_at_least(value: int, least: int, flag: str) -> int:
+    """``value`` of ``flag`` is at least ``least``, else bad input naming the flag."""
+    if value < least:
+        raise InputError(f"{flag}: expected at least {least}, got {value}")
+    return value

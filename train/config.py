@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .data.formats import FORMATS
+from .errors import MissingInput
 from .losses import LOSS_KINDS
 from .models.decoders import BLOCK_KINDS
 from .models.registry import MODELS
@@ -208,7 +209,7 @@ def load_config(path: str | Path | None, overrides: list[str] = (), base: dict |
     if path:
         path = Path(path)
         if not path.exists():
-            raise FileNotFoundError(f"config file not found: {path}")
+            raise MissingInput(f"config file not found: {path}")
         data = read_toml(path, "config")
         source = str(path)
     cfg = config_from_dict(data or {}, source)

@@ -1,13 +1,16 @@
-"""The one exception type for bad user input in ``train/``.
+"""Bad user input in ``train/``: the runner's exception types under the trainer's names.
 
-A command line maps ``InputError`` (with ``ConfigError`` and ``FileNotFoundError``) to
-``error: ...`` and exit status 2; any other exception is a failure: its traceback is shown
-and the exit status is 1.
+``pipeline.core.runner`` maps ``InputError`` (the runner's ``BadInput``, of which
+``ConfigError`` is one) and ``MissingInput`` (a named file that does not exist) to one
+``error: ...`` line and exit status 2; any other exception is a failure (exit status 1).
 """
 
 from __future__ import annotations
 
+from pipeline.core.runner import BadInput, MissingInput
 
-class InputError(ValueError):
-    """Bad input from the user: a config value, a data or annotation file, a checkpoint or a
-    weight file; the message names it."""
+__all__ = ["InputError", "MissingInput"]
+
+# One concept, one class: a config value, a data or annotation file, a checkpoint or a weight
+# file the user gave that cannot be used; the message names it.
+InputError = BadInput

@@ -20,10 +20,11 @@ from pathlib import Path
 
 from pipeline.core.fileio import atomic_write, read_json
 from pipeline.core.rle import decode_checked
+from pipeline.core.runner import ArgumentParser, run
 
-from .cli import annotation_source, run_cli
+from .cli import annotation_source
 from .data import CropSpec, load_annotations
-from .errors import InputError
+from .errors import InputError, MissingInput
 from .metrics import BINS, PROTOCOLS
 from .predictor import Predictor
 from .scoring import score_split
@@ -131,7 +132,7 @@ def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto",
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", action="append", default=[],
                    help="trainer checkpoint (.pt) or exported model (.onnx); repeat to compare models")
     p.add_argument("--backend", default="auto", choices=("auto", "eager", "compile", "onnxruntime"),
@@ -160,7 +161,7 @@ def main(argv=None) -> dict:
     ann, images = annotation_source(a)
     for path in a.checkpoint:
         if not Path(path).is_file():
-            raise FileNotFoundError(f"checkpoint not found: {path}")
+            raise MissingInput(f"checkpoint not found: {path}")
     problems, bad = unreadable_instances(ann, images, a.format, a.max_images)
     if problems and not a.skip_unreadable:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
@@ -209,4 +210,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    raise SystemExit(run(main, what="evaluating"))

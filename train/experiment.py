@@ -34,10 +34,10 @@ import time
 from pathlib import Path
 
 from pipeline.core.fileio import atomic_write
+from pipeline.core.runner import ArgumentParser, Failed, run
 
-from .cli import run_cli
 from .config import ConfigError, config_to_dict, dump_toml, load_config
-from .errors import InputError
+from .errors import InputError, MissingInput
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("render", "train", "evaluate", "report")
@@ -57,7 +57,7 @@ PAPER_ROWS = {
 PAPER_BIN_SHARES = {"low": 43.50, "medium": 33.69, "high": 22.81}
 
 
-class StageFailed(RuntimeError):
+class StageFailed(Failed):
     """A stage's command exited non-zero for a reason other than bad input."""
 
 
@@ -103,13 +103,13 @@ class Experiment:
         if self.external is None and self.preset is None:
             raise InputError("give --preset (to render a dataset) or --dataset DIR (an existing export)")
         if self.preset is not None and not self.preset.is_file():
-            raise FileNotFoundError(f"preset not found: {self.preset}")
+            raise MissingInput(f"preset not found: {self.preset}")
         if not self.train_config.is_file():
-            raise FileNotFoundError(f"train config not found: {self.train_config}")
+            raise MissingInput(f"train config not found: {self.train_config}")
         if self.external is not None:
             for split in ("train", "val"):
                 if not (self.external / "annotations" / f"{split}.json").is_file():
-                    raise FileNotFoundError(f"--dataset {self.external}: no annotations/{split}.json")
+                    raise MissingInput(f"--dataset {self.external}: no annotations/{split}.json")
         # Validate the train config now (with what the experiment sets), before any stage runs.
         self.resolved_train = load_config(self.train_config, self._train_overrides())
 
@@ -316,7 +316,7 @@ def held_out_check(dataset: Path) -> dict:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m train.experiment", description=__doc__.split("\n\n")[0],
+    p = ArgumentParser(prog="python -m train.experiment", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--preset", help="pipeline preset to render the dataset from (e.g. presets/experiment_cpu.toml)")
     p.add_argument("--dataset", help="use this existing export (annotations/train.json + val.json) instead of rendering")
@@ -345,16 +345,9 @@ def main(argv=None) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _terminate)
-    try:
-        exp.run(tuple(s for s in STAGES if s in stages))
-    except StageFailed as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(1) from None
-    except KeyboardInterrupt:
-        print("interrupted: rerun the same command to continue where it stopped", file=sys.stderr)
-        raise SystemExit(130) from None
+    exp.run(tuple(s for s in STAGES if s in stages))
     return 0
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    raise SystemExit(run(main, what="the experiment", interrupted="rerun the same command to continue where it stopped"))

@@ -32,8 +32,8 @@ import torch
 from torch import nn
 
 from pipeline.core.fileio import atomic_write, sha256_file
+from pipeline.core.runner import ArgumentParser, Failed, run
 
-from .cli import run_cli
 from .data.crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec
 from .models import VitaSeg
 
@@ -126,7 +126,7 @@ def read_contract(path: str | Path) -> dict:
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"ONNX model not found: {path}")
+        raise MissingInput(f"ONNX model not found: {path}")
     try:
         proto = onnx.load(str(path), load_external_data=False)
     except Exception as e:  # protobuf raises several kinds for a damaged file
@@ -232,7 +232,7 @@ def quantize_int8(src: str | Path, dst: str | Path) -> Path:
 
 
 def main(argv=None) -> Path:
-    p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt)")
     p.add_argument("--out", required=True, help="ONNX file to write")
     p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
@@ -260,9 +260,8 @@ def main(argv=None) -> Path:
             export_onnx(model, staging, meta, a.opset)
             diff = verify(model, staging, test_batch(info["crop"].size))
             if not diff < VERIFY_TOLERANCE:
-                print(f"error: ONNX Runtime differs from PyTorch by {diff:.3g} (> {VERIFY_TOLERANCE}) on the "
-                      f"test batch; {out} not written", file=sys.stderr)
-                raise SystemExit(1)
+                raise Failed(f"ONNX Runtime differs from PyTorch by {diff:.3g} (> {VERIFY_TOLERANCE}) on the "
+                             f"test batch; {out} not written")
             os.replace(staging, out)
         print(f"verified: max |p_onnxruntime - p_torch| = {diff:.2e} on a test batch", file=sys.stderr)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
@@ -273,4 +272,4 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    raise SystemExit(run(main, what="exporting"))

@@ -12,13 +12,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipeline.core.runner import ArgumentParser, run
+
 from .checkpoint import load_checkpoint
-from .cli import run_cli
+from .errors import MissingInput
 from .config import load_config
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m train.fit", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m train.fit", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", help="TOML config file (sections: model, data, augment, optim, loss, train)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value; repeatable")
     p.add_argument("--resume", help="checkpoint to continue from exactly; 'auto' = OUT_DIR/last.pt if it exists")
@@ -36,7 +38,7 @@ def main(argv: list[str] | None = None) -> None:
         cfg = load_config(None, overrides, base=load_checkpoint(resume)["config"])
     else:
         if not args.config:
-            raise FileNotFoundError("no --config given (and no --resume checkpoint to take one from)")
+            raise MissingInput("no --config given (and no --resume checkpoint to take one from)")
         cfg = load_config(args.config, overrides)
     if resume == "auto":
         last = Path(cfg.train.out_dir) / "last.pt"
@@ -51,4 +53,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    raise SystemExit(run(main, what="training", interrupted="rerun with --resume auto to continue from the last checkpoint"))

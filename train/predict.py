@@ -20,18 +20,19 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.fileio import atomic_write
+from pipeline.core.runner import ArgumentParser, check_output_file, run
 
-from .cli import annotation_source, run_cli
+from .cli import annotation_source, check_at_least, check_model_files
 from .data import load_annotations, read_rgb
 from .data.rle import decode_mask, encode_mask, mask_bbox, to_rle
-from .errors import InputError
+from .errors import InputError, MissingInput
 from .predictor import Predictor
 
 
 def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
     """Detector results grouped by image id, each with a decoded ``visible`` (H, W) bool mask."""
     if not path.is_file():
-        raise FileNotFoundError(f"detections file not found: {path}")
+        raise MissingInput(f"detections file not found: {path}")
     try:
         dets = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -51,7 +52,7 @@ def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
 
 
 def main(argv=None) -> list[dict]:
-    p = argparse.ArgumentParser(prog="python -m train.predict", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m train.predict", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt) or exported model (.onnx)")
     p.add_argument("--data", help="dataset folder with annotations/<split>.json")
     p.add_argument("--split", default="val")
@@ -65,6 +66,9 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--backend", default="auto", choices=("auto", "eager", "compile", "onnxruntime"),
                    help="auto: onnxruntime for a .onnx file, else PyTorch eager")
     a = p.parse_args(argv)
+    check_model_files(a.checkpoint)
+    check_output_file(a.out, "--out")
+    check_at_least(a.batch_size, 1, "--batch-size")
     ann, images = annotation_source(a)
     data = load_annotations(ann, images, a.format)
     if a.detections:
@@ -99,4 +103,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    raise SystemExit(run(main, what="predicting"))

@@ -33,13 +33,11 @@ import numpy as np
 
 from .dataset import DatasetView
 from .rle import decode_checked, encode_rle, mask_bbox
+from .runner import BadInput  # the dataset, the target or the output folder cannot be used as given (exit 2)
 
 __all__ = ["BadInput", "trace_rings", "signed_area", "mask_to_polygons", "mask_to_polygon", "decoded_instances",
            "to_cocoa_regions", "to_cocoa_cls", "KINS_STYLES", "to_kins"]
 
-
-class BadInput(ValueError):
-    """The dataset, the target or the output folder cannot be used as given (exit status 2)."""
 
 _RIGHT = {(1, 0): (0, 1), (0, 1): (-1, 0), (-1, 0): (0, -1), (0, -1): (1, 0)}  # clockwise on screen (y down)
 

@@ -16,12 +16,14 @@ import math
 import tomllib
 import typing
 
+from .runner import BadInput
+
 __all__ = ["ConfigError", "read_toml", "parse_value", "parse_set", "apply_sets", "check_number",
            "tables_to_dataclasses", "toml_value", "dump_tables"]
 
 
-class ConfigError(ValueError):
-    """A bad configuration file, key, value or flag; the message names which."""
+class ConfigError(BadInput):
+    """A bad configuration file, key, value or flag; the message names which (exit status 2)."""
 
 
 def read_toml(path, what: str = "preset") -> dict:

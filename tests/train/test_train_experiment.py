@@ -11,7 +11,7 @@ import pytest
 import torch
 from PIL import Image
 
-from train.cli import run_cli
+from pipeline.core.runner import run as run_command
 from train.config import config_from_dict, dump_toml
 from train.errors import InputError
 
@@ -151,20 +151,21 @@ def test_bad_checkpoint_and_annotation_files_exit_2_naming_them(tiny_root, tmp_p
     assert proc.returncode == 2 and "annotation 3: malformed (KeyError: 'image_id')" in proc.stderr
 
 
-def test_run_cli_maps_only_bad_input_to_2():
-    def bad_input():
+def test_the_runner_maps_only_bad_input_to_2(capsys):
+    def bad_input(argv):
         raise InputError("data/x.json: broken")
 
-    with pytest.raises(SystemExit) as e:
-        run_cli(bad_input)
-    assert e.value.code == 2
+    assert run_command(bad_input) == 2
+    assert capsys.readouterr().err == "error: data/x.json: broken\n"
 
-    def bug():
+    def bug(argv):
         raise KeyError("a key deep in training")
 
-    with pytest.raises(KeyError):  # propagates: Python prints the traceback and exits 1
-        run_cli(bug)
-    code = "from train.cli import run_cli\ndef main():\n    raise ValueError('shape mismatch deep in training')\nrun_cli(main)"
+    assert run_command(bug, what="training") == 1  # a failure: its traceback, then one line
+    err = capsys.readouterr().err
+    assert "Traceback" in err and err.splitlines()[-1] == "error: training failed: KeyError: 'a key deep in training'"
+    code = ("from pipeline.core.runner import run\ndef main(argv):\n    raise ValueError('shape mismatch deep in training')\n"
+            "raise SystemExit(run(main))")
     proc = run("-c", code)
     assert proc.returncode == 1 and "Traceback" in proc.stderr and "shape mismatch deep in training" in proc.stderr
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from train import fit
-from train.cli import run_cli
+from pipeline.core.runner import run as run_command
 from train.config import dump_toml
 from train.data import load_annotations, read_rgb, resolve_split
 from train.data.crop import CropSpec
@@ -199,11 +199,10 @@ def test_export_refuses_bad_checkpoints_with_exit_2(tmp_path, capsys):
     torch.save({"state_dict": {}}, foreign)
     cases = [(tmp_path / "missing.pt", "checkpoint not found"), (wrong, "its weights are not this model's"),
              (foreign, "not a ViTA-Seg trainer checkpoint")]
-    for ckpt, message in cases:  # the same command-line wrapper, in this process
-        with pytest.raises(SystemExit) as exit_:
-            run_cli(lambda: export_main(["--checkpoint", str(ckpt), "--out", str(out)]))
+    for ckpt, message in cases:  # the same command runner, in this process
+        code = run_command(export_main, ["--checkpoint", str(ckpt), "--out", str(out)])
         err = capsys.readouterr().err
-        assert exit_.value.code == 2 and str(ckpt) in err and message in err, err
+        assert code == 2 and str(ckpt) in err and message in err, err
     assert not (tmp_path / "out").exists()  # nothing written, not even the folder
     not_onnx = tmp_path / "x.onnx"
     not_onnx.write_bytes(b"\x00garbage")

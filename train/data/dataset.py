@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ..errors import InputError
+from ..errors import InputError, MissingInput
 from .augment import AugmentSpec, augment_crop, jitter_box, jitter_colour_batch
 from .crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec, crop_box, crop_resize, nearest_index
 from .formats import AmodalSet
@@ -31,7 +31,7 @@ def read_rgb(path) -> np.ndarray:
         with Image.open(path) as im:
             return np.asarray(im.convert("RGB"))
     except FileNotFoundError:
-        raise FileNotFoundError(f"image not found: {path}") from None
+        raise MissingInput(f"image not found: {path}") from None
 
 
 def _nbytes(value) -> int:
@@ -138,7 +138,7 @@ class CropDataset(torch.utils.data.Dataset):
             with Image.open(info.path) as im:
                 rgb = im.convert("RGB")
         except FileNotFoundError:
-            raise FileNotFoundError(f"image not found: {info.path}") from None
+            raise MissingInput(f"image not found: {info.path}") from None
         if rgb.size != (info.width, info.height):
             raise InputError(f"{info.path}: image is {rgb.width}x{rgb.height}, annotations say {info.width}x{info.height}")
         return rgb

@@ -20,7 +20,7 @@ import numpy as np
 
 from pipeline.core.fileio import read_json
 
-from ..errors import InputError
+from ..errors import InputError, MissingInput
 from .rle import decode_mask, rle_area, rle_bbox, to_rle
 
 FORMATS = ("amodal_studio", "uoais", "cocoa_cls", "kins2020")
@@ -125,9 +125,9 @@ def load_annotations(
     """
     ann_file, image_root = Path(ann_file), Path(image_root)
     if not ann_file.is_file():
-        raise FileNotFoundError(f"annotation file not found: {ann_file}")
+        raise MissingInput(f"annotation file not found: {ann_file}")
     if not image_root.is_dir():
-        raise FileNotFoundError(f"image folder not found: {image_root}")
+        raise MissingInput(f"image folder not found: {image_root}")
     try:
         data = read_json(str(ann_file))  # strict (no NaN), errors name the file
     except ValueError as e:

@@ -11,12 +11,13 @@ evaluator and the README example all read it like a real export.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, run
 
 from .rle import encode_mask, mask_bbox
 
@@ -148,13 +149,18 @@ def export_toy_dataset(
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description="Write a toy amodal dataset in Amodal Studio's export schema.")
+    p = ArgumentParser(prog="python -m train.data.toy",
+                       description="Write a toy amodal dataset in Amodal Studio's export schema.")
     p.add_argument("--out", required=True, help="dataset folder to create")
     p.add_argument("--train", type=int, default=300, help="training images")
     p.add_argument("--val", type=int, default=60, help="validation images")
     p.add_argument("--size", type=int, default=128, help="image side, pixels")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
+    check_output_folder(a.out, "--out")
+    for flag, n, least in (("--train", a.train, 1), ("--val", a.val, 0), ("--size", a.size, 16)):
+        if n < least:
+            raise BadInput(f"{flag}: expected at least {least}, got {n}")
     out = export_toy_dataset(a.out, {"train": a.train, "val": a.val}, seed=a.seed, size=a.size)
     for split in ("train", "val"):
         with open(out / "annotations" / f"{split}.json") as f:
@@ -163,4 +169,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run(main, what="writing the toy set"))

@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..errors import InputError
+from ..errors import InputError, MissingInput
 from .vit import ViTEncoder, interpolate_pos_embed
 
 # Keys of MAE / timm checkpoints that a ViTA-Seg encoder has no use for.
@@ -56,7 +56,7 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
+        raise MissingInput(f"checkpoint not found: {path}")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # pickle / zip / weights-only refusals all mean "not a weight file"
