@@ -21,7 +21,8 @@ from .distributed import DistInfo, barrier, cleanup, replicas_in_sync, setup_dis
 from .logs import append_jsonl, plot_curves, read_jsonl
 from .losses import vita_loss
 from .models import build_model, load_encoder_weights, load_matching_weights
-from .predictor import Predictor, autocast_for, resolve_device
+from .device import autocast_for, resolve_device
+from .predictor import Predictor
 from .sampler import EpochBatches, micro_batches_per_epoch
 from .scoring import score_split
 

@@ -21,7 +21,6 @@ Exit status: 0 done, 2 bad input (named), 1 a stage failed (rerun to resume).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import resource
@@ -33,11 +32,12 @@ import threading
 import time
 from pathlib import Path
 
-from pipeline.core.fileio import atomic_write
+from pipeline.core.fileio import atomic_write, sha256_file, write_json
 from pipeline.core.runner import ArgumentParser, Failed, run
 
 from .config import ConfigError, config_to_dict, dump_toml, load_config
 from .errors import InputError, MissingInput
+from .report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("render", "train", "evaluate", "report")
@@ -47,26 +47,8 @@ STAGE_INPUTS = {
     "train": ("train_config", "train_config_sha256", "set_train"),
 }
 
-# The paper's ViTA-SimData results (REFERENCE.md section 1): mIoU_A / mIoU_V / mIoU_O; the
-# paper gives no per-bin numbers for ViTA-SimData. Its occlusion-rate shares low / medium / high.
-PAPER_ROWS = {
-    "paper: ViTA-Seg dual head": (91.09, 91.48, 58.65),
-    "paper: ViTA-Seg single head": (88.31, 91.01, 49.33),
-    "paper: C2F-Seg": (85.17, 90.67, 53.28),
-}
-PAPER_BIN_SHARES = {"low": 43.50, "medium": 33.69, "high": 22.81}
-
-
 class StageFailed(Failed):
     """A stage's command exited non-zero for a reason other than bad input."""
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def write_json(path: Path, obj) -> None:
-    atomic_write(str(path), (json.dumps(obj, indent=2) + "\n").encode())
 
 
 def _children_cpu() -> float:
@@ -119,12 +101,12 @@ class Experiment:
     def _inputs(self) -> dict:
         return {
             "preset": str(self.preset) if self.preset else None,
-            "preset_sha256": sha256(self.preset) if self.preset and not self.external else None,
+            "preset_sha256": sha256_file(str(self.preset)) if self.preset and not self.external else None,
             "render_set": self.render_set if not self.external else [],
             "render_jobs": self.render_jobs if not self.external else None,
             "dataset": str(self.external) if self.external else None,
             "train_config": str(self.train_config),
-            "train_config_sha256": sha256(self.train_config),
+            "train_config_sha256": sha256_file(str(self.train_config)),
             "set_train": self.train_set,
         }
 
@@ -160,7 +142,7 @@ class Experiment:
 
     def _save(self) -> None:
         self.state["updated"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-        write_json(self.out / STATE, self.state)
+        write_json(str(self.out / STATE), self.state)
 
     def stage(self, name: str) -> dict:
         return self.state["stages"].setdefault(name, {"done": False, "wall_s": 0.0, "cpu_s": 0.0, "runs": 0})
@@ -293,26 +275,11 @@ class Experiment:
         t0, c0 = time.time(), _self_cpu()
         st = self.stage("report")
         st["runs"] += 1
-        from .report import write_report
-
         write_report(self)
         st["wall_s"] = round(st["wall_s"] + time.time() - t0, 1)
         st["cpu_s"] = round(st["cpu_s"] + _self_cpu() - c0, 1)
         self._save()
         write_report(self, timings_only=True)  # the timings table includes the report stage itself
-
-
-def held_out_check(dataset: Path) -> dict:
-    """Object models (``asset``) in each split and how many the val split shares with train."""
-    assets = {}
-    for split in ("train", "val"):
-        with open(dataset / "annotations" / f"{split}.json") as f:
-            anns = json.load(f)["annotations"]
-        assets[split] = {a.get("asset") for a in anns}
-    if None in assets["train"] or None in assets["val"]:
-        return {"known": False}
-    shared = sorted(assets["train"] & assets["val"])
-    return {"known": True, "train_models": len(assets["train"]), "val_models": len(assets["val"]), "shared": shared}
 
 
 def parse_args(argv=None) -> argparse.Namespace:

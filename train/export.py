@@ -34,11 +34,11 @@ from torch import nn
 from pipeline.core.fileio import atomic_write, sha256_file
 from pipeline.core.runner import ArgumentParser, Failed, run
 
-from .data.crop import IMAGENET_MEAN, IMAGENET_STD, CropSpec
+from .contract import CONTRACT_KEY, CONTRACT_VERSION, contract, flat_metadata, output_names, read_contract  # noqa: F401
+from .data.crop import IMAGENET_MEAN, IMAGENET_STD
 from .models import VitaSeg
+from .predictor import OrtBackend, load_trained_model
 
-CONTRACT_KEY = "amodal_studio.contract"
-CONTRACT_VERSION = 1
 VERIFY_TOLERANCE = 1e-4
 
 
@@ -54,90 +54,6 @@ class ProbabilityHead(nn.Module):
         if "occluded" in out:
             return torch.sigmoid(out["amodal"]), torch.sigmoid(out["occluded"])
         return (torch.sigmoid(out["amodal"]),)
-
-
-def output_names(model: VitaSeg) -> list[str]:
-    return ["amodal", "occluded"] if model.has_occluded_head else ["amodal"]
-
-
-def contract(model_name: str, model: VitaSeg, crop: CropSpec, crop_on: str, source: dict) -> dict:
-    """The pre- and post-processing an exported model expects, as plain JSON types.
-
-    Args:
-        model_name: registry name the model was built with.
-        model: the model (its head decides the outputs).
-        crop: crop convention it was trained with.
-        crop_on: which box the crops were taken around in training (``visible`` or ``amodal``).
-        source: provenance (checkpoint path, sha256, training step).
-    """
-    return {
-        "format": "amodal-studio-vitaseg",
-        "version": CONTRACT_VERSION,
-        "model": model_name,
-        "head": model.head,
-        "input_name": "input",
-        "input_layout": "NCHW",
-        "input_shape": ["N", 4, crop.size, crop.size],
-        "input_dtype": "float32",
-        "input_channels": ["R", "G", "B", "visible"],
-        "rgb_scale": 1.0 / 255.0,
-        "mean": [float(v) for v in IMAGENET_MEAN],
-        "std": [float(v) for v in IMAGENET_STD],
-        "rgb_formula": "(rgb_uint8 / 255 - mean) / std, per channel",
-        "mask_channel": "visible mask of the instance in the crop, 0.0 or 1.0",
-        "outputs": output_names(model),
-        "output_shape": ["N", 1, crop.size, crop.size],
-        "output_kind": "probability (sigmoid applied in the graph)",
-        "crop_on": f"{crop_on} box: COCO [x, y, w, h] of the instance's mask, w = xmax - xmin + 1",
-        "crop_size": crop.size,
-        "crop_pad": crop.pad,
-        "crop_enlarge": crop.enlarge,
-        "crop_box": (
-            f"enlarge > 0: box scaled {crop.enlarge} about its centre, floor/ceil; else int(pad * w) and "
-            "int(pad * h) added on each side; then clipped to the image, x1/y1 exclusive, at least 1 px"
-        ),
-        "resize_image": "bilinear (PIL), crop -> crop_size x crop_size, aspect ignored",
-        "resize_mask": "nearest (PIL)",
-        "paste_back": "probability map resized bilinearly (align_corners=False) to the clipped crop box, "
-                      "placed in a zero full-resolution canvas",
-        "threshold": 0.5,
-        "threshold_rule": "mask = probability > threshold, after paste-back",
-        "single_head_occluded": "amodal & ~visible",
-        "source": source,
-    }
-
-
-def flat_metadata(c: dict) -> dict[str, str]:
-    """``metadata_props`` entries: the whole contract as JSON, plus one key per field."""
-    props = {CONTRACT_KEY: json.dumps(c, sort_keys=True)}
-    for k, v in c.items():
-        props[f"amodal_studio.{k}"] = v if isinstance(v, str) else json.dumps(v)
-    return props
-
-
-def read_contract(path: str | Path) -> dict:
-    """The contract stored in an exported model (reads the metadata only, not the weights).
-
-    Raises:
-        FileNotFoundError: naming the path.
-        ValueError: when the file is not an ONNX model written by this exporter.
-    """
-    import onnx
-
-    path = Path(path)
-    if not path.is_file():
-        raise MissingInput(f"ONNX model not found: {path}")
-    try:
-        proto = onnx.load(str(path), load_external_data=False)
-    except Exception as e:  # protobuf raises several kinds for a damaged file
-        raise ValueError(f"{path}: not a readable ONNX model ({type(e).__name__}: {e})") from None
-    props = {p.key: p.value for p in proto.metadata_props}
-    if CONTRACT_KEY not in props:
-        raise ValueError(f"{path}: ONNX model without an {CONTRACT_KEY} entry (not written by train.export)")
-    c = json.loads(props[CONTRACT_KEY])
-    if c.get("version", 0) > CONTRACT_VERSION:
-        raise ValueError(f"{path}: contract version {c['version']} is newer than this code ({CONTRACT_VERSION})")
-    return c
 
 
 def _save(proto, out: Path, metadata: dict[str, str]) -> None:
@@ -190,8 +106,6 @@ def export_onnx(model: VitaSeg, out: str | Path, metadata: dict[str, str], opset
 
 def verify(model: VitaSeg, onnx_path: str | Path, inputs: torch.Tensor) -> float:
     """Max |p_ort - p_torch| over all outputs and pixels of ``inputs`` (fp32, CPU)."""
-    from .predictor import OrtBackend
-
     with torch.no_grad():
         ref = ProbabilityHead(model.eval().cpu())(inputs)
     got = OrtBackend(onnx_path, optimize=False)(inputs.numpy())
@@ -239,8 +153,6 @@ def main(argv=None) -> Path:
     p.add_argument("--int8", metavar="PATH", help="also write a dynamically int8-quantized copy here")
     p.add_argument("--no-verify", action="store_true", help="skip the ONNX Runtime vs PyTorch check")
     a = p.parse_args(argv)
-    from .predictor import load_trained_model
-
     ckpt_path = Path(a.checkpoint)
     model, info = load_trained_model(ckpt_path)
     out = Path(a.out)

@@ -22,8 +22,11 @@ import torch
 
 from .checkpoint import load_checkpoint, load_model_weights
 from .config import config_from_dict
+from .contract import read_contract
 from .data.crop import CropSpec, crop_box, crop_resize, make_input, paste_back
 from .data.rle import encode_mask, mask_bbox
+from .device import autocast_for, resolve_device
+from .errors import InputError
 from .models import VitaSeg, build_model
 
 BACKENDS = ("eager", "compile", "onnxruntime")
@@ -77,21 +80,6 @@ class Prediction:
                 "score": round(float(self.scores[k]), 6),
             })
         return out
-
-
-def resolve_device(name: str = "auto") -> torch.device:
-    """``"auto"`` -> CUDA when present, else CPU."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
-def autocast_for(device: torch.device, amp: str):
-    """bf16 autocast on CUDA for ``amp`` auto/bf16, nothing otherwise."""
-    enabled = device.type == "cuda" and amp in ("auto", "bf16")
-    if amp == "bf16" and device.type == "cpu":
-        return torch.autocast("cpu", dtype=torch.bfloat16)
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
 def load_trained_model(path: str | Path) -> tuple[VitaSeg, dict]:
@@ -169,7 +157,7 @@ def ort_providers(device: str = "auto") -> list[str]:
     if device == "cpu":
         return ["CPUExecutionProvider"]
     if device == "cuda" and not gpu:
-        raise ValueError(f"no CUDA / TensorRT execution provider in this onnxruntime (has {', '.join(have)}); "
+        raise InputError(f"no CUDA / TensorRT execution provider in this onnxruntime (has {', '.join(have)}); "
                          "install onnxruntime-gpu or use --device cpu")
     return gpu + ["CPUExecutionProvider"]
 
@@ -189,8 +177,6 @@ class OrtBackend:
                  providers: list | None = None):
         import onnxruntime as ort
 
-        from .export import read_contract
-
         self.path = Path(path)
         self.contract = read_contract(self.path)
         so = ort.SessionOptions()
@@ -202,7 +188,8 @@ class OrtBackend:
         try:
             self.session = ort.InferenceSession(str(self.path), so, providers=providers or ort_providers(device))
         except Exception as e:
-            raise ValueError(f"{self.path}: ONNX Runtime cannot load it ({type(e).__name__}: {e})") from None
+            first = (str(e).strip().splitlines() or [""])[0][:200]
+            raise InputError(f"{self.path}: ONNX Runtime cannot load it ({type(e).__name__}: {first})") from None
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.input_dtype = np.float16 if "float16" in inp.type else np.float32
@@ -256,7 +243,7 @@ class Predictor:
                         channels_last: bool | None = None) -> "Predictor":
         """A PyTorch predictor from a trainer checkpoint (``backend`` ``"eager"`` or ``"compile"``)."""
         if backend not in ("eager", "compile"):
-            raise ValueError(f"backend {backend!r} needs an exported model; a checkpoint runs 'eager' or 'compile'")
+            raise InputError(f"backend {backend!r} needs an exported model; a checkpoint runs 'eager' or 'compile'")
         model, info = load_trained_model(path)
         tb = TorchBackend(model, device, amp, compile=backend == "compile", compile_mode=compile_mode,
                           channels_last=channels_last)
@@ -273,13 +260,13 @@ class Predictor:
     def load(cls, path, device: str = "auto", batch_size: int = 16, backend: str = "auto", **kw) -> "Predictor":
         """``from_onnx`` for a ``.onnx`` file, else ``from_checkpoint`` (``backend`` ``auto``/``eager``: eager)."""
         if backend not in ("auto", *BACKENDS):
-            raise ValueError(f"unknown backend {backend!r}; choose one of auto, {', '.join(BACKENDS)}")
+            raise InputError(f"unknown backend {backend!r}; choose one of auto, {', '.join(BACKENDS)}")
         if is_onnx_file(path):
             if backend not in ("auto", "onnxruntime"):
-                raise ValueError(f"{path} is an ONNX model; it runs with backend onnxruntime, not {backend}")
+                raise InputError(f"{path} is an ONNX model; it runs with backend onnxruntime, not {backend}")
             return cls.from_onnx(path, device, batch_size, **kw)
         if backend == "onnxruntime":
-            raise ValueError(f"{path} is not an .onnx file; export it first (python -m train.export)")
+            raise InputError(f"{path} is not an .onnx file; export it first (python -m train.export)")
         return cls.from_checkpoint(path, device, batch_size, backend="eager" if backend == "auto" else backend, **kw)
 
     @property

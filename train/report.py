@@ -28,10 +28,21 @@ from PIL import Image, ImageDraw
 from pipeline.core.fileio import atomic_write
 
 from .data import load_annotations, resolve_split
+from .evaluate import format_table
 from .data.crop import crop_box
 from .data.dataset import read_rgb
 from .logs import plot_curves, read_jsonl
 from .metrics import BINS, iou, occlusion_rate
+from .predictor import Predictor
+
+# The paper's ViTA-SimData results (REFERENCE.md section 1): mIoU_A / mIoU_V / mIoU_O; the
+# paper gives no per-bin numbers for ViTA-SimData. Its occlusion-rate shares low / medium / high.
+PAPER_ROWS = {
+    "paper: ViTA-Seg dual head": (91.09, 91.48, 58.65),
+    "paper: ViTA-Seg single head": (88.31, 91.01, 49.33),
+    "paper: C2F-Seg": (85.17, 90.67, 53.28),
+}
+PAPER_BIN_SHARES = {"low": 43.50, "medium": 33.69, "high": 22.81}
 
 BIN_TITLES = {"non_occluded": "non-occ", "low": "low", "medium": "medium", "high": "high"}
 CPU_TIER = {"delta_mIoU_A": 3.0, "mIoU_O": 30.0, "minutes_on_2_cores": 40.0}
@@ -43,8 +54,6 @@ def _f(v) -> str:
 
 def table_rows(eval_result: dict, model_name: str) -> list[tuple[str, dict]]:
     """(name, row) pairs: the model, "amodal = visible", then the paper's rows (no bins)."""
-    from .experiment import PAPER_ROWS
-
     results = eval_result["results"]
     model_key = next(k for k in results if k != "amodal = visible")
     rows = [(model_name, results[model_key]), ("amodal = visible", results["amodal = visible"])]
@@ -54,8 +63,6 @@ def table_rows(eval_result: dict, model_name: str) -> list[tuple[str, dict]]:
 
 
 def markdown_table(rows, shares: dict) -> str:
-    from .experiment import PAPER_BIN_SHARES
-
     head = "| model | mIoU_A | mIoU_V | mIoU_O | " + " | ".join(f"mIoU_O {BIN_TITLES[b]}" for b in BINS) + " |"
     lines = [head, "|" + "---|" * (4 + len(BINS))]
     for name, r in rows:
@@ -116,8 +123,6 @@ def _tile(rgb_crop: np.ndarray, mask: np.ndarray | None, colour, size: int, seco
 
 def contact_sheet(checkpoint: Path, dataset: Path, n: int = 8, tile: int = 112) -> tuple[Image.Image, list[dict]]:
     """Val predictions on instances whose hidden parts are large; rows of five tiles."""
-    from .predictor import Predictor
-
     ann, root = resolve_split(dataset, "val")
     data = load_annotations(ann, root)
     predictor = Predictor.from_checkpoint(checkpoint, device="cpu", batch_size=16)
@@ -168,6 +173,19 @@ def contact_sheet(checkpoint: Path, dataset: Path, n: int = 8, tile: int = 112) 
     return out, rows
 
 
+def held_out_check(dataset: Path) -> dict:
+    """Object models (``asset``) in each split and how many the val split shares with train."""
+    assets = {}
+    for split in ("train", "val"):
+        with open(dataset / "annotations" / f"{split}.json") as f:
+            anns = json.load(f)["annotations"]
+        assets[split] = {a.get("asset") for a in anns}
+    if None in assets["train"] or None in assets["val"]:
+        return {"known": False}
+    shared = sorted(assets["train"] & assets["val"])
+    return {"known": True, "train_models": len(assets["train"]), "val_models": len(assets["val"]), "shared": shared}
+
+
 def _png_bytes(img: Image.Image) -> bytes:
     buf = io.BytesIO()
     img.save(buf, format="PNG")
@@ -193,8 +211,6 @@ def timings_table(stages: dict) -> tuple[str, float, float]:
 
 def write_report(exp, timings_only: bool = False) -> Path:
     """Write OUT/report from the experiment's evaluation, training log and configs."""
-    from .experiment import held_out_check
-
     rd = exp.report_dir
     rd.mkdir(parents=True, exist_ok=True)
     timing_md, wall, cpu = timings_table(exp.state["stages"])
@@ -210,8 +226,6 @@ def write_report(exp, timings_only: bool = False) -> Path:
     shares = {b: model["bins"][b]["share"] for b in BINS}
     table = markdown_table(rows, shares)
     _write(rd / "table.md", table + "\n")
-    from .evaluate import format_table
-
     _write(rd / "table.txt", format_table(result["dataset"], {n: r for n, r in rows[:2]}) + "\n")
     log = exp.train_dir / "log.jsonl"
     records = read_jsonl(log) if log.is_file() else []
