@@ -10,8 +10,7 @@ import ast
 import os
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-# train/ joins once its cycles are gone (train.export <-> train.predictor, train.experiment <-> train.report).
-PACKAGES = ("pipeline",)
+PACKAGES = ("pipeline", "train")
 
 
 def _modules(packages) -> dict:
@@ -92,6 +91,8 @@ def test_the_cycle_finder_sees_function_level_imports(tmp_path):
     assert "pipeline.core.config" in import_graph(("pipeline",))["pipeline.core.dataset"]
     # generate.py imports the Blender layer only inside functions: those edges count.
     assert "pipeline.blender.passes" in import_graph(("pipeline",))["pipeline.generate"]
+    # train.fit imports the training engine only inside main: that edge counts too.
+    assert "train.engine" in import_graph(("train",))["train.fit"]
 
 
 def test_no_import_cycles():
