@@ -206,3 +206,188 @@ def test_randomly_damaged_datasets_never_pass_the_checker(quick_dataset, tmp_pat
                                   capture_output=True, text=True, cwd=ROOT, timeout=300)
             assert proc.returncode == 1 and "Traceback" not in proc.stdout + proc.stderr, (what, proc.stderr[-2000:])
         shutil.rmtree(root)
+
+
+# ---------------------------------------------------------------- the trainer's configs and commands
+
+TRAIN_CONFIGS = sorted(os.path.join(ROOT, "train", "configs", n) for n in os.listdir(os.path.join(ROOT, "train", "configs"))
+                       if n.endswith(".toml"))
+
+
+def one_line_or_clean(rc, err, what):
+    """The outcome a command may have: a clean run (0), or bad input in one line (2); no traceback."""
+    assert "Traceback" not in err, (what, err[-3000:])
+    assert rc in (0, 2), (what, rc, err[-3000:])
+    if rc == 2:
+        assert len([line for line in err.splitlines() if line.startswith("error:")]) == 1, (what, err[-3000:])
+
+
+def mutate_toml(rng: random.Random, text: str) -> tuple[str, str]:
+    """One random edit of a TOML file's text: a value replaced, a line dropped, doubled or renamed."""
+    lines = text.splitlines()
+    assigned = [i for i, line in enumerate(lines) if "=" in line and not line.lstrip().startswith("#")]
+    headers = [i for i, line in enumerate(lines) if line.startswith("[")]
+    kind = rng.choice(["value", "value", "value", "drop", "double", "unknown_key", "rename_section", "junk"])
+    if kind == "value" and assigned:
+        i = rng.choice(assigned)
+        lines[i] = lines[i].split("=", 1)[0] + "= " + random_value(rng)
+    elif kind == "drop" and lines:
+        del lines[rng.randrange(len(lines))]
+    elif kind == "double" and assigned:
+        i = rng.choice(assigned)
+        lines.insert(i, lines[i])
+    elif kind == "unknown_key" and headers:
+        lines.insert(rng.choice(headers) + 1, f"{rng.choice(['lr', 'nonsense', 'batch'])} = {random_value(rng)}")
+    elif kind == "rename_section" and headers:
+        lines[rng.choice(headers)] = rng.choice(["[optimizer]", "[Model]", "[]", "[train.sub]", "[[data]]"])
+    else:
+        lines.insert(rng.randrange(len(lines) + 1), rng.choice(["\x00", "= 3", "[", "key", "a.b.c = 1", "\ufeff"]))
+    return "\n".join(lines) + "\n", kind
+
+
+@pytest.fixture(scope="module")
+def empty_dataset(tmp_path_factory):
+    """A dataset in the project's layout whose splits hold no instance: a valid config stops at
+    "fewer training instances than one optimiser step needs" (exit 2) before any model is built."""
+    from train.data.toy import export_toy_dataset
+
+    root = export_toy_dataset(tmp_path_factory.mktemp("empty"), {"train": 1, "val": 1}, seed=0, size=32)
+    for split in ("train", "val"):
+        path = root / "annotations" / f"{split}.json"
+        data = json.loads(path.read_text())
+        data["annotations"] = []
+        path.write_text(json.dumps(data))
+    return root
+
+
+def test_random_mutations_of_the_shipped_train_configs_exit_2_in_one_line(tmp_path, empty_dataset):
+    import torch
+
+    from pipeline.core.runner import run
+    from train import fit
+
+    rng = random.Random(SEED + 3)
+    threads = torch.get_num_threads()
+    outcomes = {}
+    try:
+        for n in range(120):
+            source = rng.choice(TRAIN_CONFIGS)
+            text = open(source).read()
+            for _ in range(rng.randint(1, 3)):
+                text, kind = mutate_toml(rng, text)
+            path = tmp_path / f"c{n}.toml"
+            path.write_text(text)
+            out = tmp_path / f"run{n}"
+            argv = ["--config", str(path), "--set", f"train.out_dir={out}", "--set", "train.threads=1"]
+            for item in (f"data.root={empty_dataset}", "data.format=amodal_studio", "data.train_ann=", "data.val_ann=",
+                         "data.train_images=", "data.val_images=", "model.pretrained=", "model.init_from="):
+                argv += ["--set", item]  # the shipped configs' own data and weights are not in this repository
+            rc, err = run_main(lambda a: run(fit.main, a), argv)  # an exception here is the bug this test is for
+            one_line_or_clean(rc, err, (os.path.basename(source), text))
+            assert rc == 2, (os.path.basename(source), text, err)  # the empty dataset refuses every valid config
+            assert not out.exists(), ("a refused run wrote", text)
+            line = next(x for x in err.splitlines() if x.startswith("error:"))
+            outcomes["valid" if "fewer than one optimiser step" in line else "invalid"] = outcomes.get(
+                "valid" if "fewer than one optimiser step" in line else "invalid", 0) + 1
+    finally:
+        torch.set_num_threads(threads)
+    assert outcomes.get("valid", 0) >= 5 and outcomes.get("invalid", 0) >= 30, outcomes
+
+
+def _values(tmp_path, tiny_root, train_cfg):
+    """Argument values of each kind a careless or hostile user might pass."""
+    (tmp_path / "file.txt").write_text("not json")
+    (tmp_path / "folder").mkdir(exist_ok=True)
+    (tmp_path / "garbage.pt").write_bytes(os.urandom(512))
+    (tmp_path / "garbage.onnx").write_bytes(os.urandom(512))
+    t = str(tmp_path)
+    paths = [f"{t}/none.pt", f"{t}/file.txt", f"{t}/folder", f"{t}/file.txt/under", f"{t}/garbage.pt",
+             f"{t}/garbage.onnx", str(tiny_root), str(train_cfg), "presets/quick.toml", ""]
+    return {
+        "path": paths,
+        "out": [f"{t}/folder", f"{t}/file.txt", f"{t}/file.txt/under", "", "FRESH"],
+        "int": ["-1", "0", "1", "2", "999", "x", "1e400", ""],
+        "float": ["-1", "0", "0.5", "2", "nan", "inf", "x"],
+        "word": ["auto", "cpu", "cuda:7", "val", "nosplit", "onnxruntime", "eager", "compile", "c2f", "vita", "amodal",
+                 "visible", "kins2020", "uoais", "x", "", "render,paint", "render"],
+        "set": ["optim.lr=nan", "optim.lr=1e-5", "bogus.key=1", "noequals", "train.max_steps=1", "data.crop_size=20",
+                "optim.lr", "render.samples=2", "train.device=gpu"],
+    }
+
+
+# Each command: its flags with the kind of value they take, a base command line (nearly valid:
+# evaluate's scores the baseline, fit's stops at the empty dataset, experiment's runs only its
+# render stage on an existing export) and the flags a mutation keeps, so no draw trains a model.
+COMMANDS = {
+    "evaluate": ({"--checkpoint": "path", "--backend": "word", "--data": "path", "--split": "word", "--ann": "path",
+                  "--images": "path", "--format": "word", "--protocol": "word", "--crop-enlarge": "float",
+                  "--crop-size": "int", "--crop-on": "word", "--device": "word", "--batch-size": "int",
+                  "--max-images": "int", "--out": "out", "--skip-unreadable": "switch"},
+                 ["--data", "TINY", "--split", "val", "--device", "cpu"], ()),
+    "export": ({"--checkpoint": "path", "--out": "out", "--opset": "int", "--int8": "out", "--no-verify": "switch"},
+               ["--checkpoint", "GARBAGE", "--out", "FRESH"], ()),
+    "predict": ({"--checkpoint": "path", "--data": "path", "--split": "word", "--ann": "path", "--images": "path",
+                 "--format": "word", "--detections": "path", "--out": "out", "--device": "word", "--batch-size": "int",
+                 "--backend": "word"},
+                ["--checkpoint", "GARBAGE", "--data", "TINY", "--out", "FRESH"], ()),
+    "fit": ({"--config": "path", "--set": "set", "--resume": "path", "--init-from": "path", "--stop-after": "int",
+             "--allow-change": "word"},
+            ["--config", "CFG", "--set", "train.out_dir=FRESH"], ()),
+    "experiment": ({"--preset": "path", "--dataset": "path", "--train-config": "path", "--out": "out",
+                    "--render-set": "set", "--render-jobs": "int", "--set-train": "set", "--stages": "word"},
+                   ["--dataset", "TINY", "--train-config", "CFG", "--out", "FRESH", "--stages", "render"], ("--stages",)),
+}
+
+
+def _mutated_argv(rng, name, values, fresh):
+    flags, base, kept = COMMANDS[name]
+    pairs, i = [], 0
+    while i < len(base):
+        pairs.append([base[i], base[i + 1]] if flags[base[i]] != "switch" else [base[i]])
+        i += len(pairs[-1])
+    for _ in range(rng.randint(1, 3)):
+        op = rng.choice(["replace", "replace", "drop", "add"])
+        if op == "replace" and pairs:
+            pair = rng.choice(pairs)
+            if len(pair) == 2:
+                choices = values[flags[pair[0]]]
+                pair[1] = rng.choice([c for c in choices if not (pair[0] == "--stages" and c == "")] or choices)
+        elif op == "drop" and pairs:
+            victim = rng.randrange(len(pairs))
+            if pairs[victim][0] not in kept:
+                del pairs[victim]
+        else:
+            flag = rng.choice(sorted(set(flags) - set(kept)))
+            pairs.append([flag] if flags[flag] == "switch" else [flag, rng.choice(values[flags[flag]])])
+    return [v.replace("FRESH", fresh) for pair in pairs for v in pair]
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_random_argv_through_the_trainer_commands_exit_0_or_2_in_one_line(tmp_path, empty_dataset, name):
+    import importlib
+
+    from pipeline.core.runner import run
+
+    main = importlib.import_module(f"train.{name}").main
+    rng = random.Random(f"{SEED}-{name}")
+    tiny = empty_dataset.parent / "tiny"
+    if not tiny.exists():
+        from train.data.toy import export_toy_dataset
+
+        export_toy_dataset(tiny, {"train": 2, "val": 2}, seed=2, size=32)
+    cfg = tmp_path / "train.toml"  # valid; data.root is the empty dataset, so a run stops before training
+    cfg.write_text(f'[model]\nname = "vita_dual_micro"\n[data]\nroot = "{empty_dataset}"\nformat = "amodal_studio"\n'
+                   f'crop_size = 32\nnum_workers = 0\n[train]\nmax_steps = 2\nthreads = 1\n')
+    values = _values(tmp_path, tiny, cfg)
+    values = {k: [v.replace("TINY", str(tiny)) for v in vs] for k, vs in values.items()}
+    COMMANDS_BASE = {"TINY": str(tiny), "GARBAGE": str(tmp_path / "garbage.pt"), "CFG": str(cfg)}
+    outcomes = {0: 0, 2: 0}
+    for n in range(40):
+        fresh = str(tmp_path / f"fresh{n}" / "out")
+        argv = [COMMANDS_BASE.get(a, a) for a in _mutated_argv(rng, name, values, fresh)]
+        rc, err = run_main(lambda a: run(main, a), argv)  # an exception here is the bug this test is for
+        one_line_or_clean(rc, err, argv)
+        outcomes[rc] += 1
+        if rc == 2:
+            assert not os.path.exists(os.path.dirname(fresh)), ("a refused command wrote", argv)
+    assert outcomes[2] >= 10, outcomes

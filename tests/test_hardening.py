@@ -491,7 +491,7 @@ def checkpoints(tmp_path_factory):
 @pytest.mark.parametrize("name, expected", [
     ("random.pt", "not a readable trainer checkpoint"),
     ("truncated.pt", "not a readable trainer checkpoint"),
-    ("crafted.pt", "not a readable trainer checkpoint"),
+    ("crafted.pt", "refused for safety: it holds pickled Python objects or code (posix.system)"),
     ("other_model.pt", "its weights are not this model's"),
 ])
 def test_damaged_checkpoints_exit_2_in_one_line(toy, checkpoints, capsys, name, expected):
@@ -499,4 +499,5 @@ def test_damaged_checkpoints_exit_2_in_one_line(toy, checkpoints, capsys, name, 
     assert proc.returncode == 2
     line = one_error_line(proc)
     assert expected in line and name in line and len(line) < 600
+    assert "weights_only" not in line and "Re-running" not in line  # never the advice that would run the code
     assert not (checkpoints / "pwned").exists(), "the crafted pickle ran code"

@@ -7,6 +7,8 @@ the RNG states (as tensors) and the resolved config, so a resumed run continues 
 from __future__ import annotations
 
 import os
+import pickle
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,7 +49,8 @@ def set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def save_checkpoint(path: str | Path, model, optimizer, scheduler, state: TrainState, config: dict) -> Path:
+def save_checkpoint(path: str | Path, model, optimizer, scheduler, state: TrainState, config: dict,
+                    fingerprint: dict | None = None) -> Path:
     """Write a checkpoint atomically (temporary file, then rename).
 
     Args:
@@ -57,6 +60,7 @@ def save_checkpoint(path: str | Path, model, optimizer, scheduler, state: TrainS
         scheduler: its LR scheduler.
         state: step and data position.
         config: resolved config as plain nested dicts.
+        fingerprint: what the run is made of (``train.fingerprint.run_fingerprint``), plain types.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -68,6 +72,7 @@ def save_checkpoint(path: str | Path, model, optimizer, scheduler, state: TrainS
         "state": {"step": state.step, "epoch": state.epoch, "micro": state.micro},
         "rng": rng_state(),
         "config": config,
+        "fingerprint": fingerprint or {},
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(payload, tmp)
@@ -75,22 +80,66 @@ def save_checkpoint(path: str | Path, model, optimizer, scheduler, state: TrainS
     return path
 
 
-def load_checkpoint(path: str | Path) -> dict:
-    """Read a trainer checkpoint (``weights_only=True``: no code in it runs).
+def read_torch_file(path: str | Path, what: str = "trainer checkpoint"):
+    """``torch.load(path, weights_only=True)`` with one-line errors naming the file.
+
+    Only tensors and plain Python values are read: a file that holds pickled objects or code
+    is refused for safety, and nothing in it runs.
 
     Raises:
-        FileNotFoundError: naming the path.
-        InputError: naming the path when the file is not a readable trainer checkpoint
-            (random bytes, truncated, a pickle that would run code, another program's file).
+        MissingInput: naming the path (also a ``FileNotFoundError``).
+        InputError: naming the path when the file holds pickled objects or code, or is not a
+            readable PyTorch file (random bytes, truncated, another program's file).
     """
     path = Path(path)
     if not path.is_file():
         raise MissingInput(f"checkpoint not found: {path}")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for bad files
-        first = (str(exc).strip().splitlines() or [""])[0][:200]
-        raise InputError(f"{path}: not a readable trainer checkpoint ({type(exc).__name__}: {first})") from None
+        reason = _reason(exc)
+        named = re.search(r"GLOBAL ([\w.]+)", reason)
+        if isinstance(exc, pickle.UnpicklingError) and named:
+            raise InputError(f"{path}: refused for safety: it holds pickled Python objects or code ({named.group(1)}), "
+                             f"which a {what} never needs; nothing in it was run") from None
+        raise InputError(f"{path}: not a readable {what} ({type(exc).__name__}: {reason})") from None
+
+
+def _reason(exc: Exception) -> str:
+    """The line of torch's message that says what is wrong, without its advice on loading anyway."""
+    advice = ("weights_only", "weights only", "re-running", "check the documentation", "please file an issue",
+              "in pytorch 2.6", "trusted source")
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    useful = [line for line in lines if not any(a in line.lower() for a in advice)]
+    return (useful or ["unreadable"])[0][:200]
+
+
+def _first_line(exc: Exception) -> str:
+    return (str(exc).strip().splitlines() or [""])[0][:200]
+
+
+def check_finite(state: dict, path: str | Path) -> None:
+    """Refuse weights holding NaN or infinity: a model that learned nothing scores 0 without a word.
+
+    Raises:
+        InputError: naming the file, how many tensors are affected and the first one.
+    """
+    bad = [k for k, v in state.items() if isinstance(v, torch.Tensor) and v.is_floating_point()
+           and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise InputError(f"{path}: {len(bad)} of its weight tensors hold NaN or infinite values (e.g. {bad[0]}); "
+                         f"refused: a diverged run's checkpoint")
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Read a trainer checkpoint (``weights_only=True``: no code in it runs).
+
+    Raises:
+        MissingInput: naming the path.
+        InputError: naming the path when the file is not a readable trainer checkpoint
+            (random bytes, truncated, a pickle that would run code, another program's file).
+    """
+    ckpt = read_torch_file(path)
     if not isinstance(ckpt, dict):
         raise InputError(f"{path}: not a ViTA-Seg trainer checkpoint (holds a {type(ckpt).__name__})")
     missing = [k for k in ("model", "config") if k not in ckpt]
@@ -106,7 +155,7 @@ def load_model_weights(model, state: dict, path: str | Path) -> None:
 
     Raises:
         InputError: the weights are another model's (missing / unexpected keys, other shapes),
-            summarised instead of torch's list of every key.
+            summarised instead of torch's list of every key, or hold NaN / infinity.
     """
     own = model.state_dict()
     missing = [k for k in own if k not in state]
@@ -118,8 +167,8 @@ def load_model_weights(model, state: dict, path: str | Path) -> None:
             if keys:
                 parts.append(f"{len(keys)} keys {label} (e.g. {keys[0]})")
         raise InputError(f"{path}: its weights are not this model's ({type(model).__name__}): {'; '.join(parts)}")
+    check_finite(state, path)
     try:
         model.load_state_dict(state)
     except (RuntimeError, TypeError) as exc:
-        first = (str(exc).strip().splitlines() or [""])[0][:200]
-        raise InputError(f"{path}: its weights do not load ({first})") from None
+        raise InputError(f"{path}: its weights do not load ({_first_line(exc)})") from None

@@ -25,6 +25,8 @@ def annotation_source(args: argparse.Namespace) -> tuple[Path, Path]:
 def check_model_files(paths, flag: str = "--checkpoint") -> None:
     """Each trainer checkpoint or exported model named by ``flag`` exists (before any work)."""
     for path in [paths] if isinstance(paths, (str, Path)) else paths:
+        if not str(path):
+            raise InputError(f"{flag}: empty path; give a checkpoint (.pt) or an exported model (.onnx)")
         if not Path(path).is_file():
             raise MissingInput(f"checkpoint not found: {path}" if Path(path).suffix != ".onnx"
                                else f"ONNX model not found: {path}")

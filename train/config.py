@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,16 +169,40 @@ def config_from_dict(data: dict, source: str = "<dict>") -> Config:
 
 
 def _check_ranges(cfg: Config, source: str) -> None:
+    m, d, a, o, lo, t = cfg.model, cfg.data, cfg.augment, cfg.optim, cfg.loss, cfg.train
     checks = [
-        ("data.crop_size", cfg.data.crop_size > 0 and cfg.data.crop_size % 16 == 0, "a positive multiple of 16"),
-        ("optim.lr", cfg.optim.lr > 0, "> 0"),
-        ("optim.batch_size", cfg.optim.batch_size >= 1, ">= 1"),
-        ("optim.grad_accum", cfg.optim.grad_accum >= 1, ">= 1"),
-        ("optim.warmup_steps", cfg.optim.warmup_steps >= 0, ">= 0"),
-        ("train.epochs", cfg.train.epochs >= 1 or cfg.train.max_steps > 0, ">= 1 (or set train.max_steps)"),
-        ("data.num_workers", cfg.data.num_workers >= 0, ">= 0"),
-        ("data.cache_mb", cfg.data.cache_mb >= 0, ">= 0"),
-        ("train.threads", cfg.train.threads >= 0, ">= 0"),
+        ("model.drop_path", 0 <= m.drop_path < 1, "in [0, 1)"),
+        ("data.crop_size", 16 <= d.crop_size <= 1024 and d.crop_size % 16 == 0, "a multiple of 16 in 16..1024"),
+        ("data.crop_pad", d.crop_pad >= 0, ">= 0"),
+        ("data.crop_enlarge", d.crop_enlarge >= 0, ">= 0"),
+        ("data.min_visible_area", d.min_visible_area >= 0, ">= 0"),
+        ("data.num_workers", 0 <= d.num_workers <= 256, "in 0..256"),
+        ("data.cache_mb", d.cache_mb >= 0, ">= 0"),
+        ("augment.hflip", 0 <= a.hflip <= 1, "a probability in [0, 1]"),
+        ("augment.color_jitter", 0 <= a.color_jitter <= 1, "in [0, 1]"),
+        ("augment.mask_morph", 0 <= a.mask_morph <= 1, "a probability in [0, 1]"),
+        ("augment.mask_morph_max", 0 <= a.mask_morph_max <= 64, "in 0..64 pixels"),
+        ("augment.box_jitter", 0 <= a.box_jitter <= 1, "in [0, 1]"),
+        ("optim.lr", o.lr > 0, "> 0"),
+        ("optim.betas", all(0 <= b < 1 for b in o.betas), "two numbers in [0, 1)"),
+        ("optim.weight_decay", o.weight_decay >= 0, ">= 0"),
+        ("optim.batch_size", o.batch_size >= 1, ">= 1"),
+        ("optim.grad_accum", o.grad_accum >= 1, ">= 1"),
+        ("optim.clip_grad", o.clip_grad >= 0, ">= 0"),
+        ("optim.warmup_steps", o.warmup_steps >= 0, ">= 0"),
+        ("optim.min_lr_ratio", 0 <= o.min_lr_ratio <= 1, "in [0, 1]"),
+        ("loss.amodal_weight", lo.amodal_weight >= 0, ">= 0"),
+        ("loss.occluded_weight", lo.occluded_weight >= 0, ">= 0"),
+        ("train.epochs", t.epochs >= 1 or t.max_steps > 0, ">= 1 (or set train.max_steps)"),
+        ("train.max_steps", t.max_steps >= 0, ">= 0"),
+        ("train.seed", 0 <= t.seed < 2**32, "in 0..2**32-1"),
+        ("train.device", re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", t.device) is not None, "auto, cpu, mps, cuda or cuda:N"),
+        ("train.threads", 0 <= t.threads <= 1024, "in 0..1024"),
+        ("train.log_every", t.log_every >= 1, ">= 1"),
+        ("train.eval_every", t.eval_every >= -1, ">= -1 (-1 = never, 0 = every epoch)"),
+        ("train.eval_max_images", t.eval_max_images >= 0, ">= 0"),
+        ("train.ckpt_every", t.ckpt_every >= 0, ">= 0"),
+        ("train.keep_checkpoints", t.keep_checkpoints >= 0, ">= 0"),
     ]
     for key, ok, want in checks:
         if not ok:

@@ -12,11 +12,12 @@ from torch.nn.parallel import DistributedDataParallel
 
 from pipeline.core.fileio import atomic_write
 
-from .checkpoint import TrainState, load_checkpoint, save_checkpoint, set_rng_state
+from .checkpoint import TrainState, check_finite, load_checkpoint, save_checkpoint, set_rng_state
 from .config import Config, ConfigError, config_to_dict, dump_toml
 from .data import AugmentSpec, CropDataset, CropSpec, finish_batch, load_annotations, resolve_split
 from .data.formats import AmodalSet
 from .errors import InputError
+from .fingerprint import History, resume_changes, run_fingerprint
 from .distributed import DistInfo, barrier, cleanup, replicas_in_sync, setup_distributed
 from .logs import append_jsonl, plot_curves, read_jsonl
 from .losses import vita_loss
@@ -76,9 +77,13 @@ class Trainer:
         cfg: the resolved config.
         resume: checkpoint to continue from exactly, or None.
         log: print progress lines (rank 0 only).
+        allow_change: fingerprint names (``optim.lr``, ...) a resume may change deliberately;
+            any other change from what the checkpoint was made of is refused.
+
+    Nothing is written until ``fit``: everything that can be refused is checked here.
     """
 
-    def __init__(self, cfg: Config, resume: str | Path | None = None, log: bool = True):
+    def __init__(self, cfg: Config, resume: str | Path | None = None, log: bool = True, allow_change=()):
         self.cfg = cfg
         if cfg.train.threads > 0:
             torch.set_num_threads(cfg.train.threads)
@@ -91,6 +96,10 @@ class Trainer:
         torch.manual_seed(cfg.train.seed)
         self.train_set = load_split(cfg, "train")
         self.val_set = load_split(cfg, "val")
+        for data in (self.train_set, self.val_set):
+            if data is not None:
+                data.check_images()  # missing, undecodable or resized pictures: refused before any write
+        self.fingerprint = run_fingerprint(cfg)
         aug = AugmentSpec(**{k: v for k, v in config_to_dict(cfg)["augment"].items() if k != "enabled"})
         self.dataset = CropDataset(self.train_set, crop_spec(cfg), aug if cfg.augment.enabled else None, cfg.data.crop_on,
                                    cache_mb=cfg.data.cache_mb, raw=True)
@@ -106,12 +115,13 @@ class Trainer:
         self.total_steps = cfg.train.max_steps or cfg.train.epochs * self.steps_per_epoch
         self.model = build_model(cfg.model.name, cfg.data.crop_size, cfg.model.block, cfg.model.drop_path)
         self.state = TrainState()
+        self.resumed_from, self.changes = resume, {}
         ckpt = load_checkpoint(resume) if resume else None
         if ckpt is None:
             self._initialise_weights()
-            log = self.out / "log.jsonl"
-            if self.dist.is_main and log.is_file():  # a fresh run: records of an earlier, checkpoint-less one go
-                log.unlink()
+        else:
+            check_finite(ckpt["model"], resume)
+            self.changes = resume_changes(ckpt, self.fingerprint, allow_change, resume, self.out / "history.jsonl")
         self.model.to(self.device)
         self.optimizer = torch.optim.AdamW(param_groups(self.model, o.weight_decay), lr=o.lr, betas=o.betas)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -142,10 +152,33 @@ class Trainer:
             self.state = TrainState(**ckpt["state"])
             set_rng_state(ckpt["rng"])
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            raise InputError(f"{path}: does not fit this run's model / optimiser ({type(e).__name__}: {e})") from None
+            first = (str(e).strip().splitlines() or [""])[0][:200]
+            raise InputError(f"{path}: does not fit this run's model / optimiser ({type(e).__name__}: {first})") from None
+        self._apply_allowed_changes(ckpt.get("config", {}).get("optim", {}))
         if self.dist.is_main:
             self._trim_log()
         self._print(f"resumed from {path} at step {self.state.step} (epoch {self.state.epoch}, micro-batch {self.state.micro})")
+
+    def _apply_allowed_changes(self, old: dict) -> None:
+        """Make a deliberate change (``--allow-change``) take effect instead of the checkpoint's values.
+
+        The optimiser state restores the old learning rate, betas and weight decay; another
+        batch size or accumulation re-counts the position within the epoch in samples.
+        """
+        o, s = self.cfg.optim, self.state
+        if (old.get("lr"), list(old.get("betas", [])), old.get("weight_decay")) != (o.lr, list(o.betas), o.weight_decay):
+            for i, g in enumerate(self.optimizer.param_groups):
+                g["initial_lr"], g["betas"] = o.lr, tuple(o.betas)
+                g["weight_decay"] = o.weight_decay if i == 0 else 0.0  # param_groups: decay, then no decay
+            self.scheduler.base_lrs = [o.lr] * len(self.optimizer.param_groups)
+            for g, factor in zip(self.optimizer.param_groups, self.scheduler.lr_lambdas):
+                g["lr"] = o.lr * factor(self.scheduler.last_epoch)
+            self.scheduler._last_lr = [g["lr"] for g in self.optimizer.param_groups]
+        if (old.get("batch_size"), old.get("grad_accum")) != (o.batch_size, o.grad_accum) and s.micro:
+            micro = s.micro * int(old.get("batch_size", o.batch_size)) // o.batch_size
+            s.micro = micro - micro % o.grad_accum
+            if s.micro >= self.steps_per_epoch * o.grad_accum:
+                s.epoch, s.micro = s.epoch + 1, 0
 
     def _trim_log(self) -> None:
         """Drop log records past the resumed step (a killed run logged steps it never saved)."""
@@ -190,11 +223,11 @@ class Trainer:
         """Write ``last.pt`` (and ``checkpoints/step_N.pt``) on rank 0."""
         if not self.dist.is_main:
             return None
-        cfgd = config_to_dict(self.cfg)
-        path = save_checkpoint(self.out / "last.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd)
+        cfgd, fp = config_to_dict(self.cfg), self.fingerprint
+        path = save_checkpoint(self.out / "last.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd, fp)
         if tag:
             step_dir = self.out / "checkpoints"
-            save_checkpoint(step_dir / f"{tag}.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd)
+            save_checkpoint(step_dir / f"{tag}.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd, fp)
             old = sorted(step_dir.glob("step_*.pt"))[: -self.cfg.train.keep_checkpoints or None]
             for p in old if self.cfg.train.keep_checkpoints > 0 else []:
                 p.unlink()
@@ -240,9 +273,7 @@ class Trainer:
         """
         cfg, o, s = self.cfg, self.cfg.optim, self.state
         if self.dist.is_main:
-            self.out.mkdir(parents=True, exist_ok=True)
-            atomic_write(str(self.out / "config.json"), json.dumps(config_to_dict(cfg), indent=2).encode())
-            atomic_write(str(self.out / "config.toml"), dump_toml(config_to_dict(cfg)).encode())
+            self._record_start()
         self._print(
             f"training {cfg.model.name} on {len(self.dataset)} instances ({self.train_set.format}), "
             f"{self.dist.world_size} rank(s) on {self.device}, {self.steps_per_epoch} steps/epoch, {self.total_steps} steps"
@@ -283,6 +314,22 @@ class Trainer:
         barrier(self.dist)
         self._print(f"done at step {s.step}; checkpoint {path}")
         return self.out / "last.pt"
+
+    def _record_start(self) -> None:
+        """The run folder's record: its first config (written once, never overwritten by a resume)
+        and a history entry for this start or resume, with any deliberate change."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        fresh = self.resumed_from is None
+        if fresh:  # a new run: records of an earlier, checkpoint-less attempt go
+            (self.out / "log.jsonl").unlink(missing_ok=True)
+        cfgd = config_to_dict(self.cfg)
+        if fresh or not (self.out / "config.toml").is_file():
+            atomic_write(str(self.out / "config.json"), json.dumps(cfgd, indent=2).encode())
+            atomic_write(str(self.out / "config.toml"), dump_toml(cfgd).encode())
+        entry = {"event": "start" if fresh else "resume", "step": self.state.step}
+        if not fresh:
+            entry.update(checkpoint=str(self.resumed_from), changes=self.changes)
+        History(self.out / "history.jsonl").append({**entry, "fingerprint": self.fingerprint})
 
     def _forward_backward(self, batch: dict, sync: bool) -> dict:
         batch = finish_batch(batch, self.device)

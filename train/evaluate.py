@@ -20,11 +20,11 @@ from pathlib import Path
 
 from pipeline.core.fileio import atomic_write, read_json
 from pipeline.core.rle import decode_checked
-from pipeline.core.runner import ArgumentParser, run
+from pipeline.core.runner import ArgumentParser, check_output_file, run
 
-from .cli import annotation_source
+from .cli import annotation_source, check_at_least, check_model_files
 from .data import CropSpec, load_annotations
-from .errors import InputError, MissingInput
+from .errors import InputError
 from .metrics import BINS, PROTOCOLS
 from .predictor import Predictor
 from .scoring import score_split
@@ -106,7 +106,9 @@ def unreadable_instances(ann_file: Path, image_root: Path, fmt: str = "auto",
 
                 with Image.open(path) as pic:
                     pic.load()
-                checked[im["id"]] = ""
+                    size = pic.size
+                checked[im["id"]] = "" if size == (im["width"], im["height"]) else (
+                    f"image {path} is {size[0]}x{size[1]} pixels, its entry says {im['width']}x{im['height']}")
             except FileNotFoundError:
                 checked[im["id"]] = f"image {path} is missing"
             except Exception as exc:  # PIL raises many kinds for damaged files
@@ -158,10 +160,16 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     a = parse_args(argv)
+    if a.out is not None:
+        check_output_file(a.out, "--out")  # before the scoring, not after it
+    check_at_least(a.batch_size, 1, "--batch-size")
+    check_at_least(a.max_images, 0, "--max-images")
+    if a.crop_size is not None and (a.crop_size < 16 or a.crop_size % 16):
+        raise InputError(f"--crop-size: expected a positive multiple of 16, got {a.crop_size}")
+    if a.crop_enlarge is not None and not (math.isfinite(a.crop_enlarge) and a.crop_enlarge >= 0):
+        raise InputError(f"--crop-enlarge: expected a finite number >= 0, got {a.crop_enlarge}")
     ann, images = annotation_source(a)
-    for path in a.checkpoint:
-        if not Path(path).is_file():
-            raise MissingInput(f"checkpoint not found: {path}")
+    check_model_files(a.checkpoint)
     problems, bad = unreadable_instances(ann, images, a.format, a.max_images)
     if problems and not a.skip_unreadable:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
@@ -187,13 +195,16 @@ def main(argv=None) -> dict:
     print(f"{ann}: scoring {len(data.instances)} of {total} instances ({len(bad)} unreadable, "
           f"{total - len(bad) - len(data.instances)} with no visible pixels)", file=sys.stderr)
     enlarge = a.crop_enlarge if a.crop_enlarge is not None else (2.0 if a.protocol == "c2f" else None)
-    rows = {"amodal = visible": score_split(data, None, a.protocol, a.crop_on, a.max_images)}
+    predictors = []  # every model is read (and refused, if it must be) before any scoring
     for path in a.checkpoint:
         predictor = Predictor.load(path, a.device, a.batch_size, a.backend)
         c = predictor.crop
         if a.crop_size and a.crop_size != c.size and predictor.model is None:
-            raise ValueError(f"{path} takes {c.size}x{c.size} crops; --crop-size {a.crop_size} needs a checkpoint")
+            raise InputError(f"{path} takes {c.size}x{c.size} crops; --crop-size {a.crop_size} needs a checkpoint")
         predictor.crop = CropSpec(a.crop_size or c.size, c.pad, c.enlarge if enlarge is None else enlarge)
+        predictors.append((path, predictor))
+    rows = {"amodal = visible": score_split(data, None, a.protocol, a.crop_on, a.max_images)}
+    for path, predictor in predictors:
         print(f"evaluating {path} on {ann} ({data.format}, {len(data.instances)} instances)", file=sys.stderr)
         rows[Path(path).parent.name + "/" + Path(path).name] = score_split(
             data, predictor, a.protocol, a.crop_on, a.max_images, progress=True

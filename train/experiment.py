@@ -32,19 +32,21 @@ import threading
 import time
 from pathlib import Path
 
-from pipeline.core.fileio import atomic_write, sha256_file, write_json
-from pipeline.core.runner import ArgumentParser, Failed, run
+from pipeline.core.fileio import atomic_write, write_json
+from pipeline.core.runner import ArgumentParser, Failed, check_output_folder, run
 
 from .config import ConfigError, config_to_dict, dump_toml, load_config
+from .data import resolve_split
 from .errors import InputError, MissingInput
+from .fingerprint import changes, file_entry, records_digest, refusal
 from .report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("render", "train", "evaluate", "report")
 STATE = "experiment.json"
 STAGE_INPUTS = {
-    "render": ("preset", "preset_sha256", "render_set", "dataset", "render_jobs"),
-    "train": ("train_config", "train_config_sha256", "set_train"),
+    "render": ("preset", "render_set", "dataset", "render_jobs"),
+    "train": ("train_config", "set_train"),
 }
 
 class StageFailed(Failed):
@@ -61,10 +63,27 @@ def _self_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _upgrade_inputs(old: dict) -> dict:
+    """The inputs of a folder an older version wrote (paths and ``*_sha256`` side by side) as today's entries."""
+    old = dict(old)
+    old.setdefault("render_jobs", 1 if old.get("preset") and not old.get("dataset") else None)
+    for key in ("preset", "train_config"):
+        if f"{key}_sha256" in old:
+            digest = old.pop(f"{key}_sha256")
+            old[key] = {"path": old[key], "sha256": digest} if old.get(key) else None
+    if isinstance(old.get("dataset"), str):
+        old["dataset"] = {"path": old["dataset"]}  # compared by path: the content was not recorded
+    return old
+
+
 class Experiment:
     """One experiment folder: its inputs, stage state and timings (``experiment.json``)."""
 
     def __init__(self, args: argparse.Namespace):
+        for flag, value in (("--preset", args.preset), ("--dataset", args.dataset), ("--train-config", args.train_config),
+                            ("--out", args.out)):
+            if value == "":
+                raise InputError(f"{flag}: empty path")
         self.out = Path(args.out)
         self.preset = Path(args.preset) if args.preset else None
         self.train_config = Path(args.train_config)
@@ -84,6 +103,10 @@ class Experiment:
             raise InputError(f"--render-jobs: expected at least 1, got {self.render_jobs}")
         if self.external is None and self.preset is None:
             raise InputError("give --preset (to render a dataset) or --dataset DIR (an existing export)")
+        if self.external is not None and self.preset is not None:
+            raise InputError(f"--dataset {self.external} and --preset {self.preset}: give one; --preset renders a "
+                             f"dataset into OUT/dataset, --dataset uses an existing export instead")
+        check_output_folder(self.out, "--out")
         if self.preset is not None and not self.preset.is_file():
             raise MissingInput(f"preset not found: {self.preset}")
         if not self.train_config.is_file():
@@ -99,14 +122,19 @@ class Experiment:
         return [f'data.root="{self.dataset}"', f'train.out_dir="{self.train_dir}"', *self.train_set]
 
     def _inputs(self) -> dict:
+        """What the folder is made of, files by content (``train.fingerprint``, as ``train.fit``'s runs)."""
+        dataset = None
+        if self.external:
+            dataset = {"path": str(self.external)}
+            for split in ("train", "val"):
+                ann, root = resolve_split(self.external, split)
+                dataset[split] = records_digest(ann, root)
         return {
-            "preset": str(self.preset) if self.preset else None,
-            "preset_sha256": sha256_file(str(self.preset)) if self.preset and not self.external else None,
+            "preset": file_entry(str(self.preset)) if self.preset else None,
             "render_set": self.render_set if not self.external else [],
             "render_jobs": self.render_jobs if not self.external else None,
-            "dataset": str(self.external) if self.external else None,
-            "train_config": str(self.train_config),
-            "train_config_sha256": sha256_file(str(self.train_config)),
+            "dataset": dataset,
+            "train_config": file_entry(str(self.train_config)),
             "set_train": self.train_set,
         }
 
@@ -130,13 +158,11 @@ class Experiment:
             fixed |= set(STAGE_INPUTS["render"])
         if (self.train_dir / "last.pt").exists():
             fixed |= set(STAGE_INPUTS["render"]) | set(STAGE_INPUTS["train"])
-        old.setdefault("render_jobs", 1 if old.get("preset") and not old.get("dataset") else None)  # older folders
-        changed = [k for k in inputs if k in fixed and old.get(k) != inputs[k]]
+        old = _upgrade_inputs(old)
+        changed = changes(old, inputs, [k for k in inputs if k in fixed])
         if changed:
-            raise InputError(
-                f"{self.out} was made from other inputs ({', '.join(changed)} changed: the contents, not only the "
-                f"paths, are compared); rerun with the original inputs to resume, or choose a new --out"
-            )
+            raise refusal(str(self.out), old, inputs, changed,
+                          "rerun with the original inputs to resume, or choose a new --out")
         state["inputs"] = inputs
         return state
 

@@ -32,14 +32,46 @@ import torch
 from torch import nn
 
 from pipeline.core.fileio import atomic_write, sha256_file
-from pipeline.core.runner import ArgumentParser, Failed, run
+from pipeline.core.runner import ArgumentParser, Failed, check_output_file, run
 
+from .cli import check_model_files
 from .contract import CONTRACT_KEY, CONTRACT_VERSION, contract, flat_metadata, output_names, read_contract  # noqa: F401
 from .data.crop import IMAGENET_MEAN, IMAGENET_STD
+from .errors import InputError
 from .models import VitaSeg
 from .predictor import OrtBackend, load_trained_model
 
 VERIFY_TOLERANCE = 1e-4
+DEFAULT_OPSET = 18
+
+
+def supported_opsets() -> tuple[int, int]:
+    """The opsets the installed exporter writes: (lowest, highest).
+
+    ``torch.onnx.export(dynamo=True)`` builds the graph at its torchlib opset and converts it
+    with onnxscript's version converter, whose supported range this is (an opset below it
+    comes out as the torchlib opset, one above it as a graph ONNX Runtime refuses), capped at
+    what the installed ``onnx`` knows.
+    """
+    import onnx
+
+    try:
+        from onnxscript.version_converter import _version_converter as vc
+
+        low, high = vc.SUPPORTED_MIN_ONNX_OPSET, vc.SUPPORTED_MAX_ONNX_OPSET
+    except (ImportError, AttributeError):  # another onnxscript: the exporter's own opset only
+        from torch.onnx._internal.exporter import _constants
+
+        low = high = _constants.TORCHLIB_OPSET
+    return low, min(high, onnx.defs.onnx_opset_version())
+
+
+def written_opset(path: str | Path) -> int:
+    """The default-domain opset an ONNX file declares (reads the header, not the weights)."""
+    import onnx
+
+    proto = onnx.load(str(path), load_external_data=False)
+    return next((o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")), 0)
 
 
 class ProbabilityHead(nn.Module):
@@ -80,10 +112,8 @@ def _quiet():
             lg.setLevel(lv)
 
 
-def export_onnx(model: VitaSeg, out: str | Path, metadata: dict[str, str], opset: int = 18) -> Path:
+def export_onnx(model: VitaSeg, out: str | Path, metadata: dict[str, str], opset: int = DEFAULT_OPSET) -> Path:
     """Write ``model`` (probabilities, dynamic batch) as one self-contained ONNX file, atomically."""
-    import onnx
-
     out = Path(out)
     model = model.eval().cpu()
     size = model.encoder.spec.img_size
@@ -96,6 +126,9 @@ def export_onnx(model: VitaSeg, out: str | Path, metadata: dict[str, str], opset
             dynamic_shapes={"x": {0: batch}}, opset_version=opset, dynamo=True, verbose=False,
         )
     proto = program.model_proto
+    wrote = next((o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")), 0)
+    if wrote != opset:  # the converter gave up and kept its own opset: say so, write nothing
+        raise Failed(f"the exporter could not write opset {opset} (it made opset {wrote}); {out} not written")
     for name in ["input", *output_names(model)]:
         vi = next(v for v in [*proto.graph.input, *proto.graph.output] if v.name == name)
         vi.type.tensor_type.shape.dim[0].dim_param = "N"
@@ -147,17 +180,24 @@ def quantize_int8(src: str | Path, dst: str | Path) -> Path:
 
 def main(argv=None) -> Path:
     p = ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
+    low, high = supported_opsets()
     p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt)")
     p.add_argument("--out", required=True, help="ONNX file to write")
-    p.add_argument("--opset", type=int, default=18, help="ONNX opset (default 18)")
+    p.add_argument("--opset", type=int, default=DEFAULT_OPSET,
+                   help=f"ONNX opset, {low}..{high} with the installed exporter (default {DEFAULT_OPSET})")
     p.add_argument("--int8", metavar="PATH", help="also write a dynamically int8-quantized copy here")
     p.add_argument("--no-verify", action="store_true", help="skip the ONNX Runtime vs PyTorch check")
     a = p.parse_args(argv)
-    ckpt_path = Path(a.checkpoint)
-    model, info = load_trained_model(ckpt_path)
-    out = Path(a.out)
-    if out.is_dir():
-        raise ValueError(f"--out {out} is a folder; give a file name such as {out / 'model.onnx'}")
+    ckpt_path, out = Path(a.checkpoint), Path(check_output_file(a.out, "--out"))
+    if not low <= a.opset <= high:
+        raise InputError(f"--opset {a.opset}: the installed exporter writes opsets {low}..{high}")
+    if a.int8 is not None:
+        check_output_file(a.int8, "--int8")
+        if os.path.abspath(a.int8) == os.path.abspath(out):
+            raise InputError(f"--int8 {a.int8}: is the --out file; give the int8 copy its own name "
+                             f"such as {out.with_suffix('.int8.onnx')}")
+    check_model_files(ckpt_path)
+    model, info = load_trained_model(ckpt_path)  # refuses a damaged, foreign or non-finite checkpoint
     source = {"checkpoint": str(ckpt_path), "sha256": sha256_file(str(ckpt_path)), "step": info["step"]}
     meta = flat_metadata(contract(info["model_name"], model, info["crop"], info["crop_on"], source))
     print(f"exporting {info['model_name']} ({model.head} head, {info['crop'].size}x{info['crop'].size} crops) "
@@ -176,10 +216,11 @@ def main(argv=None) -> Path:
                              f"test batch; {out} not written")
             os.replace(staging, out)
         print(f"verified: max |p_onnxruntime - p_torch| = {diff:.2e} on a test batch", file=sys.stderr)
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    print(f"wrote {out} (ONNX opset {written_opset(out)}, {out.stat().st_size / 1e6:.1f} MB)")
     if a.int8:
         quantize_int8(out, a.int8)
-        print(f"wrote {a.int8} ({Path(a.int8).stat().st_size / 1e6:.1f} MB, int8 dynamic)")
+        print(f"wrote {a.int8} (ONNX opset {written_opset(a.int8)}, {Path(a.int8).stat().st_size / 1e6:.1f} MB, "
+              f"int8 dynamic)")
     return out
 
 

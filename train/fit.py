@@ -12,10 +12,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.core.runner import ArgumentParser, run
+from pipeline.core.runner import ArgumentParser, check_output_folder, run
 
 from .checkpoint import load_checkpoint
-from .errors import MissingInput
+from .cli import check_at_least
+from .errors import InputError
+from .fingerprint import check_allowed
 from .config import load_config
 
 
@@ -26,11 +28,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--resume", help="checkpoint to continue from exactly; 'auto' = OUT_DIR/last.pt if it exists")
     p.add_argument("--init-from", help="initialise weights from this ViTA-Seg checkpoint (same as --set model.init_from=...)")
     p.add_argument("--stop-after", type=int, help="checkpoint and exit after this many more optimiser steps (preemptible jobs)")
+    p.add_argument("--allow-change", action="append", default=[], metavar="SECTION.KEY",
+                   help="with --resume: let this setting (or its data's content) differ from what the run was made "
+                        "of, e.g. a lower optim.lr to fine-tune; recorded in OUT_DIR/history.jsonl; repeatable")
     return p.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.stop_after is not None:
+        check_at_least(args.stop_after, 1, "--stop-after")
+    allowed = check_allowed(args.allow_change)
+    if allowed and not args.resume:
+        raise InputError("--allow-change: only with --resume (a new run has nothing to change from)")
     overrides = list(args.set) + ([f'model.init_from="{args.init_from}"'] if args.init_from else [])
     resume = args.resume
     if resume and resume != "auto" and not args.config:
@@ -38,14 +48,18 @@ def main(argv: list[str] | None = None) -> None:
         cfg = load_config(None, overrides, base=load_checkpoint(resume)["config"])
     else:
         if not args.config:
-            raise MissingInput("no --config given (and no --resume checkpoint to take one from)")
+            raise InputError("no --config given (and no --resume checkpoint to take one from)")
         cfg = load_config(args.config, overrides)
+    out = Path(check_output_folder(cfg.train.out_dir, "train.out_dir"))
+    last = out / "last.pt"
     if resume == "auto":
-        last = Path(cfg.train.out_dir) / "last.pt"
         resume = str(last) if last.is_file() else None
+    elif resume is None and last.is_file():
+        raise InputError(f"train.out_dir {out}: holds a run already ({last}); continue it with --resume auto, "
+                         f"or start the new one in another train.out_dir")
     from .engine import Trainer  # after config validation, so bad configs fail fast
 
-    trainer = Trainer(cfg, resume=resume)
+    trainer = Trainer(cfg, resume=resume, allow_change=allowed)  # checks everything, writes nothing
     try:
         trainer.fit(stop_after=args.stop_after)
     finally:

@@ -68,7 +68,7 @@ def test_experiment_on_an_export_reports_and_resumes(tiny_root, tmp_path):
     write_cfg(cfg, max_steps=5)  # same path, other contents: refused
     changed = run(*args)
     assert changed.returncode == 2
-    assert "train_config_sha256" in changed.stderr and "Traceback" not in changed.stderr
+    assert f"train_config '{cfg}' (its content changed)" in changed.stderr and "Traceback" not in changed.stderr
 
 
 @pytest.mark.slow
@@ -114,7 +114,7 @@ def test_experiment_renders_a_preset_with_held_out_models(tmp_path, jobs):
         assert again.returncode == 0 and "done already" in again.stdout, again.stderr
         other = run("-m", "train.experiment", "--preset", str(preset), "--train-config", str(cfg), "--out", str(out),
                     "--render-jobs", "3")
-        assert other.returncode == 2 and "render_jobs changed" in other.stderr, other.stderr
+        assert other.returncode == 2 and "render_jobs 2 -> 3" in other.stderr, other.stderr
     st = json.loads((out / "experiment.json").read_text())["stages"]
     assert st["render"]["done"] and st["render"]["cpu_s"] > 0
 

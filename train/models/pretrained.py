@@ -11,7 +11,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..errors import InputError, MissingInput
+from ..checkpoint import check_finite, read_torch_file
+from ..errors import InputError
 from .vit import ViTEncoder, interpolate_pos_embed
 
 # Keys of MAE / timm checkpoints that a ViTA-Seg encoder has no use for.
@@ -54,19 +55,15 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
         FileNotFoundError: naming the path.
         InputError: when the file is unreadable or holds no tensor dictionary.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise MissingInput(f"checkpoint not found: {path}")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # pickle / zip / weights-only refusals all mean "not a weight file"
-        raise InputError(f"{path}: cannot read as a PyTorch weight file ({type(e).__name__}: {e})") from None
+    obj = read_torch_file(path, "weight file")
     for key in ("model", "state_dict"):
         if isinstance(obj, dict) and isinstance(obj.get(key), dict):
             obj = obj[key]
             break
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise InputError(f"{path}: no state dict of tensors found (keys: {list(obj)[:5]})")
+        held = f"keys: {list(obj)[:5]}" if isinstance(obj, dict) else f"it holds a {type(obj).__name__}"
+        raise InputError(f"{path}: no state dict of tensors found ({held})")
+    check_finite(obj, path)
     return {k.removeprefix("module."): v for k, v in obj.items()}
 
 

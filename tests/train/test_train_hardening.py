@@ -1,0 +1,326 @@
+"""The trainer keeps the renderer's promises (issue 25): a resume is of the same run or refused by
+name, bad input is one line and exit 2 before any work, nothing is half-written.
+
+The commands run in this process through the project's command runner (torch loads once), so
+each case costs the validation it exercises, plus one tiny training run shared by the module.
+"""
+
+import json
+import os
+import pickle
+import shutil
+
+import pytest
+import torch
+
+from pipeline.core.runner import run
+from train import evaluate, export, fit, predict
+from train import experiment
+from train.checkpoint import load_checkpoint
+from train.config import config_from_dict, dump_toml
+
+
+def one_error_line(err: str) -> str:
+    assert "Traceback" not in err, err[-3000:]
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, err[-3000:]
+    return lines[0]
+
+
+def command(capsys, main, *args):
+    """(exit code, stdout, stderr) of ``main`` run by the runner, as its command line would."""
+    code = run(main, [str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def refused(capsys, main, *args) -> str:
+    code, _, err = command(capsys, main, *args)
+    assert code == 2, err[-3000:]
+    return one_error_line(err)
+
+
+def write_cfg(path, root, out, **sections) -> str:
+    data = {
+        "model": {"name": "vita_dual_micro"},
+        "data": {"root": str(root), "crop_size": 32, "num_workers": 0},
+        "optim": {"lr": 1e-3, "batch_size": 4, "warmup_steps": 1},
+        "train": {"out_dir": str(out), "max_steps": 4, "log_every": 1, "eval_every": -1, "ckpt_every": 2},
+    }
+    for section, values in sections.items():
+        data.setdefault(section, {}).update(values)
+    config_from_dict(data, str(path))
+    path.write_text(dump_toml(data))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def stopped_run(tiny_root, tmp_path_factory):
+    """A run stopped after 2 of its 4 steps: (config path, run folder)."""
+    folder = tmp_path_factory.mktemp("stopped")
+    cfg = write_cfg(folder / "c.toml", tiny_root, folder / "run")
+    assert run(fit.main, ["--config", cfg, "--stop-after", "2"]) == 0
+    return cfg, folder / "run"
+
+
+@pytest.fixture
+def run_copy(stopped_run, tmp_path):
+    """A private copy of the stopped run (its config pointing at the copy)."""
+    cfg, folder = stopped_run
+    dst = tmp_path / "run"
+    shutil.copytree(folder, dst)
+    text = open(cfg).read().replace(str(folder), str(dst))
+    (tmp_path / "c.toml").write_text(text)
+    return str(tmp_path / "c.toml"), dst
+
+
+# ---------------------------------------------------------------- resume: the same run, or refused by name
+
+@pytest.mark.parametrize("change, name", [
+    ("optim.lr=1e-5", "optim.lr"),
+    ("optim.batch_size=2", "optim.batch_size"),
+    ("loss.kind=bce_dice", "loss.kind"),
+    ("model.block=bilinear", "model.block"),
+    ("augment.hflip=0.0", "augment.hflip"),
+    ("train.seed=5", "train.seed"),
+])
+def test_a_resume_refuses_a_changed_setting_naming_it(run_copy, capsys, change, name):
+    cfg, folder = run_copy
+    before = {p: (folder / p).read_bytes() for p in ("config.toml", "config.json", "last.pt", "history.jsonl")}
+    line = refused(capsys, fit.main, "--config", cfg, "--resume", "auto", "--set", change)
+    assert "was made from other inputs" in line and name in line and "--allow-change" in line
+    assert {p: (folder / p).read_bytes() for p in before} == before, "a refused resume wrote something"
+
+
+def test_a_resume_refuses_another_dataset_and_accepts_the_same_bytes_moved(run_copy, tiny_root, tmp_path, capsys):
+    from train.data.toy import export_toy_dataset
+
+    cfg, folder = run_copy
+    other = export_toy_dataset(tmp_path / "other", {"train": 12, "val": 4}, seed=4, size=64)
+    line = refused(capsys, fit.main, "--config", cfg, "--resume", "auto", "--set", f"data.root={other}")
+    assert f"data.root '{tiny_root}' -> '{other}' (other content)" in line
+    # the same dataset under the old path, one annotation edited: its content is what counts
+    edited = tmp_path / "edited"
+    shutil.copytree(tiny_root, edited)
+    ann = edited / "annotations" / "train.json"
+    data = json.loads(ann.read_text())
+    data["annotations"][0]["bbox"][0] += 1
+    ann.write_text(json.dumps(data))
+    line = refused(capsys, fit.main, "--config", cfg, "--resume", "auto", "--set", f"data.root={edited}")
+    assert "data.root" in line and "other content" in line
+    moved = tmp_path / "moved"
+    shutil.copytree(tiny_root, moved)
+    code, out, err = command(capsys, fit.main, "--config", cfg, "--resume", "auto", "--set", f"data.root={moved}")
+    assert code == 0, err[-3000:]
+    assert load_checkpoint(folder / "last.pt")["state"]["step"] == 4
+
+
+def test_a_deliberate_change_is_applied_and_recorded_and_the_first_config_stays(run_copy, capsys):
+    cfg, folder = run_copy
+    first = (folder / "config.toml").read_bytes()
+    code, out, err = command(capsys, fit.main, "--config", cfg, "--resume", "auto", "--set", "optim.lr=1e-5",
+                             "--allow-change", "optim.lr")
+    assert code == 0, err[-3000:]
+    assert (folder / "config.toml").read_bytes() == first, "the run's first config was overwritten"
+    history = [json.loads(x) for x in (folder / "history.jsonl").read_text().splitlines()]
+    assert [h["event"] for h in history] == ["start", "resume"]
+    assert history[1]["step"] == 2 and history[1]["changes"] == {"optim.lr": {"from": 1e-3, "to": 1e-5}}
+    ckpt = load_checkpoint(folder / "last.pt")
+    assert ckpt["config"]["optim"]["lr"] == 1e-5 and ckpt["fingerprint"]["optim.lr"] == 1e-5
+    groups = ckpt["optimizer"]["param_groups"]
+    assert all(g["initial_lr"] == 1e-5 and g["lr"] <= 1e-5 for g in groups)  # applied, not silently ignored
+    # the next resume compares with the changed run: the old lr is now the change
+    line = refused(capsys, fit.main, "--config", cfg, "--resume", "auto", "--set", "train.max_steps=6")
+    assert "train.max_steps 4 -> 6" in line and "optim.lr" in line
+
+
+def test_allow_change_names_a_setting_a_resume_compares(run_copy, capsys):
+    cfg, _ = run_copy
+    line = refused(capsys, fit.main, "--config", cfg, "--resume", "auto", "--allow-change", "optim.learning_rate")
+    assert "--allow-change optim.learning_rate" in line
+    line = refused(capsys, fit.main, "--config", cfg, "--resume", "auto", "--allow-change", "data.num_workers")
+    assert "--allow-change data.num_workers" in line and "not compared" in line
+
+
+def test_a_new_run_into_a_folder_holding_one_is_refused(run_copy, capsys):
+    cfg, folder = run_copy
+    before = (folder / "last.pt").read_bytes()
+    line = refused(capsys, fit.main, "--config", cfg)
+    assert str(folder) in line and "--resume auto" in line
+    assert (folder / "last.pt").read_bytes() == before
+
+
+# ---------------------------------------------------------------- fit: validation before anything is written
+
+@pytest.mark.parametrize("args, expected", [
+    (["--stop-after", "-1"], "--stop-after: expected at least 1, got -1"),
+    (["--stop-after", "0"], "--stop-after: expected at least 1, got 0"),
+    (["--set", "train.out_dir=FILE/run"], "train.out_dir FILE/run: FILE is a file, not a folder"),
+    (["--resume", "NOWHERE/last.pt"], "checkpoint not found: NOWHERE/last.pt"),
+    (["--allow-change", "optim.lr"], "--allow-change: only with --resume"),
+])
+def test_fit_refuses_bad_arguments_writing_nothing(tiny_root, tmp_path, capsys, args, expected):
+    (tmp_path / "file").write_text("x")
+    cfg = write_cfg(tmp_path / "c.toml", tiny_root, tmp_path / "run")
+    args = [a.replace("FILE", str(tmp_path / "file")).replace("NOWHERE", str(tmp_path / "none")) for a in args]
+    line = refused(capsys, fit.main, "--config", cfg, *args)
+    assert expected.replace("FILE", str(tmp_path / "file")).replace("NOWHERE", str(tmp_path / "none")) in line
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("damage, expected", [
+    ("missing", "is missing"),
+    ("smaller", "is 32x32 pixels, its image entry says 64x64"),
+    ("not_a_picture", "is not a readable picture"),
+])
+def test_fit_refusing_a_dataset_leaves_nothing_behind(tiny_root, tmp_path, capsys, damage, expected):
+    from PIL import Image
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_root, data)
+    im = json.loads((data / "annotations" / "train.json").read_text())["images"][0]
+    path = data / im["file_name"]
+    if damage == "missing":
+        path.unlink()
+    elif damage == "smaller":
+        Image.new("RGB", (32, 32)).save(path)
+    else:
+        path.write_bytes(os.urandom(300))
+    cfg = write_cfg(tmp_path / "c.toml", data, tmp_path / "run")
+    line = refused(capsys, fit.main, "--config", cfg)
+    assert str(path) in line and expected in line
+    assert not (tmp_path / "run").exists(), "config.json / config.toml left behind by a refused run"
+
+
+# ---------------------------------------------------------------- checkpoints: refused for safety, or for NaN
+
+@pytest.fixture(scope="module")
+def bad_checkpoints(stopped_run, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bad")
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("touch " + str(folder / "pwned"),))
+
+    (folder / "crafted.pt").write_bytes(pickle.dumps({"model": Evil(), "config": {}}, protocol=2))
+    ckpt = torch.load(stopped_run[1] / "last.pt", weights_only=True)
+    ckpt["model"] = {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v
+                     for k, v in ckpt["model"].items()}
+    torch.save(ckpt, folder / "nan.pt")
+    return folder
+
+
+def _crafted_line(line, path):
+    assert str(path) in line and "refused for safety" in line and "pickled Python objects or code" in line
+    assert "weights_only" not in line and "Re-running" not in line and len(line) < 400
+
+
+def test_a_checkpoint_holding_code_is_refused_for_safety_by_every_command(bad_checkpoints, tiny_root, tmp_path,
+                                                                          capsys):
+    crafted = bad_checkpoints / "crafted.pt"
+    cfg = write_cfg(tmp_path / "c.toml", tiny_root, tmp_path / "run")
+    for main, args in [
+        (evaluate.main, ["--checkpoint", crafted, "--data", tiny_root, "--device", "cpu"]),
+        (export.main, ["--checkpoint", crafted, "--out", tmp_path / "m.onnx"]),
+        (predict.main, ["--checkpoint", crafted, "--data", tiny_root, "--out", tmp_path / "p.json"]),
+        (fit.main, ["--config", cfg, "--init-from", crafted]),
+        (fit.main, ["--resume", crafted]),
+        (fit.main, ["--config", cfg, "--set", f"model.pretrained={crafted}"]),
+    ]:
+        _crafted_line(refused(capsys, main, *args), crafted)
+    assert not (bad_checkpoints / "pwned").exists(), "the crafted pickle ran code"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
+
+
+def test_non_finite_weights_are_refused_before_evaluating_exporting_or_resuming(bad_checkpoints, tiny_root,
+                                                                                tmp_path, capsys):
+    nan = bad_checkpoints / "nan.pt"
+    cfg = write_cfg(tmp_path / "c.toml", tiny_root, tmp_path / "run")
+    for main, args in [
+        (evaluate.main, ["--checkpoint", nan, "--data", tiny_root, "--device", "cpu"]),
+        (export.main, ["--checkpoint", nan, "--out", tmp_path / "m.onnx"]),
+        (fit.main, ["--config", cfg, "--resume", nan]),
+        (fit.main, ["--config", cfg, "--init-from", nan]),
+    ]:
+        code, out, err = command(capsys, main, *args)
+        assert code == 2, err[-2000:]
+        line = one_error_line(err)
+        assert str(nan) in line and "NaN or infinite" in line
+        assert "mIoU" not in out, "scored before refusing"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
+
+
+# ---------------------------------------------------------------- evaluate
+
+def test_evaluate_names_an_image_smaller_than_its_entry(tiny_root, tmp_path, capsys):
+    from PIL import Image
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_root, data)
+    im = json.loads((data / "annotations" / "val.json").read_text())["images"][0]
+    Image.new("RGB", (40, 30)).save(data / im["file_name"])
+    line = refused(capsys, evaluate.main, "--data", data)
+    assert f"image {data / im['file_name']} is 40x30 pixels, its entry says 64x64" in line
+    code, out, err = command(capsys, evaluate.main, "--data", data, "--skip-unreadable")
+    assert code == 0 and "left out:" in err and "mIoU_A" in out
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--out", "FILE/eval.json"], "--out FILE/eval.json: FILE is a file, not a folder"),
+    (["--out", "DIR"], "--out DIR: is a folder"),
+    (["--batch-size", "0"], "--batch-size: expected at least 1, got 0"),
+    (["--crop-size", "20"], "--crop-size: expected a positive multiple of 16, got 20"),
+    (["--max-images", "-3"], "--max-images: expected at least 0, got -3"),
+])
+def test_evaluate_checks_its_arguments_before_scoring(tiny_root, tmp_path, capsys, args, expected):
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "dir").mkdir()
+    subst = {"FILE": str(tmp_path / "file"), "DIR": str(tmp_path / "dir")}
+    args = [subst.get(a.split("/")[0], a.split("/")[0]) + a[len(a.split("/")[0]):] for a in args]
+    code, out, err = command(capsys, evaluate.main, "--data", tiny_root, *args)
+    assert code == 2 and "mIoU" not in out and "scoring" not in err, "refused only after the scoring"
+    line = one_error_line(err)
+    for k, v in subst.items():
+        expected = expected.replace(k, v)
+    assert expected in line
+
+
+# ---------------------------------------------------------------- export
+
+@pytest.mark.parametrize("args, expected", [
+    (["--out", "DIR"], "--out DIR: is a folder; give a file name"),
+    (["--out", "FILE/m.onnx"], "--out FILE/m.onnx: FILE is a file, not a folder"),
+    (["--out", "OUT", "--opset", "999"], "--opset 999: the installed exporter writes opsets 18.."),
+    (["--out", "OUT", "--opset", "-1"], "--opset -1: the installed exporter writes opsets 18.."),
+    (["--out", "OUT", "--int8", "OUT"], "--int8 OUT: is the --out file"),
+    (["--out", "OUT", "--int8", "FILE/q.onnx"], "--int8 FILE/q.onnx: FILE is a file, not a folder"),
+])
+def test_export_refuses_bad_arguments_before_exporting(stopped_run, tmp_path, capsys, args, expected):
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "dir").mkdir()
+    subst = {"FILE": str(tmp_path / "file"), "DIR": str(tmp_path / "dir"), "OUT": str(tmp_path / "m.onnx")}
+
+    def fill(text):
+        for k, v in subst.items():
+            text = text.replace(k, v)
+        return text
+
+    code, out, err = command(capsys, export.main, "--checkpoint", stopped_run[1] / "last.pt", *map(fill, args))
+    assert code == 2, err[-2000:]
+    assert fill(expected) in one_error_line(err) and "exporting" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir", "file"]
+
+
+def test_the_opset_range_is_the_installed_exporters():
+    low, high = export.supported_opsets()
+    assert low == 18 and high >= low  # torch's torchlib opset; onnxscript's converter decides the top
+
+
+# ---------------------------------------------------------------- experiment
+
+def test_experiment_refuses_a_dataset_and_a_preset_together(tiny_root, tmp_path, capsys):
+    cfg = write_cfg(tmp_path / "c.toml", tiny_root, tmp_path / "run")
+    line = refused(capsys, experiment.main, "--dataset", tiny_root, "--preset", "presets/quick.toml",
+                   "--train-config", cfg, "--out", tmp_path / "exp")
+    assert "--dataset" in line and "--preset" in line
+    assert not (tmp_path / "exp").exists()
