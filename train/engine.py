@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -68,6 +69,27 @@ def lr_factor(step: int, warmup: int, total: int, schedule: str, floor: float) -
         progress = min(1.0, (step - warmup) / max(1, total - warmup))
         return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
     return 1.0
+
+
+def _worker_errors_unwrapped(loader):
+    """The loader's batches; an error raised in a DataLoader worker comes back as its own one line.
+
+    PyTorch re-raises a worker's exception with the worker's traceback folded into the message;
+    the error's last line is what went wrong (an image that does not decode, named).
+    """
+    try:
+        yield from loader
+    except Exception as exc:
+        text = str(exc)
+        if "in DataLoader worker process" not in text.split("\n", 1)[0]:
+            raise
+        last = [line for line in text.splitlines() if line.strip()][-1]
+        message = re.sub(r"^[\w.]+: ", "", last.strip())
+        try:
+            unwrapped = type(exc)(message)
+        except Exception:  # an exception type that takes other arguments
+            unwrapped = RuntimeError(message)
+        raise unwrapped from None
 
 
 class Trainer:
@@ -284,7 +306,7 @@ class Trainer:
         self.ddp.train()
         usable = self.steps_per_epoch * o.grad_accum
         while s.step < stop_at:
-            for batch in self._loader():
+            for batch in _worker_errors_unwrapped(self._loader()):
                 s.micro += 1
                 sync = s.micro % o.grad_accum == 0
                 parts = self._forward_backward(batch, sync)

@@ -4,7 +4,10 @@
     python -m torch.distributed.run --nproc_per_node 2 -m train.fit --config cfg.toml
 
 ``--init-from CKPT`` starts from another ViTA-Seg checkpoint's weights (the paper's
-COCOA-then-synthetic transfer); ``--resume`` continues a run exactly where it stopped.
+COCOA-then-synthetic transfer); ``--resume`` continues a run exactly where it stopped, and
+refuses (exit 2, naming it) any change to what the run is made of (``train.fingerprint``)
+unless ``--allow-change NAME`` allows it; the run's first config stays, its history
+(``OUT_DIR/history.jsonl``) records every start, resume and allowed change.
 """
 
 from __future__ import annotations

@@ -324,3 +324,16 @@ def test_experiment_refuses_a_dataset_and_a_preset_together(tiny_root, tmp_path,
                    "--train-config", cfg, "--out", tmp_path / "exp")
     assert "--dataset" in line and "--preset" in line
     assert not (tmp_path / "exp").exists()
+
+
+def test_an_image_that_breaks_while_training_is_one_line_from_a_worker(tiny_root, tmp_path, capsys):
+    """A truncated picture passes the header check and fails in a DataLoader worker: the error
+    still comes back as one line naming the image, not the worker's folded traceback."""
+    data = tmp_path / "data"
+    shutil.copytree(tiny_root, data)
+    for im in json.loads((data / "annotations" / "train.json").read_text())["images"]:
+        path = data / im["file_name"]
+        path.write_bytes(path.read_bytes()[:120])  # the PNG header and size survive, the pixels do not
+    cfg = write_cfg(tmp_path / "c.toml", data, tmp_path / "run", data={"num_workers": 1})
+    line = refused(capsys, fit.main, "--config", cfg)
+    assert "does not decode" in line and str(data / "images") in line and "DataLoader" not in line

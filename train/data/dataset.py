@@ -13,7 +13,7 @@ from collections import OrderedDict
 
 import numpy as np
 import torch
-from PIL import Image
+from PIL import Image, UnidentifiedImageError
 
 from ..errors import InputError, MissingInput
 from .augment import AugmentSpec, augment_crop, jitter_box, jitter_colour_batch
@@ -25,13 +25,16 @@ def read_rgb(path) -> np.ndarray:
     """(H, W, 3) uint8 image from disk.
 
     Raises:
-        FileNotFoundError: naming the missing image.
+        MissingInput: naming the missing image (also a ``FileNotFoundError``).
+        InputError: naming an image that does not decode (not a picture, truncated).
     """
     try:
         with Image.open(path) as im:
             return np.asarray(im.convert("RGB"))
     except FileNotFoundError:
         raise MissingInput(f"image not found: {path}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:  # PIL's kinds for a damaged file
+        raise InputError(f"image {path} does not decode ({type(exc).__name__}: {exc})") from None
 
 
 def _nbytes(value) -> int:
@@ -139,6 +142,8 @@ class CropDataset(torch.utils.data.Dataset):
                 rgb = im.convert("RGB")
         except FileNotFoundError:
             raise MissingInput(f"image not found: {info.path}") from None
+        except (UnidentifiedImageError, OSError, SyntaxError) as exc:  # PIL's kinds for a damaged file
+            raise InputError(f"image {info.path} does not decode ({type(exc).__name__}: {exc})") from None
         if rgb.size != (info.width, info.height):
             raise InputError(f"{info.path}: image is {rgb.width}x{rgb.height}, annotations say {info.width}x{info.height}")
         return rgb
