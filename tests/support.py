@@ -43,3 +43,12 @@ def dataset_files(root) -> dict:
                 data = b"\n".join(line for line in data.splitlines() if not line.startswith(b"created = "))
             out[rel] = data
     return out
+
+
+def process_alive(pid: int) -> bool:
+    """The process ``pid`` exists and has not exited (a zombie has)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False

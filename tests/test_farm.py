@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from support import ROOT, TINY, dataset_files, render_cli
+from support import ROOT, TINY, dataset_files, process_alive, render_cli
 
 pytestmark = [pytest.mark.blender]
 
@@ -126,14 +126,6 @@ def _wait_for(predicate, timeout: float, what: str, poll: float = 0.1):
     pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 # A renderer that starts a child and runs until killed: neither ends on its own, so only the
 # kill under test can end them, however slow the machine.
 _SLEEPER = ("import os, signal, subprocess, sys\n"
@@ -153,7 +145,7 @@ def test_a_shard_past_its_timeout_is_killed_with_its_children(tmp_path):
     assert time.monotonic() - t < 60
     assert rc == 124 and "timed out after 3 s" in tail and node == "local"
     for pid in map(int, pids.read_text().split()):  # the renderer and what it started
-        _wait_for(lambda: not _alive(pid), 30, f"process {pid} to end")
+        _wait_for(lambda: not process_alive(pid), 30, f"process {pid} to end")
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
@@ -169,13 +161,13 @@ def test_a_killed_task_process_takes_its_renderer_with_it(tmp_path):
         renderer = int(pids.read_text().split()[0])
         os.kill(task.pid, signal.SIGKILL)
         task.wait(30)
-        _wait_for(lambda: not _alive(renderer), 30, "the orphaned renderer to end")
+        _wait_for(lambda: not process_alive(renderer), 30, "the orphaned renderer to end")
     finally:
         task.kill()
         task.wait()
         if pids.exists():
             for pid in map(int, pids.read_text().split()):
-                if _alive(pid):
+                if process_alive(pid):
                     os.kill(pid, signal.SIGKILL)
 
 
@@ -275,7 +267,7 @@ class RayCluster:
                 proc.kill()
                 proc.wait()
             for pid in started:  # anything the node left behind
-                if _alive(pid):
+                if process_alive(pid):
                     try:
                         os.kill(pid, signal.SIGKILL)
                     except ProcessLookupError:

@@ -90,9 +90,7 @@ def start_preview():
 
 
 def preview_shown():
-    st = bpy.context.window_manager.amodal_preview
-    if st.status and st.status not in seen["preview_statuses"]:
-        seen["preview_statuses"].append(st.status)
+    st = job_state("preview_statuses", "amodal_preview")
     if st.running:
         return False
     seen.setdefault("ticks_at_preview_end", seen["ticks"])
@@ -113,11 +111,16 @@ def after_preview():
         finish()
 
 
+def job_state(key: str, prop: str = "amodal_job"):
+    """The job's state group, its status noted in ``seen[key]`` when new."""
+    st = getattr(bpy.context.window_manager, prop)
+    if st.status and st.status not in seen[key]:
+        seen[key].append(st.status)
+    return st
+
+
 def generate_done():
-    st = bpy.context.window_manager.amodal_job
-    if st.status and st.status not in seen["statuses"]:
-        seen["statuses"].append(st.status)
-    return not st.running
+    return not job_state("statuses").running
 
 
 def generate():
@@ -127,9 +130,7 @@ def generate():
 
 
 def after_generate():
-    st = bpy.context.window_manager.amodal_job
-    if st.status not in seen["statuses"]:
-        seen["statuses"].append(st.status)
+    st = job_state("statuses")
     seen["generate_failed"], seen["generate_final"] = st.failed, st.status
     step(seen, "generate again", generate_to_cancel)
     poll(seen, rendering, cancel, name="second generate")
@@ -144,9 +145,7 @@ def generate_to_cancel():
 
 
 def rendering():
-    st = bpy.context.window_manager.amodal_job
-    if st.status and st.status not in seen["cancel_statuses"]:
-        seen["cancel_statuses"].append(st.status)
+    st = job_state("cancel_statuses")
     return st.running and st.status.startswith("Rendering image")
 
 
@@ -159,10 +158,7 @@ def cancel():
 
 
 def generate_stopped():
-    st = bpy.context.window_manager.amodal_job
-    if st.status and st.status not in seen["cancel_statuses"]:
-        seen["cancel_statuses"].append(st.status)
-    return not st.running
+    return not job_state("cancel_statuses").running
 
 
 def after_cancel():

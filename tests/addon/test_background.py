@@ -6,6 +6,7 @@ import sys
 import time
 
 import pytest
+from support import process_alive
 
 
 def _job(addon, code: str):
@@ -15,15 +16,6 @@ def _job(addon, code: str):
 def _reaped(job) -> bool:
     """The process is gone from the process table: exited and waited for (a zombie stays listed)."""
     return not os.path.exists(f"/proc/{job.pid}")
-
-
-def _alive(pid: int) -> bool:
-    """The process exists and has not exited (a zombie has)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def test_a_failing_finished_callback_is_one_line_and_frees_the_slot(addon, bpy_module, tmp_path):
@@ -97,6 +89,6 @@ def test_quitting_with_a_job_running_stops_its_process(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     pid = int(proc.stdout.split()[-1])
     deadline = time.monotonic() + 30  # stopped at exit; then reaped by init (or a zombie where init does not)
-    while _alive(pid) and time.monotonic() < deadline:
+    while process_alive(pid) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _alive(pid), "the job's process outlived the Blender that started it"
+    assert not process_alive(pid), "the job's process outlived the Blender that started it"
