@@ -107,10 +107,10 @@ def test_a_build_without_openimagedenoise_renders_the_fallback_and_says_so(real_
 
 def test_a_real_blender_shades_flat_faces_flat_and_curved_ones_smooth(real_blender, scratch):
     """The Normal pass of tests/shading_probe.py's scene in the real Blender 4.3 program meets
-    what the bpy module's does (test_shading.py): shading is set, not inherited from a version."""
+    what the bpy module's does (test_shading_render.py): shading is set, not inherited from a version."""
     import json
 
-    from test_shading import check_normal_pass
+    from test_shading_render import check_normal_pass
 
     blender_deps(real_blender)
     os.makedirs(scratch)
