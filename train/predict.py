@@ -71,6 +71,7 @@ def main(argv=None) -> list[dict]:
     check_at_least(a.batch_size, 1, "--batch-size")
     ann, images = annotation_source(a)
     data = load_annotations(ann, images, a.format)
+    data.check_images()  # a missing, undecodable or resized picture is named before any prediction
     if a.detections:
         groups = read_detections(Path(a.detections), data.images)
     else:

@@ -337,3 +337,16 @@ def test_an_image_that_breaks_while_training_is_one_line_from_a_worker(tiny_root
     cfg = write_cfg(tmp_path / "c.toml", data, tmp_path / "run", data={"num_workers": 1})
     line = refused(capsys, fit.main, "--config", cfg)
     assert "does not decode" in line and str(data / "images") in line and "DataLoader" not in line
+
+
+def test_predict_names_an_image_smaller_than_its_entry_before_predicting(stopped_run, tiny_root, tmp_path, capsys):
+    from PIL import Image
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_root, data)
+    im = json.loads((data / "annotations" / "val.json").read_text())["images"][0]
+    Image.new("RGB", (40, 30)).save(data / im["file_name"])
+    line = refused(capsys, predict.main, "--checkpoint", stopped_run[1] / "last.pt", "--data", data,
+                   "--out", tmp_path / "out" / "p.json", "--device", "cpu")
+    assert f"image {data / im['file_name']} is 40x30 pixels, its image entry says 64x64" in line
+    assert not (tmp_path / "out").exists()
