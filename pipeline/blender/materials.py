@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-__all__ = ["make_material", "make_amodal_material", "UV_LAYER", "COLOR_ATTRIBUTE"]
+__all__ = ["make_material", "make_amodal_material", "make_print_coverage_material", "UV_LAYER", "COLOR_ATTRIBUTE"]
 
 UV_LAYER = "UVMap"
 COLOR_ATTRIBUTE = "Col"
@@ -23,11 +23,58 @@ def _principled(nodes, color, metallic, roughness, transmission=0.0, ior=1.45):
     return bsdf
 
 
+def _label_factor(nodes, links, label, name: str):
+    """(colour socket, factor socket) of a label: its image through the mesh's UVs, and
+    where it covers the surface (the image's alpha where 0 <= v <= 1; u repeats)."""
+    uv = nodes.new("ShaderNodeUVMap")
+    uv.uv_map = UV_LAYER
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = _image(f"{name}_label", label.rgba, True)
+    tex.image.alpha_mode = "STRAIGHT"
+    tex.extension = "REPEAT"
+    tex.interpolation = "Linear"
+    links.new(uv.outputs["UV"], tex.inputs["Vector"])
+    xyz = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(uv.outputs["UV"], xyz.inputs[0])
+    factor = tex.outputs["Alpha"]
+    for op, edge in (("GREATER_THAN", 0.0), ("LESS_THAN", 1.0)):
+        test = nodes.new("ShaderNodeMath")
+        test.operation = op
+        links.new(xyz.outputs["Y"], test.inputs[0])
+        test.inputs[1].default_value = edge
+        both = nodes.new("ShaderNodeMath")
+        both.operation = "MULTIPLY"
+        links.new(factor, both.inputs[0])
+        links.new(test.outputs[0], both.inputs[1])
+        factor = both.outputs[0]
+    return tex.outputs["Color"], factor
+
+
+def make_print_coverage_material(spec, name: str) -> bpy.types.Material:
+    """An emission of 1 where ``spec``'s label covers the surface and 0 elsewhere: rendered
+    flat, it shows which pixels carry print (``benchmarks/print.py``)."""
+    mat = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    emit = nodes.new("ShaderNodeEmission")
+    emit.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    emit.inputs["Strength"].default_value = 0.0
+    if getattr(spec, "label", None) is not None:
+        _, factor = _label_factor(nodes, links, spec.label, name)
+        links.new(factor, emit.inputs["Strength"])
+    links.new(emit.outputs[0], out.inputs["Surface"])
+    return mat
+
+
 def make_material(spec, name: str) -> bpy.types.Material:
-    """A Principled material with the spec's printed bands painted over it in object-space z.
+    """A Principled material with the spec's label printed over it through the mesh's UVs
+    (layer ``UV_LAYER``) and its bands painted over both in object-space z.
 
     ``pattern_scale`` (1/m) drives a noise print on every band, and on the base colour of
-    cardboard and wood, as pipeline.core.materials documents.
+    cardboard and wood, as pipeline.core.materials documents; the label is printed clean.
 
     Args:
         spec: pipeline.core.materials.MaterialSpec; with ``spec.own`` set, the mesh file's
@@ -50,6 +97,15 @@ def make_material(spec, name: str) -> bpy.types.Material:
     shader = _principled(nodes, spec.base_color, spec.metallic, spec.roughness, spec.transmission, spec.ior)
     if noise is not None and spec.kind in ("cardboard", "wood"):
         _print_colour(nodes, links, noise, shader, spec.base_color)
+    if getattr(spec, "label", None) is not None:
+        colour, factor = _label_factor(nodes, links, spec.label, name)
+        ink = _principled(nodes, (1.0, 1.0, 1.0), spec.label.metallic, spec.label.roughness)
+        links.new(colour, ink.inputs["Base Color"])
+        mix = nodes.new("ShaderNodeMixShader")
+        links.new(factor, mix.inputs["Fac"])
+        links.new(shader.outputs[0], mix.inputs[1])
+        links.new(ink.outputs[0], mix.inputs[2])
+        shader = mix
     if spec.bands:
         coord = nodes.new("ShaderNodeTexCoord")
         xyz = nodes.new("ShaderNodeSeparateXYZ")

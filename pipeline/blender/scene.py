@@ -69,12 +69,12 @@ class BuiltScene:
 
 
 def _mesh(name: str, vertices, faces, sharp_edge_deg: float | None = None, normals=None,
-          look=None) -> bpy.types.Mesh:
+          look=None, uv=None) -> bpy.types.Mesh:
     """A triangle mesh shaded as ``pipeline.core.shading`` decides: flat faces flat (Blender's
     ``sharp_face``), the rest smooth with the decided corner normals (custom split normals),
     so curved surfaces shade smooth and creases sharper than ``sharp_edge_deg`` (None: the
     ``render.sharp_edge_deg`` default) stay sharp; ``normals`` are the file's own (V, 3)
-    vertex normals, kept. Every face's state is written: a mesh built through foreach_set
+    vertex normals, kept; ``uv`` a printed label's (F, 3, 2) per-corner UVs. Every face's state is written: a mesh built through foreach_set
     has no ``sharp_face`` attribute, so Blender 4.1+ would shade every face smooth."""
     if sharp_edge_deg is None:
         sharp_edge_deg = RenderConfig().sharp_edge_deg
@@ -89,6 +89,8 @@ def _mesh(name: str, vertices, faces, sharp_edge_deg: float | None = None, norma
     me.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
     if look is not None:
         _own_attributes(me, look, f)
+    if uv is not None:  # per-corner UVs of a printed label (before validate, which keeps them aligned)
+        me.uv_layers.new(name=UV_LAYER).data.foreach_set("uv", np.asarray(uv, np.float32).ravel())
     me.update(calc_edges=True)
     me.validate()
     # Shade the faces Blender kept (validate drops degenerate ones), in its loop order.
@@ -227,7 +229,9 @@ def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | 
     for o in spec.objects:
         mesh = o.asset.mesh
         own = getattr(o.material, "own", None)
-        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, sharp_edge_deg, getattr(o.asset, "normals", None), own)
+        label = getattr(o.material, "label", None)
+        me = _mesh(o.asset.name, mesh.vertices, mesh.faces, sharp_edge_deg, getattr(o.asset, "normals", None), own,
+                   None if label is None else label.uv)
         me.materials.append(make_material(o.material, f"{o.asset.name}_{o.pass_index}"))
         ob = _link(built, f"{o.pass_index:03d}_{o.asset.name}", me)
         m = np.eye(4)

@@ -21,11 +21,13 @@ import trimesh
 
 from .config import FAMILIES, ObjectsConfig
 from .hull import convex_hull, hull_volume
+from .unwrap import PrintSurface, box_surface, pouch_surface, tube_surface, wrap_surface
 from .user_meshes import load_user_meshes, split_user_meshes
 
 __all__ = ["Asset", "build_library", "GENERATORS", "CONCAVE_FAMILIES", "SPLITS",
            "make_can", "make_bottle", "make_box", "make_jar", "make_mug", "make_cup",
-           "make_tube", "make_pouch", "is_concave", "category_names", "scaled_variant"]
+           "make_tube", "make_pouch", "is_concave", "category_names", "scaled_variant", "print_surface",
+           "PRINTED_FAMILIES"]
 
 SPLITS = ("train", "val")
 CONCAVE_FAMILIES = frozenset({"mug", "cup"})
@@ -57,6 +59,8 @@ class Asset:
         scale: factor this instance variant was scaled by (``scale_jitter``); 1 for the model.
         normals: (V, 3) vertex normals from the user mesh file, aligned with ``mesh.vertices``,
             or None (shaded by ``render.sharp_edge_deg``, pipeline/core/shading.py).
+        print_seed: seed of the model's printed label (:mod:`.labels`), from its own seed
+            stream; None for models that carry no print (mugs, cups, user meshes).
     """
 
     name: str
@@ -73,6 +77,7 @@ class Asset:
     signature: object = None
     scale: float = 1.0
     normals: object = None
+    print_seed: int | None = None
 
     def __eq__(self, other):
         return isinstance(other, Asset) and other.name == self.name
@@ -325,6 +330,42 @@ GENERATORS = {"can": make_can, "bottle": make_bottle, "box": make_box, "jar": ma
               "slim_box": make_slim_box}
 assert tuple(GENERATORS) == FAMILIES
 
+# Families that carry a printed label, and the mesh region it wraps (None: the whole surface).
+PRINTED_FAMILIES = {"can": "label", "bottle": "label", "box": None, "jar": "label", "tube": "body",
+                    "pouch": None, "carton": None, "tall_bottle": "label", "canister": "label",
+                    "slim_box": None}
+_BOX_LIKE = frozenset({"box", "carton", "slim_box"})
+_SURFACES: dict = {}  # (family, print_seed) -> PrintSurface: the conformal maps take a moment
+
+
+def print_surface(asset: Asset) -> PrintSurface | None:
+    """Where ``asset``'s print goes and its per-corner UVs (:mod:`.unwrap`), or None.
+
+    Computed on first use and kept per model. ``size_m`` and the panels are the model's at
+    scale 1 (rounded to 10 um), also for a scaled variant, so its label is its model's.
+    """
+    if asset.print_seed is None or asset.family not in PRINTED_FAMILIES:
+        return None
+    key = (asset.family, asset.print_seed, asset.scale)
+    if key not in _SURFACES:
+        if len(_SURFACES) > 512:
+            _SURFACES.clear()
+        mesh, region = asset.mesh, PRINTED_FAMILIES[asset.family]
+        if asset.family in _BOX_LIKE:
+            surface = box_surface(mesh)
+        elif asset.family == "pouch":
+            surface = pouch_surface(mesh)
+        elif asset.family == "tube":
+            surface = tube_surface(mesh, mesh.metadata["regions"][region])
+        else:
+            surface = wrap_surface(mesh, mesh.metadata["regions"][region])
+        k = 1.0 / asset.scale
+        panels = tuple(dataclasses.replace(p, x=round(p.x * k, 5), y=round(p.y * k, 5), w=round(p.w * k, 5),
+                                           h=round(p.h * k, 5)) for p in surface.panels)
+        _SURFACES[key] = dataclasses.replace(surface, size_m=tuple(round(x * k, 5) for x in surface.size_m),
+                                             panels=panels)
+    return _SURFACES[key]
+
 
 def is_concave(mesh: trimesh.Trimesh) -> bool:
     """True when a watertight mesh fills less than ``CONCAVE_FILL_RATIO`` of its convex hull."""
@@ -405,9 +446,13 @@ def build_library(cfg: ObjectsConfig, seed: int, split: str) -> list[Asset]:
             name = f"{family}_{split}_{i:02d}"
             mesh = GENERATORS[family](rng)
             category = _procedural_category(cfg, family, name)
+            # The label's own stream: a longer entropy list than any model's, so no two
+            # models (and no train and val model) share a design.
+            print_seed = (int(np.random.SeedSequence([seed, fi, split_index, i, 1]).generate_state(1, np.uint64)[0]
+                              >> np.uint64(1)) if family in PRINTED_FAMILIES else None)
             assets.append(Asset(name=name, family=family, split=split, mesh=mesh,
                                 concave=family in CONCAVE_FAMILIES, volume_m3=float(abs(mesh.volume)),
-                                category=category, category_id=ids[category]))
+                                category=category, category_id=ids[category], print_seed=print_seed))
     if cfg.mesh_dir:
         entries = _user_entries(cfg, _load_user(cfg, seed))
         by_path = {item.path: (name, category) for item, name, category in entries}
@@ -424,12 +469,14 @@ def scaled_variant(asset: Asset, scale: float) -> Asset:
     """The asset scaled about its centre of mass, as its own model (own name, own mesh file).
 
     ``scale`` is rounded to 1/1000 so instances share variants; the exported mesh of a
-    variant is exactly what was rendered, so poses stay exact.
+    variant is exactly what was rendered, so poses stay exact. It keeps its model's print.
     """
     q = int(round(scale * 1000))
     if q == 1000:
         return asset
     mesh = trimesh.Trimesh(np.asarray(asset.mesh.vertices) * (q / 1000.0), np.asarray(asset.mesh.faces),
                            process=False)
+    mesh.metadata["regions"] = {k: (lo * q / 1000.0, hi * q / 1000.0)
+                                for k, (lo, hi) in asset.mesh.metadata.get("regions", {}).items()}
     return dataclasses.replace(asset, name=f"{asset.name}_s{q:04d}", mesh=mesh,
                                volume_m3=asset.volume_m3 * (q / 1000.0) ** 3, scale=q / 1000.0)

@@ -94,6 +94,9 @@ class ObjectsConfig:
     family_scale: Range = _f(Range(1.0, 1.0), "each procedural-family instance is scaled by a factor drawn "
                                               "from this range (object-size spread); 1 keeps the models' size",
                              0.1, 10.0)
+    labels: bool = _f(True, "printed labels on cans, bottles, jars, tubes, boxes, cartons and pouches (text, "
+                            "logos, barcodes, colour fields, pictures; one design per model, train and val "
+                            "designs apart); false paints plain colour bands instead")
     looks: str = _f("own", "user mesh looks: own (the file's texture, PBR material or vertex colours; "
                            "random where it has none), random, or mix", choices=("own", "random", "mix"))
     own_look_share: float = _f(0.5, "with looks = mix: share of user-mesh instances that keep their own look",

@@ -1,22 +1,27 @@
 """Material looks as plain data: the core decides, the Blender layer builds the nodes.
 
 A :class:`MaterialSpec` maps onto one Principled BSDF (base colour, metallic, roughness,
-transmission, IOR) plus printed :class:`Band` regions that are painted over it between
-two object-space z heights: a can's label, a bottle's cap, a jar's lid. Colours are
-linear RGB (what the BSDF takes), drawn in sRGB-like HSV so that palettes read naturally.
+transmission, IOR), a printed :class:`LabelSpec` laid over it through the mesh's UVs (a
+can's or bottle's label, a carton's print: :mod:`.labels`), and :class:`Band` regions
+painted over both between two object-space z heights: a bottle's cap, a jar's lid (with
+labels off, the label is a plain band too). Colours are linear RGB (what the BSDF takes),
+drawn in sRGB-like HSV so that palettes read naturally.
 """
 
 from __future__ import annotations
 
 import colorsys
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from .assets import print_surface
 from .config import MATERIAL_KINDS
+from .labels import design_label
 
-__all__ = ["Band", "MaterialSpec", "MATERIAL_SPEC_KINDS", "DENSITY_KG_M3", "sample_material",
-           "sample_bin_material", "srgb_to_linear", "sample_density", "own_look"]
+__all__ = ["Band", "LabelSpec", "MaterialSpec", "MATERIAL_SPEC_KINDS", "DENSITY_KG_M3", "sample_material",
+           "sample_bin_material", "srgb_to_linear", "sample_density", "own_look", "model_label"]
 
 MATERIAL_SPEC_KINDS = MATERIAL_KINDS + ("glass", "own")
 # Effective density of a closed item of each material, kg/m^3: packaging is mostly air
@@ -53,6 +58,26 @@ class Band:
 
 
 @dataclass(frozen=True)
+class LabelSpec:
+    """A model's printed label over the base material (alpha 0: the base shows).
+
+    Attributes:
+        seed: the model's print seed; equal seeds are the same design.
+        metallic: 0-1, of the print.
+        roughness: 0-1, of the print.
+        rgba: (H, W, 4) uint8 sRGB label image, rows top-first (:class:`~.labels.Label`).
+        uv: (F, 3, 2) float32 per-corner UVs of the model's mesh (:mod:`.unwrap`); the
+            print covers v in [0, 1], u repeats.
+    """
+
+    seed: int
+    metallic: float
+    roughness: float
+    rgba: np.ndarray = field(compare=False, repr=False)
+    uv: np.ndarray = field(compare=False, repr=False)
+
+
+@dataclass(frozen=True)
 class MaterialSpec:
     """One object's or the bin's look.
 
@@ -71,6 +96,7 @@ class MaterialSpec:
         own: the mesh file's own :class:`~.looks.SurfaceLook` (kind ``own`` or ``metal``);
             the Blender layer then builds its textures, PBR factors or vertex colours
             instead of the fields above.
+        label: the printed :class:`LabelSpec` over the base, under the bands; or None.
     """
 
     kind: str
@@ -82,6 +108,7 @@ class MaterialSpec:
     bands: tuple = ()
     pattern_scale: float = 0.0
     own: object = None
+    label: LabelSpec | None = None
 
     def __post_init__(self):
         if self.kind not in MATERIAL_SPEC_KINDS:
@@ -222,7 +249,39 @@ def own_look(look) -> MaterialSpec:
     return MaterialSpec(look.kind, tuple(look.base_color[:3]), look.metallic, look.roughness, own=look)
 
 
-def sample_material(asset, rng: np.random.Generator, looks: str = "own", own_share: float = 0.5) -> MaterialSpec:
+# Which of a family's bands stay when its label is printed (the others are what the print replaces).
+_BANDS_WITH_LABEL = {"can": slice(0, 0), "canister": slice(0, 0), "bottle": slice(1, None),
+                     "tall_bottle": slice(1, None), "jar": slice(1, None), "tube": slice(0, 1),
+                     "box": slice(0, 0), "carton": slice(0, 0), "slim_box": slice(0, 0), "pouch": slice(0, 0)}
+_LABELS: dict = {}  # (family, print_seed) -> labels.Label
+
+
+def model_label(asset):
+    """The :class:`~.labels.Label` of ``asset``'s model (drawn once per process), or None."""
+    surface = print_surface(asset)
+    if surface is None:
+        return None
+    key = (asset.family, asset.print_seed)
+    if key not in _LABELS:
+        if len(_LABELS) > 256:
+            _LABELS.clear()
+        _LABELS[key] = design_label(surface, asset.family, asset.print_seed)
+    return _LABELS[key]
+
+
+def _with_label(spec: MaterialSpec, asset) -> MaterialSpec:
+    """The spec with the model's printed label in place of the plain band(s) it replaces."""
+    label = model_label(asset)
+    if label is None or spec.own is not None:
+        return spec
+    base = srgb_to_linear(label.bare) if label.bare is not None else spec.base_color
+    return dataclasses.replace(spec, base_color=base, bands=spec.bands[_BANDS_WITH_LABEL[asset.family]],
+                               label=LabelSpec(asset.print_seed, label.metallic, label.roughness, label.rgba,
+                                               print_surface(asset).uv))
+
+
+def sample_material(asset, rng: np.random.Generator, looks: str = "own", own_share: float = 0.5,
+                    labels: bool = True) -> MaterialSpec:
     """A fitting look for one object instance; ``rng`` is per instance, so copies differ.
 
     Args:
@@ -230,13 +289,16 @@ def sample_material(asset, rng: np.random.Generator, looks: str = "own", own_sha
             ``metadata["regions"]`` place the bands (fractions of the height otherwise).
         looks: for an asset with its own look (``asset.look``): ``own`` keeps it,
             ``random`` draws a procedural one, ``mix`` keeps it with probability ``own_share``.
+        labels: print the model's label (``objects.labels``). It takes no draws from
+            ``rng``: turning labels off leaves every other choice of the scene as it was.
     """
     look = getattr(asset, "look", None)
     if look is not None and looks != "random":
         keep = looks == "own" or rng.random() < own_share
         if keep:
             return own_look(look)
-    return _SAMPLERS.get(asset.family, _user)(asset, rng)
+    spec = _SAMPLERS.get(asset.family, _user)(asset, rng)
+    return _with_label(spec, asset) if labels else spec
 
 
 def sample_density(spec: MaterialSpec, own_density, rng: np.random.Generator) -> float:

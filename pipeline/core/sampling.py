@@ -183,7 +183,7 @@ def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, see
     for k, (asset, pos) in enumerate(zip(chosen, positions)):
         volume = asset.volume_m3 or (abs(float(asset.mesh.volume)) if asset.mesh.is_volume
                                      else float(asset.mesh.convex_hull.volume))
-        material = sample_material(asset, rng, oc.looks, oc.own_look_share)
+        material = sample_material(asset, rng, oc.looks, oc.own_look_share, oc.labels)
         objects.append(ObjectSpec(
             pass_index=k + 1, asset=asset, material=material,
             position=tuple(float(x) for x in pos), quaternion=_spawn_rotation(rng, upright[k], yaws[k]),

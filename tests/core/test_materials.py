@@ -18,25 +18,31 @@ def _valid(spec):
     assert spec.ior >= 1.0 and spec.pattern_scale >= 0.0
 
 
+@pytest.mark.parametrize("labels", [False, True], ids=["bands", "labels"])
 @pytest.mark.parametrize("family", FAMILIES)
-def test_every_family_gets_a_fitting_valid_look(family):
+def test_every_family_gets_a_fitting_valid_look(family, labels):
     asset = LIB[family]
     z0, z1 = asset.mesh.bounds[:, 2]
-    specs = [sample_material(asset, np.random.default_rng(s)) for s in range(40)]
+    specs = [sample_material(asset, np.random.default_rng(s), labels=labels) for s in range(40)]
     for spec in specs:
         _valid(spec)
         for band in spec.bands:
             assert z0 - 1e-9 <= band.z_lo < band.z_hi <= z1 + 1e-9
     kinds = {s.kind for s in specs}
+    printed = family not in ("mug", "cup")
+    assert all((s.label is not None) == (labels and printed) for s in specs)
+    # A printed label replaces a can's label band, a bottle's and a jar's label band (cap and lid stay).
+    label_bands = {"can": 1, "canister": 1, "bottle": 1, "tall_bottle": 1, "jar": 1}.get(family, 0) if labels else 0
     if family in ("can", "canister"):
-        assert kinds == {"metal"} and all(s.metallic == 1.0 and s.bands for s in specs)
+        assert kinds == {"metal"} and all(s.metallic == 1.0 and len(s.bands) == 1 - label_bands for s in specs)
     if family in ("bottle", "tall_bottle"):
-        assert "glass" in kinds and all(len(s.bands) == 2 for s in specs)
+        assert "glass" in kinds and all(len(s.bands) == 2 - label_bands for s in specs)
         assert any(s.transmission > 0.8 for s in specs)
     if family in ("box", "carton"):
         assert kinds == {"cardboard"}
     if family == "jar":
-        assert all(s.kind == "glass" and s.bands[-1].metallic >= 0.5 for s in specs)
+        assert all(s.kind == "glass" and s.bands[-1].metallic >= 0.5 and len(s.bands) == 2 - label_bands
+                   for s in specs)
     if family in ("mug", "cup", "tube", "pouch"):
         assert kinds == {"plastic"} and all(s.transmission == 0.0 for s in specs)
 
