@@ -92,9 +92,11 @@ def _render(argv) -> None:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ConfigError(f"--out {args.out}: is a file, not a dataset folder")
     if not jobs:
-        total = cfg.output.num_train + cfg.output.num_val
-        raise ConfigError(f"--shard {k}/{n}: holds no images ({total} images in {n} shards leave shards "
-                          f"{total + 1}..{n} empty); use at most {total} shards")
+        # A shard takes whole drops (all views of a scene), so there are as many shards as drops.
+        drops = len({j.drop for j in plan_images(cfg)})
+        what = "images" if cfg.camera.views_per_scene == 1 else f"drops of {cfg.camera.views_per_scene} views"
+        raise ConfigError(f"--shard {k}/{n}: holds no images ({drops} {what} in {n} shards leave shards "
+                          f"{drops + 1}..{n} empty); use at most {drops} shards")
     from .generate import generate_dataset
 
     import bpy

@@ -27,10 +27,10 @@ from .core.geometry import intrinsics, project, world_to_camera
 from .core.masks import derive_masks
 from .core.plan import ImageJob, plan_images
 from .core.resume import inspect_finished
-from .core.sampling import sample_scene
+from .core.sampling import sample_view
 
 __all__ = ["ImageResult", "renderer_fingerprint", "repair_finished", "check_resumed", "check_libraries",
-           "load_libraries", "build_and_drop", "render_scene", "write_image", "generate_dataset"]
+           "load_libraries", "build_and_drop", "render_scene", "render_drop", "write_image", "generate_dataset"]
 
 
 @dataclass
@@ -96,15 +96,17 @@ def _object_facts(spec, poses: dict, K, R_cw, t_cw, width, height) -> list:
 
 
 def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None):
-    """Sample one image's scene, build it in ``scene`` and let the objects settle.
+    """Sample one image's drop, build it in ``scene`` seen from the image's camera and let the
+    objects settle.
 
-    Returns (SceneSpec, BuiltScene, SettleResult); the add-on's Build Scene stops here.
+    Returns (SceneSpec of the image, BuiltScene, SettleResult); the add-on's Build Scene
+    stops here.
     """
     from .blender.cycles import configure_look
     from .blender.physics import simulate_drop
     from .blender.scene import build_scene
 
-    spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+    spec = sample_view(cfg, libraries[job.split], job)
     built = build_scene(spec, scene, world_map_px=cfg.render.world_map_px, sharp_edge_deg=cfg.render.sharp_edge_deg)
     # The photoreal render sets it again; here, so that an F12 render of the add-on's built
     # scene renders as the pipeline does.
@@ -114,17 +116,40 @@ def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None)
 
 def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
                  amodal_method: str | None = None) -> ImageResult:
-    """Build, drop, render and annotate one scene in ``scene`` (the current one if None)."""
+    """Build, drop, render and annotate one image in ``scene`` (the current one if None)."""
+    return next(render_drop(cfg, libraries, [job], scene, amodal_method))
+
+
+def render_drop(cfg: SceneConfig, libraries: dict, jobs: list, scene=None, amodal_method: str | None = None):
+    """Build and settle the drop of ``jobs`` (views of one drop) once, then render and
+    annotate each view: yields one :class:`ImageResult` per job, in order.
+
+    Physics is deterministic from the drop's seed, so a resumed run that needs only some
+    views of a drop settles it again to the same poses.
+    """
+    from .blender.scene import place_camera
+
+    if len({j.drop for j in jobs}) != 1:
+        raise ValueError(f"render_drop: jobs of several drops {sorted({j.drop for j in jobs})}")
+    t0 = time.perf_counter()
+    spec, built, settle = build_and_drop(cfg, libraries, jobs[0], scene)
+    physics = time.perf_counter() - t0
+    for n, job in enumerate(jobs):
+        if n:
+            spec = sample_view(cfg, libraries[job.split], job)
+            place_camera(built, spec.camera)
+        yield _render_view(cfg, spec, built, settle, job, amodal_method, physics if n == 0 else 0.0)
+
+
+def _render_view(cfg: SceneConfig, spec, built, settle, job: ImageJob, amodal_method, physics: float) -> ImageResult:
     from .blender.passes import RenderPasses, render_amodal, render_photoreal
     from .blender.scene import object_poses
 
-    t0 = time.perf_counter()
-    spec, built, settle = build_and_drop(cfg, libraries, job, scene)
     t1 = time.perf_counter()
     rgb, ids, depth = render_photoreal(built, cfg.render)
     t2 = time.perf_counter()
     keys, amodal = render_amodal(built, cfg.render, amodal_method)
-    seconds = {"physics": t1 - t0, "photoreal": t2 - t1, "amodal": time.perf_counter() - t2}
+    seconds = {"physics": physics, "photoreal": t2 - t1, "amodal": time.perf_counter() - t2}
     poses = object_poses(built)
     passes = RenderPasses(rgb=rgb, instance_ids=ids, depth=depth, amodal_masks=amodal, pass_indices=keys)
 
@@ -139,6 +164,7 @@ def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
     image = build_image_record(job.image_id, job.split, paths["rgb"], cam.width, cam.height, K,
                                np.asarray(cam.R_world_from_cam), np.asarray(cam.position), paths["depth"],
                                cfg.output.depth_scale_mm, job.seed, anns)
+    image["drop"], image["view"] = job.drop, job.view
     image["settle_frames"] = settle.frames
     image["removed_outside_bin"] = len(settle.removed)
     image["removed_sunk"] = len(settle.sunk)
@@ -199,6 +225,17 @@ def _fmt(seconds: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
+def _by_drop(jobs: list) -> list:
+    """Consecutive jobs grouped by drop, in plan order."""
+    groups = []
+    for job in jobs:
+        if groups and groups[-1][-1].drop == job.drop:
+            groups[-1].append(job)
+        else:
+            groups.append([job])
+    return groups
+
+
 def check_libraries(cfg: SceneConfig, libraries: dict, jobs: list) -> None:
     """Every split that has images to render has object models; ConfigError (exit 2) before any render."""
     for split in SPLITS:
@@ -216,7 +253,7 @@ def _model_bytes(cfg: SceneConfig, libraries: dict, job: ImageJob, rel: str) -> 
     Sampling a scene is pure and cheap (no Blender), and gives the exact models the image
     was rendered with, scaled variants included.
     """
-    spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
+    spec = sample_view(cfg, libraries[job.split], job)
     for o in spec.objects:
         if f"meshes/{o.asset.name}.ply" == rel:
             return _mesh_ply(o.asset.mesh)
@@ -295,18 +332,23 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
             log(f"resuming: {kept} of {len(jobs)} images already done")
         scene = bpy.context.scene
         t0 = time.perf_counter()
-        for n, job in enumerate(todo, 1):
+        n = 0
+        for drop in _by_drop(todo):
             t = time.perf_counter()
-            result = render_scene(cfg, libraries, job, scene, amodal_method)
-            write_image(out_dir, result, cfg.output.depth_scale_mm)
-            dt, elapsed = time.perf_counter() - t, time.perf_counter() - t0
-            sec = result.seconds
-            eta = elapsed / n * (len(todo) - n)
-            log(f"[{n}/{len(todo)}] {job.split} image {job.image_id:06d}: {len(result.record['annotations'])} objects"
-                f" ({len(result.removed)} left the bin, {result.record['image']['removed_sunk']} removed for sinking in),"
-                f" {result.settle_frames} physics frames;"
-                f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
-                f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
+            for job, result in zip(drop, render_drop(cfg, libraries, drop, scene, amodal_method)):
+                write_image(out_dir, result, cfg.output.depth_scale_mm)
+                n += 1
+                dt, elapsed = time.perf_counter() - t, time.perf_counter() - t0
+                t = time.perf_counter()
+                sec = result.seconds
+                eta = elapsed / n * (len(todo) - n)
+                view = f" (view {job.view + 1} of drop {job.drop})" if cfg.camera.views_per_scene > 1 else ""
+                log(f"[{n}/{len(todo)}] {job.split} image {job.image_id:06d}{view}: "
+                    f"{len(result.record['annotations'])} objects"
+                    f" ({len(result.removed)} left the bin, {result.record['image']['removed_sunk']} removed for "
+                    f"sinking in), {result.settle_frames} physics frames;"
+                    f" {dt:.1f} s/image (physics {sec['physics']:.1f}, render {sec['photoreal']:.1f},"
+                    f" masks {sec['amodal']:.1f}), ETA {_fmt(eta)}")
         counts = writer.write_split_files(out_dir, info)
         if resumed:
             check_resumed(out_dir)

@@ -23,7 +23,7 @@ from ..core.shading import shade_mesh
 from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts", "boxes_mesh",
-           "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids"]
+           "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids", "place_camera"]
 
 COLLECTION = "Amodal Studio"
 MADE_TAG = "amodal_studio_made"  # ID property on every data-block the pipeline created
@@ -176,18 +176,26 @@ def _world(scene, lighting, map_px: int) -> None:
 
 
 def _camera(built: BuiltScene, spec) -> None:
-    cam = bpy.data.cameras.new("amodal_camera")
+    ob = _link(built, "Camera", bpy.data.cameras.new("amodal_camera"))
+    built.scene.camera = ob
+    built.camera = ob
+    place_camera(built, spec)
+
+
+def place_camera(built: BuiltScene, spec) -> None:
+    """Set the built scene's camera to ``spec`` (a core CameraSpec): pose, lens, resolution.
+
+    Another view of the same drop moves only the camera; the settled objects stay.
+    """
+    cam, ob = built.camera.data, built.camera
     cam.lens = spec.focal_mm
     cam.sensor_width = spec.sensor_width_mm
     cam.sensor_fit = "HORIZONTAL"
     cam.clip_start, cam.clip_end = 0.01, 100.0
-    ob = _link(built, "Camera", cam)
     m = np.eye(4)
     m[:3, :3] = np.asarray(spec.R_world_from_cam) @ BLENDER_FROM_CV
     m[:3, 3] = spec.position
     ob.matrix_world = Matrix(m.tolist())
-    built.scene.camera = ob
-    built.camera = ob
     r = built.scene.render
     r.resolution_x, r.resolution_y, r.resolution_percentage = spec.width, spec.height, 100
     r.pixel_aspect_x = r.pixel_aspect_y = 1.0

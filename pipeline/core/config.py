@@ -169,6 +169,8 @@ class CameraConfig:
     sensor_width_mm: float = _f(36.0, "sensor width, mm (square pixels)", 1.0, 200.0)
     width_px: int = _f(640, "image width, px", 8, 16384)
     height_px: int = _f(480, "image height, px", 8, 16384)
+    views_per_scene: int = _f(1, "camera poses rendered of each dropped scene, each its own image and "
+                                 "annotations (the scene is built and settled once per drop)", 1, 1000)
 
 
 @dataclass(frozen=True)

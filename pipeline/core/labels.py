@@ -88,9 +88,20 @@ def ean13_modules(digits: str) -> np.ndarray:
     return np.array([c == "1" for c in "101" + left + "01010" + right + "101"])
 
 
+def _pick(rng, options):
+    return options[int(rng.integers(len(options)))]
+
+
+def _words(rng, n: int) -> str:
+    """``n`` made-up words of one to three syllables."""
+    syl = rng.integers(len(_SYLLABLES), size=3 * n)
+    lengths = rng.integers(1, 4, size=n)
+    return " ".join("".join(_SYLLABLES[i] for i in syl[3 * k: 3 * k + m]) for k, m in enumerate(lengths))
+
+
 def brand_name(rng: np.random.Generator) -> str:
     """A made-up brand: two or three syllables."""
-    name = "".join(rng.choice(_SYLLABLES) for _ in range(int(rng.integers(2, 4))))
+    name = "".join(_pick(rng, _SYLLABLES) for _ in range(int(rng.integers(2, 4))))
     return name.upper() if rng.random() < 0.5 else name.capitalize()
 
 
@@ -138,7 +149,7 @@ def _style(rng, full: bool, dark_ink: tuple | None = None) -> _Style:
     bg2 = _rgb(h + rng.uniform(0.25, 0.75), rng.uniform(0.5, 1.0), rng.uniform(0.4, 0.95))
     accent = _rgb(h + rng.uniform(-0.15, 0.15) + 0.5 * rng.integers(2), rng.uniform(0.7, 1.0), rng.uniform(0.6, 1.0))
     ink = dark_ink or ((20, 20, 25) if _luma(bg) > 140 else (250, 250, 245))
-    return _Style(bg, bg2, accent, ink, (250, 250, 245), brand_name(rng), str(rng.choice(_WORDS)), full)
+    return _Style(bg, bg2, accent, ink, (250, 250, 245), brand_name(rng), _pick(rng, _WORDS), full)
 
 
 def _fit_font(draw, text: str, max_w: float, max_h: float, stroke: int = 0):
@@ -221,7 +232,7 @@ def _picture(w: int, h: int, rng, style: _Style) -> Image.Image:
     for _ in range(int(rng.integers(1, 4))):
         r = rng.uniform(0.22, 0.4) * min(w, h)
         cx, cy = rng.uniform(r, max(r + 1, w - r)), rng.uniform(r, max(r + 1, h - r))
-        col = np.array(_rgb(rng.choice([0.0, 0.07, 0.12, 0.3, 0.95]), rng.uniform(0.7, 1.0), 0.95), float)
+        col = np.array(_rgb(_pick(rng, (0.0, 0.07, 0.12, 0.3, 0.95)), rng.uniform(0.7, 1.0), 0.95), float)
         yy2, xx2 = np.mgrid[0:h, 0:w]
         d2 = ((xx2 - cx) ** 2 + (yy2 - cy) ** 2) / r ** 2
         shade = np.clip(1.1 - 0.6 * (((xx2 - cx + 0.4 * r) ** 2 + (yy2 - cy + 0.4 * r) ** 2) / r ** 2), 0.35, 1.0)
@@ -284,11 +295,10 @@ def _fine_print(draw, box, rng, colour) -> None:
     font = _font(line)
     y = y0
     while y + line <= y1:
-        words = " ".join("".join(rng.choice(_SYLLABLES) for _ in range(int(rng.integers(1, 4))))
-                         for _ in range(int(max(3, (x1 - x0) / (line * 2.2)))))
-        text = words
-        while text and draw.textlength(text, font=font) > x1 - x0:
-            text = text[: int(len(text) * 0.9)]
+        text = _words(rng, int(max(3, (x1 - x0) / (line * 2.2))))
+        length = draw.textlength(text, font=font)
+        if length > x1 - x0:  # cut to the width (glyphs are about equally wide)
+            text = text[: int(len(text) * (x1 - x0) / length)]
         draw.text((x0, y), text, fill=colour, font=font)
         y += int(line * 1.25)
 
@@ -352,12 +362,12 @@ def _front(img: Image.Image, rng, style: _Style) -> None:
         else:
             img.alpha_composite(pic, (px0, py0))
     _text(d, (m, h - 0.19 * h, 0.7 * w, h - 0.08 * h), style.word, style.ink)
-    _text(d, (0.72 * w, h - 0.19 * h, w - m, h - 0.08 * h), str(rng.choice(_AMOUNTS)), style.ink)
+    _text(d, (0.72 * w, h - 0.19 * h, w - m, h - 0.08 * h), _pick(rng, _AMOUNTS), style.ink)
     if rng.random() < 0.5:
         r = 0.1 * min(w, h)
         cx, cy = w - m - r, m + r
         d.ellipse((cx - r, cy - r, cx + r, cy + r), fill=style.bg2)
-        _text(d, (cx - 0.75 * r, cy - 0.45 * r, cx + 0.75 * r, cy + 0.45 * r), str(rng.choice(_BADGES)),
+        _text(d, (cx - 0.75 * r, cy - 0.45 * r, cx + 0.75 * r, cy + 0.45 * r), _pick(rng, _BADGES),
               (255, 255, 255) if _luma(style.bg2) < 150 else (10, 10, 10))
 
 

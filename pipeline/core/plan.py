@@ -1,11 +1,16 @@
-"""Which images a run renders: ids, splits, seeds, and the part of them a shard owns."""
+"""Which images a run renders: ids, splits, seeds, drops and views, and the part of them a shard owns.
+
+With ``camera.views_per_scene = N``, every N consecutive images of a split are N camera
+poses of one dropped scene (a drop); the plan fixes each image's id, seed, drop and view,
+so a resumed run or another shard renders the same image from the same drop.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from .config import ConfigError, SceneConfig
-from .sampling import image_seed
+from .sampling import image_seed, view_seed
 
 __all__ = ["ImageJob", "plan_images", "parse_shard", "shard_jobs", "split_counts"]
 
@@ -15,7 +20,10 @@ class ImageJob:
     image_id: int  # 1-based, unique over the whole dataset
     split: str
     index: int  # position within its split
-    seed: int
+    seed: int  # this image's own seed (its camera pose for views after the first, its camera effects)
+    drop: int = 0  # 1-based drop id, unique over the dataset: the images of one drop show one settled scene
+    view: int = 0  # 0-based camera pose of the drop
+    drop_seed: int = 0  # seed of the drop's scene (bin, objects, physics, lights, the first view's camera)
 
 
 def split_counts(cfg: SceneConfig, num: int | None) -> tuple[int, int]:
@@ -32,12 +40,22 @@ def split_counts(cfg: SceneConfig, num: int | None) -> tuple[int, int]:
 
 
 def plan_images(cfg: SceneConfig) -> list[ImageJob]:
-    """Every image of the dataset: train ids first, then val."""
-    jobs = []
+    """Every image of the dataset: train ids first, then val; a split's images in drops of
+    ``camera.views_per_scene`` views (its last drop may have fewer).
+
+    Drop d of a split has the seed image ``d`` of that split would have with one view per
+    drop, and its first view that image's seed: one view per drop plans what it always did.
+    """
+    views = cfg.camera.views_per_scene
+    jobs, drops = [], 0
     for split, n in (("train", cfg.output.num_train), ("val", cfg.output.num_val)):
         for i in range(n):
+            d, v = divmod(i, views)
+            drop_seed = image_seed(cfg.output.seed, split, d)
             jobs.append(ImageJob(image_id=len(jobs) + 1, split=split, index=i,
-                                 seed=image_seed(cfg.output.seed, split, i)))
+                                 seed=drop_seed if v == 0 else view_seed(drop_seed, v),
+                                 drop=drops + d + 1, view=v, drop_seed=drop_seed))
+        drops += -(-n // views)
     return jobs
 
 
@@ -55,5 +73,6 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 
 def shard_jobs(jobs: list, k: int, n: int) -> list:
-    """Shard K of N (1-based): images K, K + N, K + 2N, ... of the plan, by image id."""
-    return [j for j in jobs if (j.image_id - 1) % n == k - 1]
+    """Shard K of N (1-based): drops K, K + N, K + 2N, ... of the plan, with all their views
+    (with one view per drop, images K, K + N, ...), so no drop is simulated by two shards."""
+    return [j for j in jobs if (j.drop - 1) % n == k - 1]

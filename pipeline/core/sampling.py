@@ -7,6 +7,7 @@ shard on another machine) draws the identical scene for the same preset, seed an
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +18,8 @@ from .assets import scaled_variant
 from .materials import sample_bin_material, sample_density, sample_material
 
 __all__ = ["BinSpec", "ObjectSpec", "CameraSpec", "AreaLightSpec", "LightingSpec", "SceneSpec",
-           "image_seed", "sample_scene", "spawn_positions", "kelvin_to_rgb"]
+           "image_seed", "view_seed", "sample_scene", "sample_camera", "view_camera", "sample_view",
+           "spawn_positions", "kelvin_to_rgb"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,12 @@ def image_seed(master_seed: int, split: str, index: int) -> int:
     return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
+def view_seed(drop_seed: int, view: int) -> int:
+    """A 63-bit seed for view ``view`` (>= 1) of a drop, independent of every other image's."""
+    ss = np.random.SeedSequence([drop_seed, 17, view])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
 def kelvin_to_rgb(kelvin: float) -> tuple:
     """Approximate linear RGB (max channel 1) of a black body, 1000-40000 K."""
     t = kelvin / 100.0
@@ -130,6 +138,30 @@ def _spawn_rotation(rng, upright: bool, yaw: float) -> tuple:
     if upright:
         q = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
     return tuple(float(x) for x in q)
+
+
+def sample_camera(cc, rng) -> CameraSpec:
+    """One camera pose and lens from ``[camera]`` (``cc``): above the bin, looking down."""
+    height = cc.height_m.sample(rng)
+    cam_pos = (rng.uniform(-cc.xy_jitter_m, cc.xy_jitter_m), rng.uniform(-cc.xy_jitter_m, cc.xy_jitter_m), height)
+    R = look_down_rotation(np.deg2rad(rng.uniform(0, cc.tilt_jitter_deg)), rng.uniform(0, 2 * np.pi),
+                           np.deg2rad(cc.roll_deg.sample(rng)))
+    return CameraSpec(position=tuple(float(x) for x in cam_pos), R_world_from_cam=tuple(map(tuple, R.tolist())),
+                      focal_mm=cc.focal_length_mm.sample(rng), sensor_width_mm=cc.sensor_width_mm,
+                      width=cc.width_px, height=cc.height_px)
+
+
+def view_camera(cfg: SceneConfig, scene: SceneSpec, view: int, seed: int) -> CameraSpec:
+    """The camera of view ``view`` of a drop: the scene's own for view 0, else drawn as the
+    scene's is, from the view's ``seed``."""
+    return scene.camera if view == 0 else sample_camera(cfg.camera, np.random.default_rng(seed))
+
+
+def sample_view(cfg: SceneConfig, library: list, job) -> SceneSpec:
+    """The scene of a planned image (a :class:`~.plan.ImageJob`): its drop's scene, seen
+    from its view's camera, with its own id and seed."""
+    scene = sample_scene(cfg, library, job.image_id, job.split, job.drop_seed)
+    return dataclasses.replace(scene, seed=job.seed, camera=view_camera(cfg, scene, job.view, job.seed))
 
 
 def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, seed: int) -> SceneSpec:
@@ -191,14 +223,7 @@ def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, see
             friction=pc.friction.sample(rng), restitution=pc.restitution.sample(rng),
             collision=oc.concave_collision if asset.concave else oc.collision, wave=int(wave_of[k])))
 
-    cc = cfg.camera
-    height = cc.height_m.sample(rng)
-    cam_pos = (rng.uniform(-cc.xy_jitter_m, cc.xy_jitter_m), rng.uniform(-cc.xy_jitter_m, cc.xy_jitter_m), height)
-    R = look_down_rotation(np.deg2rad(rng.uniform(0, cc.tilt_jitter_deg)), rng.uniform(0, 2 * np.pi),
-                           np.deg2rad(cc.roll_deg.sample(rng)))
-    camera = CameraSpec(position=tuple(float(x) for x in cam_pos), R_world_from_cam=tuple(map(tuple, R.tolist())),
-                        focal_mm=cc.focal_length_mm.sample(rng), sensor_width_mm=cc.sensor_width_mm,
-                        width=cc.width_px, height=cc.height_px)
+    camera = sample_camera(cfg.camera, rng)
 
     lc = cfg.lighting
     lights = []

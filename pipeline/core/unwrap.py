@@ -105,39 +105,41 @@ def conformal_map(points: np.ndarray, tris: np.ndarray, pins: tuple[int, int]) -
     Args:
         points: (N, 3) float, metres.
         tris: (M, 3) int indices into ``points``, wound counter-clockwise seen from outside.
-        pins: two vertex indices far apart on the patch.
+        pins: two vertex indices of the patch, far apart.
 
     Returns:
-        (N, 2) float64 plane coordinates, metres (unused points: 0).
+        (N, 2) float64 plane coordinates, metres (points outside the patch: 0).
     """
-    p = points[tris]
+    used = np.unique(tris)
+    local = np.full(len(points), -1)
+    local[used] = np.arange(len(used))
+    t = local[tris]
+    n = len(used)
+    p = points[used][t]
     e1 = p[:, 1] - p[:, 0]
     normal = np.cross(e1, p[:, 2] - p[:, 0])
     area2 = np.linalg.norm(normal, axis=1)
     ex = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
     ey = np.cross(normal / area2[:, None], ex)
-    local = np.stack([np.einsum("mkd,md->mk", p - p[:, :1], ex), np.einsum("mkd,md->mk", p - p[:, :1], ey)], -1)
+    xy = np.stack([np.einsum("mkd,md->mk", p - p[:, :1], ex), np.einsum("mkd,md->mk", p - p[:, :1], ey)], -1)
     # W_j = (x_{j+2} - x_{j+1}) + i (y_{j+2} - y_{j+1}), scaled by 1/sqrt(2 area).
-    w = (np.roll(local, -2, axis=1) - np.roll(local, -1, axis=1)) / np.sqrt(area2)[:, None, None]
-    n = len(points)
+    w = (np.roll(xy, -2, axis=1) - np.roll(xy, -1, axis=1)) / np.sqrt(area2)[:, None, None]
     # Each triangle adds the real and imaginary rows of its term of the complex system
     # M (u + i v) = 0 to the normal equations, a 6 x 6 block over its corners' u and v.
-    idx = np.concatenate([tris, tris + n], axis=1)
+    idx = np.concatenate([t, t + n], axis=1)
     re = np.concatenate([w[..., 0], -w[..., 1]], axis=1)
     im = np.concatenate([w[..., 1], w[..., 0]], axis=1)
     ata = np.zeros((2 * n, 2 * n))
     np.add.at(ata, (idx[:, :, None], idx[:, None, :]), re[:, :, None] * re[:, None, :] + im[:, :, None] * im[:, None, :])
-    p0, p1 = pins
-    fixed = np.array([p0, p1, n + p0, n + p1])
-    values = np.array([0.0, np.linalg.norm(points[p1] - points[p0]), 0.0, 0.0])
-    used = np.zeros(2 * n, bool)
-    used[idx.ravel()] = True
-    used[fixed] = False
-    free = np.flatnonzero(used)
+    r0, r1 = local[pins[0]], local[pins[1]]
+    fixed = np.array([r0, r1, n + r0, n + r1])
+    values = np.array([0.0, np.linalg.norm(points[pins[1]] - points[pins[0]]), 0.0, 0.0])
+    free = np.setdiff1d(np.arange(2 * n), fixed)
     x = np.zeros(2 * n)
     x[fixed] = values
     x[free] = np.linalg.solve(ata[np.ix_(free, free)], -ata[np.ix_(free, fixed)] @ values)
-    uv = np.stack([x[:n], x[n:]], -1)
+    uv = np.zeros((len(points), 2))
+    uv[used] = np.stack([x[:n], x[n:]], -1)
     q = uv[tris]
     signed = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
     if signed.sum() < 0:  # the solution came out mirrored: turn it over about the pins' line
