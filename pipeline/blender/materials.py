@@ -50,6 +50,50 @@ def _label_factor(nodes, links, label, name: str):
     return tex.outputs["Color"], factor
 
 
+def _top_factor(nodes, links, label, name: str):
+    """(colour socket, factor socket) of a label's lid or cap print: its disc image laid flat
+    on object x and y, where the surface faces up (object normal z > 0.9) above ``top_z``."""
+    coord = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.vector_type = "POINT"
+    k = 1.0 / (2.0 * label.top_radius)
+    mapping.inputs["Scale"].default_value = (k, k, 0.0)
+    mapping.inputs["Location"].default_value = (0.5, 0.5, 0.0)
+    links.new(coord.outputs["Object"], mapping.inputs["Vector"])
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = _image(f"{name}_top", label.top, True)
+    tex.image.alpha_mode = "STRAIGHT"
+    tex.extension = "CLIP"
+    tex.interpolation = "Linear"
+    links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+    position, normal = nodes.new("ShaderNodeSeparateXYZ"), nodes.new("ShaderNodeSeparateXYZ")
+    links.new(coord.outputs["Object"], position.inputs[0])
+    links.new(coord.outputs["Normal"], normal.inputs[0])
+    factor = tex.outputs["Alpha"]
+    for socket, edge in ((normal.outputs["Z"], 0.9), (position.outputs["Z"], label.top_z)):
+        test = nodes.new("ShaderNodeMath")
+        test.operation = "GREATER_THAN"
+        links.new(socket, test.inputs[0])
+        test.inputs[1].default_value = edge
+        both = nodes.new("ShaderNodeMath")
+        both.operation = "MULTIPLY"
+        links.new(factor, both.inputs[0])
+        links.new(test.outputs[0], both.inputs[1])
+        factor = both.outputs[0]
+    return tex.outputs["Color"], factor
+
+
+def _print_over(nodes, links, shader, colour, factor, label):
+    """A print shader (base colour from ``colour``) mixed over ``shader`` by ``factor``."""
+    ink = _principled(nodes, (1.0, 1.0, 1.0), label.metallic, label.roughness)
+    links.new(colour, ink.inputs["Base Color"])
+    mix = nodes.new("ShaderNodeMixShader")
+    links.new(factor, mix.inputs["Fac"])
+    links.new(shader.outputs[0], mix.inputs[1])
+    links.new(ink.outputs[0], mix.inputs[2])
+    return mix
+
+
 def make_print_coverage_material(spec, name: str) -> bpy.types.Material:
     """An emission of 1 where ``spec``'s label covers the surface and 0 elsewhere: rendered
     flat, it shows which pixels carry print (``benchmarks/print.py``)."""
@@ -62,8 +106,16 @@ def make_print_coverage_material(spec, name: str) -> bpy.types.Material:
     emit = nodes.new("ShaderNodeEmission")
     emit.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
     emit.inputs["Strength"].default_value = 0.0
-    if getattr(spec, "label", None) is not None:
-        _, factor = _label_factor(nodes, links, spec.label, name)
+    label = getattr(spec, "label", None)
+    if label is not None:
+        _, factor = _label_factor(nodes, links, label, name)
+        if label.top is not None:  # the two prints never overlap: their sum is the coverage
+            add = nodes.new("ShaderNodeMath")
+            add.operation = "ADD"
+            add.use_clamp = True
+            links.new(factor, add.inputs[0])
+            links.new(_top_factor(nodes, links, label, name)[1], add.inputs[1])
+            factor = add.outputs[0]
         links.new(factor, emit.inputs["Strength"])
     links.new(emit.outputs[0], out.inputs["Surface"])
     return mat
@@ -97,15 +149,9 @@ def make_material(spec, name: str) -> bpy.types.Material:
     shader = _principled(nodes, spec.base_color, spec.metallic, spec.roughness, spec.transmission, spec.ior)
     if noise is not None and spec.kind in ("cardboard", "wood"):
         _print_colour(nodes, links, noise, shader, spec.base_color)
-    if getattr(spec, "label", None) is not None:
-        colour, factor = _label_factor(nodes, links, spec.label, name)
-        ink = _principled(nodes, (1.0, 1.0, 1.0), spec.label.metallic, spec.label.roughness)
-        links.new(colour, ink.inputs["Base Color"])
-        mix = nodes.new("ShaderNodeMixShader")
-        links.new(factor, mix.inputs["Fac"])
-        links.new(shader.outputs[0], mix.inputs[1])
-        links.new(ink.outputs[0], mix.inputs[2])
-        shader = mix
+    label = getattr(spec, "label", None)
+    if label is not None:
+        shader = _print_over(nodes, links, shader, *_label_factor(nodes, links, label, name), label)
     if spec.bands:
         coord = nodes.new("ShaderNodeTexCoord")
         xyz = nodes.new("ShaderNodeSeparateXYZ")
@@ -131,6 +177,8 @@ def make_material(spec, name: str) -> bpy.types.Material:
             links.new(shader.outputs[0], mix.inputs[1])
             links.new(band_shader.outputs[0], mix.inputs[2])
             shader = mix
+    if label is not None and label.top is not None:  # over the lid's or cap's band
+        shader = _print_over(nodes, links, shader, *_top_factor(nodes, links, label, name), label)
     links.new(shader.outputs[0], out.inputs["Surface"])
     return mat
 

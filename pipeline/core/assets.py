@@ -27,7 +27,7 @@ from .user_meshes import load_user_meshes, split_user_meshes
 __all__ = ["Asset", "build_library", "GENERATORS", "CONCAVE_FAMILIES", "SPLITS",
            "make_can", "make_bottle", "make_box", "make_jar", "make_mug", "make_cup",
            "make_tube", "make_pouch", "is_concave", "category_names", "scaled_variant", "print_surface",
-           "PRINTED_FAMILIES"]
+           "top_disc", "PRINTED_FAMILIES", "PRINTED_TOPS"]
 
 SPLITS = ("train", "val")
 CONCAVE_FAMILIES = frozenset({"mug", "cup"})
@@ -334,8 +334,22 @@ assert tuple(GENERATORS) == FAMILIES
 PRINTED_FAMILIES = {"can": "label", "bottle": "label", "box": None, "jar": "label", "tube": "body",
                     "pouch": None, "carton": None, "tall_bottle": "label", "canister": "label",
                     "slim_box": None}
+# Families whose top (a lid or cap, facing +z) may carry a printed disc, and the region it is on.
+PRINTED_TOPS = {"can": "lid", "canister": "lid", "jar": "lid", "bottle": "cap", "tall_bottle": "cap"}
+TOP_DEPTH_M = 0.006  # the top print covers the upward faces within this depth of the top
 _BOX_LIKE = frozenset({"box", "carton", "slim_box"})
 _SURFACES: dict = {}  # (family, print_seed) -> PrintSurface: the conformal maps take a moment
+
+
+def top_disc(asset: Asset) -> tuple[float, float] | None:
+    """(radius, lowest z) of the disc a top print covers on ``asset``'s lid or cap, object
+    coordinates, metres: the widest point within ``TOP_DEPTH_M`` of the top; or None."""
+    if asset.print_seed is None or asset.family not in PRINTED_TOPS:
+        return None
+    v = np.asarray(asset.mesh.vertices)
+    z0 = float(v[:, 2].max()) - TOP_DEPTH_M * asset.scale
+    top = v[v[:, 2] >= z0]
+    return float(np.hypot(top[:, 0], top[:, 1]).max()), z0
 
 
 def print_surface(asset: Asset) -> PrintSurface | None:

@@ -58,6 +58,8 @@ class Label:
         roughness: the print's roughness (glossy film to matte paper).
         bare: sRGB (0-1) of the unprinted substrate where it shows (kraft board), or None
             (then the material's own base colour shows there: a can's metal).
+        top: (S, S, 4) uint8 print of the model's lid or cap, seen from above (x right, y
+            up), a disc filling the square; or None (a bare top).
     """
 
     rgba: np.ndarray
@@ -65,6 +67,7 @@ class Label:
     metallic: float
     roughness: float
     bare: tuple | None = None
+    top: np.ndarray | None = None
 
     @property
     def ink(self) -> np.ndarray:
@@ -439,7 +442,40 @@ def _panel_image(panel, scale, rng, style, role: str, barcode: bool) -> tuple[Im
     return img, (w, h)
 
 
-def design_label(surface, family: str, seed: int) -> Label:
+# Share of models whose lid or cap is printed (jar lids nearly always are; drinks cans rarely).
+_TOP_PRINTED = {"jar": 0.9, "can": 0.6, "canister": 0.8, "bottle": 0.5, "tall_bottle": 0.5}
+
+
+def _top(radius_m: float, rng, style: _Style) -> np.ndarray:
+    """A lid or cap print: a disc in the label's colours with rings, the brand or its mark,
+    and on a wide lid a line of small print."""
+    s = max(16, int(round(2 * radius_m * PX_PER_M)))
+    img = Image.new("RGBA", (s, s), (*style.bg, 0))
+    d = ImageDraw.Draw(img)
+    d.ellipse((0, 0, s - 1, s - 1), fill=style.bg)
+    for k in range(int(rng.integers(1, 4))):
+        r = s / 2 * rng.uniform(0.55, 0.97)
+        d.ellipse((s / 2 - r, s / 2 - r, s / 2 + r, s / 2 + r), outline=style.bg2 if k % 2 == 0 else style.accent,
+                  width=max(1, int(s * rng.uniform(0.01, 0.04))))
+    if radius_m < 0.022:  # a cap: the brand's mark
+        logo = _logo(int(0.6 * s), rng, style)
+        img.alpha_composite(logo, (int(0.2 * s), int(0.2 * s)))
+    else:
+        stroke = max(1, int(0.01 * s))
+        _text(d, (0.17 * s, 0.3 * s, 0.83 * s, 0.55 * s), style.brand, style.ink, stroke=stroke,
+              stroke_fill=style.accent)
+        _text(d, (0.25 * s, 0.6 * s, 0.75 * s, 0.7 * s), f"BEST BEFORE {rng.integers(1, 13):02d}/{rng.integers(26, 31)}",
+              style.ink)
+        logo = _logo(int(0.16 * s), rng, style)
+        img.alpha_composite(logo, (int(0.42 * s), int(0.1 * s)))
+    mask = Image.new("L", (s, s), 0)
+    ImageDraw.Draw(mask).ellipse((0, 0, s - 1, s - 1), fill=255)
+    rgba = np.asarray(img).copy()
+    rgba[..., 3] = np.minimum(rgba[..., 3], np.asarray(mask))
+    return rgba
+
+
+def design_label(surface, family: str, seed: int, top_radius_m: float | None = None) -> Label:
     """Draw the label of one model.
 
     Args:
@@ -447,6 +483,8 @@ def design_label(surface, family: str, seed: int) -> Label:
         family: the model's family; it picks the substrate (metal can, paper label,
             printed board or kraft, film).
         seed: the model's print seed.
+        top_radius_m: radius of the model's lid or cap disc (``assets.top_disc``), or None;
+            a share of models (``_TOP_PRINTED``) get a printed top.
     """
     rng = np.random.default_rng(seed)
     width_m, height_m = surface.size_m
@@ -491,5 +529,8 @@ def design_label(surface, family: str, seed: int) -> Label:
     if not full:
         # Under bare surface the colour still matters at texel edges (filtering): the print's own.
         rgba[rgba[..., 3] == 0, :3] = style.bg2
-    return Label(rgba=rgba, px_per_m=float(scale), metallic=metallic, roughness=roughness, bare=bare)
+    top = None
+    if top_radius_m is not None and rng.random() < _TOP_PRINTED.get(family, 0.0):
+        top = _top(top_radius_m, rng, style)
+    return Label(rgba=rgba, px_per_m=float(scale), metallic=metallic, roughness=roughness, bare=bare, top=top)
 

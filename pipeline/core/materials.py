@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .assets import print_surface
+from .assets import print_surface, top_disc
 from .config import MATERIAL_KINDS
 from .labels import design_label
 
@@ -68,6 +68,11 @@ class LabelSpec:
         rgba: (H, W, 4) uint8 sRGB label image, rows top-first (:class:`~.labels.Label`).
         uv: (F, 3, 2) float32 per-corner UVs of the model's mesh (:mod:`.unwrap`); the
             print covers v in [0, 1], u repeats.
+        top: (S, S, 4) uint8 print of the lid or cap, or None: a disc laid flat over the
+            upward faces (object-space normal z > 0.9) above ``top_z``, object x and y over
+            ``[-top_radius, top_radius]`` mapped onto the image.
+        top_radius: m, object coordinates.
+        top_z: m, object coordinates.
     """
 
     seed: int
@@ -75,6 +80,9 @@ class LabelSpec:
     roughness: float
     rgba: np.ndarray = field(compare=False, repr=False)
     uv: np.ndarray = field(compare=False, repr=False)
+    top: np.ndarray | None = field(default=None, compare=False, repr=False)
+    top_radius: float = 0.0
+    top_z: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -265,7 +273,10 @@ def model_label(asset):
     if key not in _LABELS:
         if len(_LABELS) > 256:
             _LABELS.clear()
-        _LABELS[key] = design_label(surface, asset.family, asset.print_seed)
+        disc = top_disc(asset)
+        # The model's own top at scale 1 (rounded to 10 um), so a scaled variant draws its model's design.
+        radius = None if disc is None else round(disc[0] / asset.scale, 5)
+        _LABELS[key] = design_label(surface, asset.family, asset.print_seed, radius)
     return _LABELS[key]
 
 
@@ -275,9 +286,11 @@ def _with_label(spec: MaterialSpec, asset) -> MaterialSpec:
     if label is None or spec.own is not None:
         return spec
     base = srgb_to_linear(label.bare) if label.bare is not None else spec.base_color
+    disc = top_disc(asset) if label.top is not None else None
+    top = {} if disc is None else {"top": label.top, "top_radius": disc[0], "top_z": disc[1]}
     return dataclasses.replace(spec, base_color=base, bands=spec.bands[_BANDS_WITH_LABEL[asset.family]],
                                label=LabelSpec(asset.print_seed, label.metallic, label.roughness, label.rgba,
-                                               print_surface(asset).uv))
+                                               print_surface(asset).uv, **top))
 
 
 def sample_material(asset, rng: np.random.Generator, looks: str = "own", own_share: float = 0.5,
