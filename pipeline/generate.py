@@ -17,6 +17,7 @@ import numpy as np
 from .core import writer
 from .core.annotations import ObjectFacts, build_annotations, build_image_record
 from .core.assets import build_library
+from .core.camera_effects import apply_camera_effects
 from .core.checks import check_dataset
 from .core.config import ConfigError, SceneConfig
 from .core.dataset import prepare_output
@@ -147,6 +148,8 @@ def _render_view(cfg: SceneConfig, spec, built, settle, job: ImageJob, amodal_me
 
     t1 = time.perf_counter()
     rgb, ids, depth = render_photoreal(built, cfg.render)
+    # The camera's noise, blur and colour go on the RGB alone: masks come from the geometry.
+    rgb = apply_camera_effects(rgb, depth, spec.camera, cfg.sensor, job.seed)
     t2 = time.perf_counter()
     keys, amodal = render_amodal(built, cfg.render, amodal_method)
     seconds = {"physics": physics, "photoreal": t2 - t1, "amodal": time.perf_counter() - t2}

@@ -20,7 +20,7 @@ from .strict_toml import ConfigError, apply_sets, check_number, dump_tables, rea
 
 __all__ = [
     "ConfigError", "Range", "IntRange", "BinConfig", "ObjectsConfig", "PhysicsConfig",
-    "CameraConfig", "LightingConfig", "RenderConfig", "OutputConfig", "SceneConfig",
+    "CameraConfig", "LightingConfig", "RenderConfig", "SensorConfig", "OutputConfig", "SceneConfig",
     "load_preset", "DEFAULTS_MARKER", "config_from_dict", "config_to_dict", "dump_toml", "FAMILIES",
     "DEFAULT_FAMILIES", "HDRI_NAMES", "MATERIAL_KINDS", "apply_overrides", "check_override", "field_docs",
 ]
@@ -240,6 +240,36 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class SensorConfig:
+    """What the camera adds to the rendered image (pipeline/core/camera_effects.py), drawn per
+    image from its seed; the masks and annotations never change."""
+
+    enabled: bool = _f(True, "apply the camera effects below to the RGB image (false: the renderer's image as "
+                             "it is)")
+    noise: bool = _f(True, "sensor noise: each pixel's electron count is Poisson (shot noise, growing as the "
+                           "square root of the signal in linear light) plus Gaussian read noise, at the gain")
+    full_well_e: float = _f(10000.0, "electrons a pixel collects at the white level at unit gain", 1.0, 1e7)
+    gain: Range = _f(Range(1.0, 2.0), "analogue gain, drawn per image: the white level is reached with "
+                                      "full_well_e / gain electrons, so shot and read noise grow with it", 0.01, 1000.0)
+    read_noise_e: float = _f(2.5, "read noise, electrons rms, added to every pixel (the noise floor in the "
+                                  "shadows)", 0.0, 1e5)
+    f_number: float = _f(8.0, "defocus: the lens's f-number; a point off the focus distance blurs into a disc "
+                              "as wide as its thin-lens circle of confusion, from the depth pass; 0 = a pinhole "
+                              "(everything sharp)", 0.0, 128.0)
+    focus_distance_m: Range = _f(Range(0.0, 0.0), "distance the lens is focused at, drawn per image, m; 0 = the "
+                                                  "median depth of the image (the bin's floor and the pile)",
+                                 0.0, 100.0)
+    vignetting: float = _f(0.25, "vignetting: share of the natural cos^4 falloff towards the corners the lens "
+                                 "shows (0 = none, 1 = a simple lens's full cos^4 law)", 0.0, 1.0)
+    white_balance_error: float = _f(0.03, "white-balance error: the red and blue gains of each image are drawn "
+                                          "log-normally around the right ones with this standard deviation; "
+                                          "0 = none", 0.0, 1.0)
+    jpeg_quality: int = _f(0, "JPEG compression: the RGB goes through a JPEG of this quality (1-100) and back, "
+                              "its 8x8 blocks and chroma subsampling kept (the file stays PNG); 0 = none "
+                              "(industrial cameras stream raw pixels)", 0, 100)
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     num_train: int = _f(3, "images in the train split", 0, 10**7)
     num_val: int = _f(1, "images in the val split", 0, 10**7)
@@ -258,6 +288,7 @@ class SceneConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     lighting: LightingConfig = field(default_factory=LightingConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
 
     def replace(self, **sections) -> "SceneConfig":
