@@ -18,6 +18,13 @@ Targets (issues 5 and 13): annotation time at most 1 % of the photoreal render, 
 method at least 15x faster than the full-frame per-object passes, resident memory growth at
 most 10 %. Wall and process CPU seconds are both printed (CPU seconds hold better on a
 shared machine).
+
+Several views per drop (issue 24): ``--views 1,4`` renders ``--views-images`` images of the
+preset with ``camera.views_per_scene`` at each count, through ``generate.render_drop``
+(scene building, physics, photoreal render, camera effects, masks, annotations; files are not
+written), and prints images per hour for each and their ratio:
+
+    python benchmarks/render_cost.py --scenes 0 --memory-scenes 0 --views 1,4
 """
 
 from __future__ import annotations
@@ -160,6 +167,40 @@ def memory_run(cfg, scenes: int, warm: int) -> dict:
             "end_growth": (rss[-1] - base) / base}
 
 
+def views_run(cfg, counts: list[int], images: int) -> dict:
+    """{views per drop: (images, wall s, CPU s, build and physics wall s)} for ``images`` images each.
+
+    Untimed first: one image (Cycles' start-up) and every model's label (drawn once per
+    process, not per image), so neither count lands on the first row.
+    """
+    import bpy
+
+    from pipeline.core.plan import group_drops, plan_images
+    from pipeline.core.sampling import sample_view
+    from pipeline.generate import load_libraries, render_drop
+
+    plans = {n: cfg.replace(camera={"views_per_scene": n}, output={"num_train": images, "num_val": 0})
+             for n in counts}
+    libraries = load_libraries(cfg)
+    for c in plans.values():
+        for job in plan_images(c):
+            sample_view(c, libraries[job.split], job)
+    first = plan_images(plans[counts[0]])[0]
+    list(render_drop(plans[counts[0]], libraries, [first], bpy.context.scene))
+    out = {}
+    for n in counts:
+        c = plans[n]
+        t, cpu, physics, done = time.perf_counter(), time.process_time(), 0.0, 0
+        for drop in group_drops(plan_images(c)):
+            for result in render_drop(c, libraries, drop, bpy.context.scene):
+                physics += result.seconds["physics"]
+                done += 1
+        out[n] = (done, time.perf_counter() - t, time.process_time() - cpu, physics)
+        print(f"  {n} view(s) per drop: {done} images in {out[n][1]:.1f} s ({out[n][2]:.1f} CPU s), "
+              f"of which building and settling drops {physics:.1f} s", flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="presets/default.toml")
@@ -169,6 +210,9 @@ def main(argv=None) -> int:
                    help="override a preset value for the cost table")
     p.add_argument("--memory-scenes", type=int, default=50, help="scenes in the memory run (default 50; 0 skips it)")
     p.add_argument("--memory-warmup", type=int, default=5, help="scenes before the memory baseline (default 5)")
+    p.add_argument("--views", default="1,4", help="views per drop to compare, comma-separated (default 1,4; "
+                                                  "empty skips it)")
+    p.add_argument("--views-images", type=int, default=4, help="images rendered at each views count (default 4)")
     p.add_argument("--memory-set", action="append",
                    default=["camera.width_px=128", "camera.height_px=96", "render.samples=4", "render.denoise=false"],
                    metavar="SECTION.KEY=VALUE",
@@ -219,6 +263,24 @@ def main(argv=None) -> int:
                            ("masks agree (IoU >= 0.99)", min_iou >= 0.99)):
             print(f"  {'met' if good else 'MISSED'}: {name}")
             ok &= good
+    counts = [int(v) for v in args.views.split(",") if v.strip()]
+    if counts:
+        vcfg = load_config(args.preset, args.set, None)
+        c, r = vcfg.camera, vcfg.render
+        print(f"\nviews per drop: {args.views_images} images of {args.preset} at each of {counts} views per drop, "
+              f"{c.width_px}x{c.height_px}, {r.samples} samples", flush=True)
+        rows = views_run(vcfg, counts, args.views_images)
+        print("\n| views per drop | images | wall s | images/hour | CPU s | images/hour by CPU s | building and "
+              "settling, s |")
+        print("|---|---|---|---|---|---|---|")
+        for n, (done, wall, cpu, physics) in rows.items():
+            print(f"| {n} | {done} | {wall:.1f} | {3600 * done / wall:.0f} | {cpu:.1f} | {3600 * done / cpu:.0f} | "
+                  f"{physics:.1f} |")
+        base = rows[counts[0]]
+        for n in counts[1:]:
+            done, wall, cpu, _ = rows[n]
+            print(f"{n} views per drop: {(done / wall) / (base[0] / base[1]):.2f}x the images/hour of {counts[0]} "
+                  f"(by CPU seconds {(done / cpu) / (base[0] / base[2]):.2f}x)")
     if args.memory_scenes:
         mcfg = load_config(args.preset, args.memory_set, None)
         print(f"\nmemory: {args.memory_scenes} scenes in one process ({', '.join(args.memory_set)}); "

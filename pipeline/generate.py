@@ -26,7 +26,7 @@ from .core.layout import SPLITS, image_paths, record_ids, record_path
 from .core.lock import hold_folder
 from .core.geometry import intrinsics, project, world_to_camera
 from .core.masks import derive_masks
-from .core.plan import ImageJob, plan_images
+from .core.plan import ImageJob, group_drops, plan_images
 from .core.resume import inspect_finished
 from .core.sampling import sample_view
 
@@ -228,17 +228,6 @@ def _fmt(seconds: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
-def _by_drop(jobs: list) -> list:
-    """Consecutive jobs grouped by drop, in plan order."""
-    groups = []
-    for job in jobs:
-        if groups and groups[-1][-1].drop == job.drop:
-            groups[-1].append(job)
-        else:
-            groups.append([job])
-    return groups
-
-
 def check_libraries(cfg: SceneConfig, libraries: dict, jobs: list) -> None:
     """Every split that has images to render has object models; ConfigError (exit 2) before any render."""
     for split in SPLITS:
@@ -336,7 +325,7 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
         scene = bpy.context.scene
         t0 = time.perf_counter()
         n = 0
-        for drop in _by_drop(todo):
+        for drop in group_drops(todo):
             t = time.perf_counter()
             for job, result in zip(drop, render_drop(cfg, libraries, drop, scene, amodal_method)):
                 write_image(out_dir, result, cfg.output.depth_scale_mm)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from .config import ConfigError, SceneConfig
 from .sampling import image_seed, view_seed
 
-__all__ = ["ImageJob", "plan_images", "parse_shard", "shard_jobs", "split_counts"]
+__all__ = ["ImageJob", "plan_images", "parse_shard", "shard_jobs", "split_counts", "group_drops"]
 
 
 @dataclass(frozen=True)
@@ -76,3 +76,14 @@ def shard_jobs(jobs: list, k: int, n: int) -> list:
     """Shard K of N (1-based): drops K, K + N, K + 2N, ... of the plan, with all their views
     (with one view per drop, images K, K + N, ...), so no drop is simulated by two shards."""
     return [j for j in jobs if (j.drop - 1) % n == k - 1]
+
+
+def group_drops(jobs: list) -> list[list]:
+    """Consecutive jobs of one drop together, in plan order (what is built and settled once)."""
+    groups = []
+    for job in jobs:
+        if groups and groups[-1][-1].drop == job.drop:
+            groups[-1].append(job)
+        else:
+            groups.append([job])
+    return groups

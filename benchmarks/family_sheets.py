@@ -1,0 +1,74 @@
+"""docs/families.png: one bin of each procedural family, as the preset renders it.
+
+Each family gets its own scene (``objects.families = [family]``, a handful of objects) of
+the preset, labels, shading, colour and camera effects as they are, so the sheet shows the
+look a dataset has. Re-run it to remake the picture (``make pictures`` does):
+
+    python benchmarks/family_sheets.py                                  # default preset, 12 families
+    python benchmarks/family_sheets.py --families can,box --size 320x240 --out /tmp/families.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv=None) -> int:
+    from pipeline.core.config import FAMILIES
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="presets/default.toml")
+    p.add_argument("--families", default=",".join(FAMILIES), help="comma-separated families (default: all)")
+    p.add_argument("--objects", default="8,10", help="objects per bin, MIN,MAX (default 8,10)")
+    p.add_argument("--size", default="480x360", help="render size WxH (default 480x360)")
+    p.add_argument("--columns", type=int, default=4)
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--out", default="docs/families.png")
+    args = p.parse_args(argv)
+
+    import bpy
+    import numpy as np
+    from PIL import Image, ImageDraw, ImageFont
+
+    from pipeline.cli import build_parser, resolve_config
+    from pipeline.core.plan import plan_images
+    from pipeline.generate import load_libraries, render_scene
+
+    width, height = (int(v) for v in args.size.lower().split("x"))
+    lo, hi = (int(v) for v in args.objects.split(","))
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    font = ImageFont.load_default(size=18)
+    tiles = []
+    for family in families:
+        sets = args.set + [f'objects.families=["{family}"]', f"objects.count=[{lo},{hi}]",
+                           f"camera.width_px={width}", f"camera.height_px={height}", "output.num_train=1",
+                           "output.num_val=0"]
+        argv_cfg = ["--preset", args.preset, "--out", "unused"] + [a for s in sets for a in ("--set", s)]
+        cfg = resolve_config(build_parser().parse_args(argv_cfg))
+        result = render_scene(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy.context.scene)
+        tile = Image.new("RGB", (width, height + 26), (255, 255, 255))
+        tile.paste(Image.fromarray(np.asarray(result.passes.rgb)), (0, 0))
+        ImageDraw.Draw(tile).text((6, height + 3), f"{family} ({len(result.record['annotations'])} objects)",
+                                  fill=(0, 0, 0), font=font)
+        tiles.append(tile)
+        print(f"  {family}: rendered", flush=True)
+    cols = min(args.columns, len(tiles))
+    rows = -(-len(tiles) // cols)
+    tw, th = tiles[0].size
+    sheet = Image.new("RGB", (cols * tw + (cols - 1) * 8, rows * th + (rows - 1) * 8), (255, 255, 255))
+    for k, tile in enumerate(tiles):
+        sheet.paste(tile, ((k % cols) * (tw + 8), (k // cols) * (th + 8)))
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    sheet.save(args.out, optimize=True)
+    print(f"{args.out}: {len(tiles)} families, {width}x{height} each")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
