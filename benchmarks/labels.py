@@ -6,8 +6,8 @@ same scene with every object's material swapped for the one ``objects.labels = f
 gives (today's looks: the labels take no draws, so the scene, its poses and lights are the
 same), and a flat coverage pass in which each object emits 1 where its label covers the
 surface and 0 elsewhere (``make_print_coverage_material``: the label material's own
-coverage factor, the image's alpha inside the printed UV band), rendered without
-denoising under the Standard view transform, so 0.5 is the sRGB level 188.
+coverage factor: the image's alpha inside the printed UV band, and a lid's or cap's disc),
+rendered without denoising and read in linear light from the Combined pass.
 
 Per family, over the instances with at least ``--min-visible`` visible pixels (the visible
 mask is the labelled render's Object Index pass, eroded by one pixel so that silhouette
@@ -40,8 +40,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 TARGET_RATIO, TARGET_SHARE, TARGET_PRINTED = 2.0, 0.8, 0.3
-# sRGB level of linear 0.5 under the Standard view transform: the coverage threshold.
-HALF_COVERAGE = 188
 PRINTED = ("can", "bottle", "box", "jar", "tube", "pouch", "carton", "tall_bottle", "canister", "slim_box")
 
 
@@ -101,25 +99,26 @@ def _swap_materials(built, materials: dict) -> None:
 
 
 def _coverage_render(built, render_cfg):
-    """(H, W) bool: where the flat coverage pass is above 0.5."""
+    """(H, W) bool: where the flat coverage pass is above 0.5, read in linear light from the
+    render's Combined pass (whatever the view transform does to the 8-bit image)."""
     import dataclasses
+    import tempfile
 
-    from pipeline.blender.passes import render_photoreal
+    from pipeline.blender.cycles import configure_photoreal
+    from pipeline.blender.render_result import render_to_arrays
 
-    view = built.scene.view_settings
-    saved = (view.view_transform, view.look, view.exposure, view.gamma)
     hidden = [(ob, ob.hide_render) for ob in built.statics]  # the lit bin would bleed into edge pixels
-    view.view_transform, view.look, view.exposure, view.gamma = "Standard", "None", 0.0, 1.0
     for ob, _ in hidden:
         ob.hide_render = True
     try:
-        cfg = dataclasses.replace(render_cfg, samples=4, adaptive_threshold=0.0, denoise=False)
-        rgb, _, _ = render_photoreal(built, cfg)
+        configure_photoreal(built.scene, dataclasses.replace(render_cfg, samples=4, adaptive_threshold=0.0,
+                                                             denoise=False))
+        with tempfile.TemporaryDirectory() as tmp:
+            channels, _ = render_to_arrays(built.scene, tmp, "coverage")
     finally:
-        view.view_transform, view.look, view.exposure, view.gamma = saved
         for ob, h in hidden:
             ob.hide_render = h
-    return rgb[..., 0] > HALF_COVERAGE
+    return channels["Combined.R"] > 0.5
 
 
 def measure_scene(cfg_on, cfg_off, libraries, job, scene, min_visible: int) -> tuple[list, dict]:

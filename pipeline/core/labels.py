@@ -399,13 +399,61 @@ def _side(img: Image.Image, rng, style: _Style, barcode: bool) -> None:
         _fine_print(d, (m, 0.5 * h, w - m, h - m), rng, style.ink)
 
 
-def _background(sheet: Image.Image, rng, style: _Style) -> None:
-    """Colour fields across the whole sheet: a fill (printed labels) and bands or waves."""
+def _pattern(sheet: Image.Image, rng, style: _Style, scale: float) -> None:
+    """A repeating print over the whole sheet at a 4-15 mm period: dots, stripes, checks,
+    zigzags or the brand name in rows (packaging rarely leaves a colour field plain)."""
+    w, h = sheet.size
+    d = ImageDraw.Draw(sheet)
+    period = max(6, int(rng.uniform(0.004, 0.015) * scale))
+    colour = style.bg2 if rng.random() < 0.6 else style.accent
+    kind = rng.integers(5)
+    if kind == 0:  # dots
+        r = period * rng.uniform(0.18, 0.35)
+        for y in range(0, h + period, period):
+            shift = period / 2 if (y // period) % 2 else 0
+            for x in np.arange(shift, w + period, period):
+                d.ellipse((x - r, y - r, x + r, y + r), fill=colour)
+    elif kind == 1:  # stripes, straight or slanted
+        slant = h * rng.choice([0.0, 0.5, 1.0])
+        width = period * rng.uniform(0.25, 0.5)
+        for x in np.arange(-slant - period, w + period, period):
+            d.polygon([(x, h), (x + width, h), (x + width + slant, 0), (x + slant, 0)], fill=colour)
+    elif kind == 2:  # checks
+        for y in range(0, h, period):
+            for x in range((y // period) % 2 * period, w, 2 * period):
+                d.rectangle((x, y, x + period - 1, y + period - 1), fill=colour)
+    elif kind == 3:  # zigzag lines
+        amp = period * 0.4
+        xs = np.arange(0, w + period, period / 2)
+        for y in range(0, h + period, period):
+            pts = [(x, y + (amp if k % 2 else -amp)) for k, x in enumerate(xs)]
+            d.line(pts, fill=colour, width=max(1, period // 5))
+    else:  # the brand in rows
+        font = _font(max(7, int(period * 0.8)))
+        text = ("  " + style.brand) * int(2 + w / max(1.0, d.textlength(style.brand + "  ", font=font)))
+        for k, y in enumerate(range(0, h, int(period * 1.2))):
+            d.text((-(k % 2) * period * 1.5, y), text, fill=colour, font=font)
+
+
+def _photo(w: int, h: int, rng, style: _Style) -> np.ndarray:
+    """(h, w, 3) uint8: a full-bleed 'photograph' (coloured fractal noise with speckles)."""
+    n = _noise(w, h, rng, int(rng.integers(6, 16)))
+    stops = np.array([style.bg, style.bg2, style.accent], float)
+    t = n[..., None] * 2
+    img = np.where(t < 1, stops[0] + t * (stops[1] - stops[0]), stops[1] + (t - 1) * (stops[2] - stops[1]))
+    speck = rng.random((h, w)) < 0.01
+    img[speck] = 255 - img[speck]
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _background(sheet: Image.Image, rng, style: _Style, scale: float) -> None:
+    """Colour fields across the whole sheet: a fill (printed labels), bands or a wave, and on
+    most a repeating pattern or a photograph."""
     w, h = sheet.size
     d = ImageDraw.Draw(sheet)
     if style.full:
         d.rectangle((0, 0, w, h), fill=style.bg)
-    kind = rng.integers(4)
+    kind = rng.integers(5)
     if kind == 0:  # horizontal bands
         for _ in range(int(rng.integers(1, 4))):
             y = rng.uniform(0, h)
@@ -415,15 +463,19 @@ def _background(sheet: Image.Image, rng, style: _Style) -> None:
         ys = h * (rng.uniform(0.55, 0.8) + 0.08 * np.sin(xs / w * 2 * np.pi * rng.integers(1, 5)
                                                           + rng.uniform(0, 6.3)))
         d.polygon([(0, h)] + list(zip(xs, ys)) + [(w, h)], fill=style.bg2)
-    elif kind == 2:  # diagonal stripes
+    elif kind == 2:  # wide diagonal bands
         step = rng.uniform(0.1, 0.3) * h
         for x in np.arange(-h, w, 2 * step):
             d.polygon([(x, h), (x + step, h), (x + step + h, 0), (x + h, 0)], fill=style.bg2)
-    else:  # a vertical gradient
-        if style.full:
-            t = (np.arange(h) / max(h - 1, 1))[:, None, None]
-            grad = (1 - t) * np.array(style.bg) + t * np.array(style.bg2)
-            sheet.paste(Image.fromarray(grad.repeat(w, 1).astype(np.uint8)).convert("RGBA"), (0, 0))
+    elif kind == 3 and style.full:  # a photograph, full bleed
+        sheet.paste(Image.fromarray(_photo(w, h, rng, style)).convert("RGBA"), (0, 0))
+        return
+    elif style.full:  # a vertical gradient
+        t = (np.arange(h) / max(h - 1, 1))[:, None, None]
+        grad = (1 - t) * np.array(style.bg) + t * np.array(style.bg2)
+        sheet.paste(Image.fromarray(grad.repeat(w, 1).astype(np.uint8)).convert("RGBA"), (0, 0))
+    if rng.random() < 0.8:
+        _pattern(sheet, rng, style, scale)
 
 
 def _panel_image(panel, scale, rng, style, role: str, barcode: bool) -> tuple[Image.Image, tuple]:
@@ -511,7 +563,7 @@ def design_label(surface, family: str, seed: int, top_radius_m: float | None = N
         style.bg2 = dark_ink if family != "can" else style.bg2
         style.accent = dark_ink if family != "can" else style.accent
     sheet = Image.new("RGBA", (W, H), (*style.bg, 0))
-    _background(sheet, rng, style)
+    _background(sheet, rng, style, scale)
     sx, sy = W / width_m, H / height_m
     coded = False
     for panel in surface.panels:
