@@ -155,7 +155,7 @@ are): the chosen image of the dataset, exactly as the batch command builds it"""
             studio.copy_settings(source, target)
         before = scene_mod.id_pointers()
         try:
-            _, built, settle = pipeline("generate").build_and_drop(cfg, libraries, job, target)
+            _, built, settle = pipeline("generate").build_and_drop(cfg, libraries, job, target, pack_images=True)
         finally:
             scene_mod.tag_new_ids(before)  # whatever the drop added (e.g. its rigid-body group) is ours too
         target[studio.IMAGE_TAG] = job.image_id

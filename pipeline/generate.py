@@ -96,19 +96,21 @@ def _object_facts(spec, poses: dict, K, R_cw, t_cw, width, height) -> list:
     return facts
 
 
-def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None):
+def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None, pack_images: bool = False):
     """Sample one image's drop, build it in ``scene`` seen from the image's camera and let the
     objects settle.
 
     Returns (SceneSpec of the image, BuiltScene, SettleResult); the add-on's Build Scene
-    stops here.
+    stops here, with ``pack_images`` (the labels' pixels then stay in a saved .blend).
     """
     from .blender.cycles import configure_look
     from .blender.physics import simulate_drop
-    from .blender.scene import build_scene
+    from .blender.scene import build_scene, pack_generated_images
 
     spec = sample_view(cfg, libraries[job.split], job)
     built = build_scene(spec, scene, world_map_px=cfg.render.world_map_px, sharp_edge_deg=cfg.render.sharp_edge_deg)
+    if pack_images:
+        pack_generated_images()
     # The photoreal render sets it again; here, so that an F12 render of the add-on's built
     # scene renders as the pipeline does.
     configure_look(built.scene, cfg.render)

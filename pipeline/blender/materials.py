@@ -29,7 +29,7 @@ def _label_factor(nodes, links, label, name: str):
     uv = nodes.new("ShaderNodeUVMap")
     uv.uv_map = UV_LAYER
     tex = nodes.new("ShaderNodeTexImage")
-    tex.image = _image(f"{name}_label", label.rgba, True)
+    tex.image = _image(f"{name}_label", label.rgba, True, pack=False)
     tex.image.alpha_mode = "STRAIGHT"
     tex.extension = "REPEAT"
     tex.interpolation = "Linear"
@@ -61,7 +61,7 @@ def _top_factor(nodes, links, label, name: str):
     mapping.inputs["Location"].default_value = (0.5, 0.5, 0.0)
     links.new(coord.outputs["Object"], mapping.inputs["Vector"])
     tex = nodes.new("ShaderNodeTexImage")
-    tex.image = _image(f"{name}_top", label.top, True)
+    tex.image = _image(f"{name}_top", label.top, True, pack=False)
     tex.image.alpha_mode = "STRAIGHT"
     tex.extension = "CLIP"
     tex.interpolation = "Linear"
@@ -186,10 +186,12 @@ def make_material(spec, name: str) -> bpy.types.Material:
 _IMAGES: dict = {}  # (id, shape, checksum, colour) of a texture array -> its Blender image's name
 
 
-def _image(name: str, pixels: np.ndarray, color: bool) -> bpy.types.Image:
+def _image(name: str, pixels: np.ndarray, color: bool, pack: bool = True) -> bpy.types.Image:
     """A Blender image from (H, W, 4) uint8 rows top-first (Blender stores bottom-first).
 
     Instances of one model share one image per scene (clear_scene purges it with the scene).
+    ``pack`` keeps the pixels in a saved .blend; the labels skip it (PNG-compressing a label
+    costs about a second, each scene) and Build Scene packs them (``scene.pack_generated_images``).
     """
     key = (id(pixels), pixels.shape, int(pixels[::17, ::13].sum()), color)
     known = bpy.data.images.get(_IMAGES.get(key, ""))
@@ -199,7 +201,8 @@ def _image(name: str, pixels: np.ndarray, color: bool) -> bpy.types.Image:
     img = bpy.data.images.new(name, w, h, alpha=True)
     img.colorspace_settings.name = "sRGB" if color else "Non-Color"
     img.pixels.foreach_set((pixels[::-1].astype(np.float32) / 255.0).ravel())
-    img.pack()  # survives saving the artist's file; the pixels exist nowhere else
+    if pack:
+        img.pack()  # survives saving the artist's file; the pixels exist nowhere else
     _IMAGES[key] = img.name
     return img
 

@@ -23,7 +23,8 @@ from ..core.shading import shade_mesh
 from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts", "boxes_mesh",
-           "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids", "place_camera"]
+           "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids", "place_camera",
+           "pack_generated_images"]
 
 COLLECTION = "Amodal Studio"
 MADE_TAG = "amodal_studio_made"  # ID property on every data-block the pipeline created
@@ -287,6 +288,17 @@ def clear_scene(scene: bpy.types.Scene) -> None:
         scene.world = None
     if rest:
         bpy.data.batch_remove(rest)
+
+
+def pack_generated_images() -> int:
+    """Pack the images the pipeline generated and left unpacked (the printed labels) into the
+    file, so that a saved .blend keeps them; returns how many. The batch renderer never saves
+    and skips it."""
+    images = [img for img in bpy.data.images
+              if img.get(MADE_TAG) and img.packed_file is None and img.source == "GENERATED"]
+    for img in images:
+        img.pack()
+    return len(images)
 
 
 def object_poses(built) -> dict:
