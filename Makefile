@@ -8,10 +8,13 @@ BLENDER ?= blender
 
 .PHONY: demo test test-fast setup blender-deps extension bench-render bench-quality bench-inference clean
 
-$(VENV)/.installed: requirements.txt requirements-farm.txt
+# The project itself installs editable (pyproject.toml: the amodal-* commands); its
+# dependencies are requirements.txt's, installed just before, and setuptools builds it in place.
+$(VENV)/.installed: requirements.txt requirements-farm.txt pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q --upgrade pip "setuptools>=64"
 	$(BIN)/python -m pip install -q -r requirements.txt -r requirements-farm.txt
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
 	touch $@
 
 setup: $(VENV)/.installed

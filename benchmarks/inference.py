@@ -42,12 +42,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from train.data import load_annotations, read_rgb, resolve_split  # noqa: E402
-from train.export import export_onnx, flat_metadata, contract, quantize_int8  # noqa: E402
-from train.data.crop import CropSpec  # noqa: E402
-from train.models import build_model  # noqa: E402
-from train.predictor import OrtBackend, Predictor, TorchBackend, load_trained_model, ort_providers  # noqa: E402
+from train.data import load_annotations, read_rgb, resolve_split
+from train.export import export_onnx, flat_metadata, contract, quantize_int8
+from train.data.crop import CropSpec
+from train.models import build_model
+from train.predictor import OrtBackend, Predictor, TorchBackend, load_trained_model, ort_providers
 
 ALL_BACKENDS = ("eager", "eager-cl", "eager-bf16", "compile", "ort-fp32", "ort-int8", "ort-gpu")
 

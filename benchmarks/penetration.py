@@ -20,8 +20,7 @@ from types import SimpleNamespace
 import numpy as np
 import trimesh
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from pipeline.core.contacts import MeshProbe, find_penetrations  # noqa: E402
+from pipeline.core.contacts import MeshProbe, find_penetrations
 
 
 def main() -> int:

@@ -35,9 +35,6 @@ import platform
 import statistics
 import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TARGET_SHARE, TARGET_SPEEDUP, TARGET_GROWTH = 0.01, 15.0, 0.10
 DATA_BLOCKS = ("objects", "meshes", "materials", "images", "worlds", "lights", "cameras", "collections",

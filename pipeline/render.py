@@ -4,6 +4,12 @@ Runs the same way inside Blender and with the ``bpy`` module::
 
     blender -b --python pipeline/render.py -- --preset presets/quick.toml --out out/quick
     python pipeline/render.py --preset presets/quick.toml --out out/quick
+
+The installed package's ``amodal-render`` is the same command (``pipeline.cli.main``). This
+file is the one place in product code that edits ``sys.path`` (:func:`find_dependencies`): a
+Blender program runs it with its own Python, where the package is not installed, so it puts
+its own repository (and the packages ``make blender-deps`` vendored) on the path itself.
+Benchmarks that run inside Blender load this file for the same bootstrap.
 """
 
 import os
@@ -12,7 +18,7 @@ import sys
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _find_dependencies() -> None:
+def find_dependencies() -> None:
     """Put the repository and any vendored packages for this Python on sys.path.
 
     A Blender program runs its own Python (3.11 for official 4.2-5.0 builds, the system's
@@ -37,7 +43,7 @@ def _find_dependencies() -> None:
 
 
 if __name__ == "__main__":
-    _find_dependencies()
+    find_dependencies()
     from pipeline.cli import main
 
     sys.exit(main())

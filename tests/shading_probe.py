@@ -118,9 +118,9 @@ def measure(width: int = 160, height: int = 120) -> dict:
 
 if __name__ == "__main__":
     sys.path.insert(0, ROOT)
-    from pipeline.render import _find_dependencies
+    from pipeline.render import find_dependencies
 
-    _find_dependencies()
+    find_dependencies()
     result = measure()
     with open(sys.argv[sys.argv.index("--") + 1], "w") as fh:
         json.dump(result, fh)

@@ -10,6 +10,8 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# `make setup` installs the project (pip install -e .); this keeps the tests runnable from a
+# checkout whose venv lacks that install (e.g. a worktree sharing another checkout's venv).
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 

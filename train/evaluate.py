@@ -220,5 +220,10 @@ def main(argv=None) -> dict:
     return result
 
 
+def cli(argv=None) -> int:
+    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
+    return run(main, argv, what="evaluating")
+
+
 if __name__ == "__main__":
-    raise SystemExit(run(main, what="evaluating"))
+    raise SystemExit(cli())

@@ -342,5 +342,10 @@ def main(argv=None) -> int:
     return 0
 
 
+def cli(argv=None) -> int:
+    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
+    return run(main, argv, what="the experiment", interrupted="rerun the same command to continue where it stopped")
+
+
 if __name__ == "__main__":
-    raise SystemExit(run(main, what="the experiment", interrupted="rerun the same command to continue where it stopped"))
+    raise SystemExit(cli())

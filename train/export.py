@@ -224,5 +224,10 @@ def main(argv=None) -> Path:
     return out
 
 
+def cli(argv=None) -> int:
+    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
+    return run(main, argv, what="exporting")
+
+
 if __name__ == "__main__":
-    raise SystemExit(run(main, what="exporting"))
+    raise SystemExit(cli())

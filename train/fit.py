@@ -69,5 +69,10 @@ def main(argv: list[str] | None = None) -> None:
         trainer.close()
 
 
+def cli(argv=None) -> int:
+    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
+    return run(main, argv, what="training", interrupted="rerun with --resume auto to continue from the last checkpoint")
+
+
 if __name__ == "__main__":
-    raise SystemExit(run(main, what="training", interrupted="rerun with --resume auto to continue from the last checkpoint"))
+    raise SystemExit(cli())

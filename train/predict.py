@@ -103,5 +103,10 @@ def main(argv=None) -> list[dict]:
     return results
 
 
+def cli(argv=None) -> int:
+    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
+    return run(main, argv, what="predicting")
+
+
 if __name__ == "__main__":
-    raise SystemExit(run(main, what="predicting"))
+    raise SystemExit(cli())

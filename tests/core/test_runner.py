@@ -2,8 +2,10 @@
 
 import importlib
 import os
+import re
 import subprocess
 import sys
+import tomllib
 
 import pytest
 
@@ -116,15 +118,25 @@ COMMANDS = [
 ]
 
 
+def _entry_points() -> dict:
+    """{command of the table: the name of its entry point's function} from pyproject.toml."""
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as fh:
+        scripts = tomllib.load(fh)["project"]["scripts"]
+    assert all(name.startswith("amodal-") for name in scripts), scripts
+    out = {}
+    for target in scripts.values():
+        module, func = target.split(":")
+        out["pipeline/render.py" if module == "pipeline.cli" else module] = func
+    return out
+
+
 def _main(command):
-    """The command's ``main`` as the runner runs it (in this process)."""
-    if command.endswith(".py"):
-        module = importlib.import_module(command[:-3].replace("/", "."))
-    else:
-        module = importlib.import_module(command)
+    """The command's entry point (``main`` for the add-on's preview job, which Blender runs),
+    as the runner runs it (in this process)."""
     if command == "pipeline/render.py":
-        module = importlib.import_module("pipeline.cli")
-    return module.main
+        return importlib.import_module("pipeline.cli").main
+    module = importlib.import_module(command[:-3].replace("/", ".") if command.endswith(".py") else command)
+    return getattr(module, _entry_points().get(command, "main"))
 
 
 def _argv(args, tmp_path):
@@ -150,6 +162,19 @@ def test_every_command_of_the_project_is_in_the_table():
     assert found == {c for c, _, _ in COMMANDS}
 
 
+def test_each_command_is_an_entry_point_that_its_python_m_form_runs():
+    """pyproject.toml's ``amodal-*`` commands: one per command but the add-on's preview job (which
+    Blender runs), each the very function the command's ``__main__`` block exits with."""
+    entries = _entry_points()
+    assert set(entries) == {c for c, _, _ in COMMANDS} - {"blender_addon/preview_job.py"}
+    for command, func in entries.items():
+        path = os.path.join(ROOT, command if command.endswith(".py") else os.path.join(*command.split(".")) + ".py")
+        block = open(path).read().split('if __name__ == "__main__":')[1]
+        assert re.search(rf"(sys\.exit|raise SystemExit)\({func}\(\)\)\s*$", block), (command, block)
+        if command == "pipeline/render.py":
+            assert "from pipeline.cli import main" in block
+
+
 @pytest.mark.parametrize("command, args, expected", COMMANDS, ids=[c for c, _, _ in COMMANDS])
 def test_help_exits_0_and_a_bad_input_exits_2_in_one_line(command, args, expected, tmp_path, capsys):
     main = _main(command)
@@ -170,7 +195,7 @@ def test_each_command_line_exits_through_the_runner(tmp_path):
         if command.startswith("train.") and command != "train.fit":
             path = os.path.join(ROOT, *command.split(".")) + ".py"
             assert open(path).read().split('if __name__ == "__main__":')[1].strip().startswith(
-                "raise SystemExit(run(main"), command
+                "raise SystemExit(cli())"), command
             continue
         procs.append((command, expected, subprocess.Popen(_cmd(command) + _argv(args, tmp_path), cwd=ROOT,
                                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))

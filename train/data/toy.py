@@ -168,5 +168,10 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{split}: {len(d['images'])} images, {len(d['annotations'])} instances -> {out / 'annotations' / (split + '.json')}")
 
 
+def cli(argv=None) -> int:
+    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
+    return run(main, argv, what="writing the toy set")
+
+
 if __name__ == "__main__":
-    raise SystemExit(run(main, what="writing the toy set"))
+    raise SystemExit(cli())
