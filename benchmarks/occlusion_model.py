@@ -17,8 +17,9 @@ import argparse
 
 import numpy as np
 
-BINS = (0.2, 0.5)  # low < 20 % <= medium < 50 % <= high (REFERENCE.md, ViTA-SimData)
-PAPER = (43.50, 33.69, 22.81)
+from pipeline.core.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bin_counts
+
+PAPER = tuple(PAPER_BIN_SHARES[name] for name, _, _ in OCCLUSION_BINS)
 
 
 def occlusion_rates(count: int, length_mm: tuple, aspect: tuple, bin_mm: tuple, trials: int,
@@ -49,8 +50,9 @@ def occlusion_rates(count: int, length_mm: tuple, aspect: tuple, bin_mm: tuple, 
 
 
 def shares(rates: np.ndarray) -> tuple:
-    lo, hi = BINS
-    return tuple(100.0 * float(np.mean(x)) for x in (rates < lo, (rates >= lo) & (rates < hi), rates >= hi))
+    """Percent of ``rates`` in each of the paper's bins (low, medium, high), as the checker bins them."""
+    counts, n = dataset_bin_counts(rates), len(rates)
+    return tuple(100.0 * counts[name] / n if n else float("nan") for name, _, _ in OCCLUSION_BINS)
 
 
 def _pair(text: str) -> tuple:

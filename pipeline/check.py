@@ -14,7 +14,8 @@ import argparse
 import os
 import sys
 
-from .core.checks import CHECKS, OCCLUSION_BINS, REPROJECT_IMAGES, Report, check_dataset, load_dataset
+from .core.checks import CHECKS, REPROJECT_IMAGES, Report, check_dataset, load_dataset
+from .core.occlusion import OCCLUSION_BINS
 from .core.runner import ArgumentParser, BadInput, MissingInput, run
 
 __all__ = ["build_parser", "format_report", "main"]

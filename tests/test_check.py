@@ -16,6 +16,7 @@ import pytest
 from PIL import Image
 
 from pipeline.core import checks
+from pipeline.core.occlusion import dataset_bin
 from pipeline.core.pictures import contact_sheet, instance_colour, occlusion_histogram, overlay_image
 from pipeline.core.rle import decode_rle, encode_rle
 
@@ -267,7 +268,7 @@ def test_decode_checked_rejects_bad_rles_without_decoding():
 
 
 def test_occlusion_bins_follow_the_paper():
-    assert [checks.occlusion_bin(r) for r in (0.0, 0.1999, 0.2, 0.4999, 0.5, 1.0)] == \
+    assert [dataset_bin(r) for r in (0.0, 0.1999, 0.2, 0.4999, 0.5, 1.0)] == \
         ["low", "low", "medium", "medium", "high", "high"]
 
 

@@ -16,9 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The occlusion rule and the bins are pipeline/core/occlusion.py's (one home for the checker, the
+# metrics, the predictor, the toy set, the converters and the benchmarks).
+from pipeline.core.occlusion import EVALUATION_BINS as BINS  # noqa: F401  (the trainer's name)
+from pipeline.core.occlusion import NON_OCCLUDED_MAX_RATE, occlusion_rate
+from pipeline.core.occlusion import evaluation_bin as occlusion_bin
+
 PROTOCOLS = ("vita", "c2f")
-OCCLUDED_MIN_RATE = 0.001
-BINS = ("non_occluded", "low", "medium", "high")
 
 
 def iou(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -35,23 +39,6 @@ def visible_coverage(pred: np.ndarray, visible: np.ndarray, amodal: np.ndarray) 
     if n == 0:
         return 1.0
     return float(np.logical_and.reduce([pred, visible, amodal]).sum() / n)
-
-
-def occlusion_rate(amodal: np.ndarray, visible: np.ndarray) -> float:
-    """|A and not V| / |A|; 0.0 for an empty amodal mask."""
-    n = amodal.sum()
-    return float(np.logical_and(amodal, ~visible).sum() / n) if n else 0.0
-
-
-def occlusion_bin(rate: float) -> str:
-    """Name of the occlusion-rate bin of ``rate`` (a fraction)."""
-    if rate <= OCCLUDED_MIN_RATE:
-        return "non_occluded"
-    if rate < 0.2:
-        return "low"
-    if rate < 0.5:
-        return "medium"
-    return "high"
 
 
 @dataclass(frozen=True)
@@ -117,7 +104,7 @@ def summarise(scores: list[InstanceScore], protocol: str = "vita") -> dict:
     if protocol == "c2f":
         occluded = [s for s in scores if s.has_occluded_gt]
     else:
-        occluded = [s for s in scores if s.rate > OCCLUDED_MIN_RATE]
+        occluded = [s for s in scores if s.rate > NON_OCCLUDED_MAX_RATE]
     bins = {}
     for name in BINS:
         members = [s for s in scores if occlusion_bin(s.rate) == name]

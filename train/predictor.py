@@ -20,11 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.core.occlusion import mask_fields
+
 from .checkpoint import load_checkpoint, load_model_weights
 from .config import config_from_dict
 from .contract import read_contract
 from .data.crop import CropSpec, crop_box, crop_resize, make_input, paste_back
-from .data.rle import encode_mask, mask_bbox
+from .data.rle import mask_bbox
 from .device import autocast_for, resolve_device
 from .errors import InputError
 from .models import VitaSeg, build_model
@@ -66,17 +68,10 @@ class Prediction:
         for k in range(len(self.amodal)):
             a = self.amodal[k]
             vis = self.visible[k] if self.visible is not None else np.zeros_like(a)
-            occ = self.occluded[k]
-            v_rle = encode_mask(vis)
-            rate = float(occ.sum() / max(int(a.sum()), 1))
             out.append({
                 "id": first_id + k, "image_id": image_id,
                 "category_id": int(category_ids[k]) if category_ids is not None else 1, "iscrowd": 0,
-                "segmentation": encode_mask(a), "bbox": mask_bbox(a), "area": int(a.sum()),
-                "visible_mask": v_rle, "visible_bbox": mask_bbox(vis), "visible_area": int(vis.sum()),
-                "occluded_mask": encode_mask(occ), "occluded_area": int(occ.sum()),
-                "occlude_rate": rate, "occluded_rate": rate,
-                "inmodal_seg": v_rle, "inmodal_bbox": mask_bbox(vis),
+                **mask_fields(a, vis, self.occluded[k]),
                 "score": round(float(self.scores[k]), 6),
             })
         return out

@@ -26,6 +26,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from pipeline.core.fileio import atomic_write
+from pipeline.core.occlusion import PAPER_BIN_SHARES
 
 from .data import load_annotations, resolve_split
 from .evaluate import format_table
@@ -36,13 +37,12 @@ from .metrics import BINS, iou, occlusion_rate
 from .predictor import Predictor
 
 # The paper's ViTA-SimData results (REFERENCE.md section 1): mIoU_A / mIoU_V / mIoU_O; the
-# paper gives no per-bin numbers for ViTA-SimData. Its occlusion-rate shares low / medium / high.
+# paper gives no per-bin numbers for ViTA-SimData (its occlusion-rate shares: PAPER_BIN_SHARES).
 PAPER_ROWS = {
     "paper: ViTA-Seg dual head": (91.09, 91.48, 58.65),
     "paper: ViTA-Seg single head": (88.31, 91.01, 49.33),
     "paper: C2F-Seg": (85.17, 90.67, 53.28),
 }
-PAPER_BIN_SHARES = {"low": 43.50, "medium": 33.69, "high": 22.81}
 
 BIN_TITLES = {"non_occluded": "non-occ", "low": "low", "medium": "medium", "high": "high"}
 CPU_TIER = {"delta_mIoU_A": 3.0, "mIoU_O": 30.0, "minutes_on_2_cores": 40.0}

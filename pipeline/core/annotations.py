@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .masks import ObjectMasks, occluders
-from .rle import encode_rle, mask_bbox
+from .occlusion import mask_fields
 
 __all__ = ["ObjectFacts", "CATEGORY", "ANNOTATION_KEYS", "annotation_id", "build_annotations", "build_image_record",
            "build_coco", "depth_order", "categories_of"]
@@ -105,26 +105,13 @@ def build_annotations(image_id: int, instance_ids: np.ndarray, masks: list[Objec
     records = []
     for m, f in keep:
         front, bin_px = fronts[f.pass_index]
-        amodal_rle, visible_rle = encode_rle(m.amodal), encode_rle(m.visible)
-        visible_bbox, rate = mask_bbox(m.visible), m.occlusion_rate
         records.append({
             "id": annotation_id(image_id, f.pass_index),
             "image_id": image_id,
             "category_id": int(f.category_id),
             "category": f.category,
             "iscrowd": 0,
-            "segmentation": amodal_rle,
-            "area": int(m.amodal.sum()),
-            "bbox": mask_bbox(m.amodal),
-            "visible_mask": visible_rle,
-            "visible_bbox": visible_bbox,
-            "visible_area": int(m.visible.sum()),
-            "occluded_mask": encode_rle(m.occluded),
-            "occluded_area": int(m.occluded.sum()),
-            "occlude_rate": rate,
-            "occluded_rate": rate,
-            "inmodal_seg": visible_rle,
-            "inmodal_bbox": visible_bbox,
+            **mask_fields(m.amodal, m.visible, m.occluded),
             "order": depth_rank[f.pass_index],
             "occluded_by": [annotation_id(image_id, i) for i in front],
             "occluded_by_bin_px": bin_px,

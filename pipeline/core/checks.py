@@ -21,14 +21,13 @@ from .annotations import ANNOTATION_KEYS
 from .dataset import DatasetView, load_dataset, read_dataset_config
 from .fileio import sha256_file
 from .geometry_checks import REPROJECT_IMAGES, check_geometry, check_reprojection
+from .occlusion import OCCLUSION_BINS, dataset_bin, rate
 from .rle import decode_checked, mask_bbox
 
-__all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS", "OCCLUSION_BINS",
-           "IMAGE_CHECKS", "REPROJECT_IMAGES", "occlusion_bin", "check_dataset", "check_image"]
+__all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", "WARNINGS",
+           "IMAGE_CHECKS", "REPROJECT_IMAGES", "check_dataset", "check_image"]
 
 MASK_FIELDS = ("segmentation", "visible_mask", "occluded_mask", "inmodal_seg")
-# The paper's Table 1 bins; each is [lo, hi) except the last, which includes 1.0.
-OCCLUSION_BINS = (("low", 0.0, 0.2), ("medium", 0.2, 0.5), ("high", 0.5, 1.0))
 RATE_TOL = 1e-6
 
 
@@ -39,7 +38,7 @@ class Report:
     Attributes:
         root: the dataset folder.
         counts: {split: (images, instances)}.
-        occlusion: {split: {bin name: instances}} over ``OCCLUSION_BINS``.
+        occlusion: {split: {bin name: instances}} over ``occlusion.OCCLUSION_BINS``.
         rates: {split: [occlusion rate of every instance]}, fractions in [0, 1].
         violations: {check name: [violation strings]} for every check, empty when it passed.
         warnings: {name: [strings]} for the ``WARNINGS`` checks, which do not fail a dataset.
@@ -223,7 +222,7 @@ def check_occlusion_rate(view: DatasetView) -> list[str]:
                     out.append(f"{_where(split, im, ann)}: cannot compute the occlusion rate "
                                f"(area {area!r}, occluded_area {occ!r})")
                     continue
-                want = occ / area
+                want = rate(occ, area)
                 for key in ("occlude_rate", "occluded_rate"):
                     got = ann.get(key)
                     if not isinstance(got, (int, float)) or abs(got - want) > RATE_TOL:
@@ -615,14 +614,6 @@ IMAGE_CHECKS = ("numbers", "masks_decode", "visible_inside_amodal", "occluded_is
 WARNINGS = {"order_vs_occlusion": check_order_vs_occlusion}
 
 
-def occlusion_bin(rate: float) -> str:
-    """Name of the ``OCCLUSION_BINS`` bin holding ``rate`` (a fraction in [0, 1])."""
-    for name, lo, hi in OCCLUSION_BINS:
-        if lo <= rate < hi:
-            return name
-    return OCCLUSION_BINS[-1][0]
-
-
 def _run(check, view: DatasetView) -> list[str]:
     """A check's violations; a check that trips over malformed data is a violation too, never a crash."""
     try:
@@ -655,7 +646,7 @@ def check_dataset(root: str, reproject_images: int = REPROJECT_IMAGES) -> Report
         rates[split] = [float(a["occlude_rate"]) for a in anns if _is_num(a.get("occlude_rate"))]
         occlusion[split] = {name: 0 for name, _, _ in OCCLUSION_BINS}
         for r in rates[split]:
-            occlusion[split][occlusion_bin(r)] += 1
+            occlusion[split][dataset_bin(r)] += 1
     runs = dict(CHECKS, reprojection=lambda v: check_reprojection(v, reproject_images))
     violations = {name: _run(fn, view) for name, fn in runs.items()}
     warnings = {name: _run(fn, view) for name, fn in WARNINGS.items()}

@@ -32,6 +32,7 @@ import os
 import numpy as np
 
 from .dataset import DatasetView
+from .occlusion import occlusion_rate
 from .rle import decode_checked, encode_rle, mask_bbox
 from .runner import BadInput  # the dataset, the target or the output folder cannot be used as given (exit 2)
 
@@ -227,7 +228,7 @@ def to_cocoa_cls(view: DatasetView, split: str, file_name=os.path.basename) -> d
                          "iscrowd": 0, "segmentation": encode_rle(amodal), "area": area,
                          "bbox": mask_bbox(amodal), "visible_mask": encode_rle(visible),
                          "visible_bbox": mask_bbox(visible), "invisible_mask": encode_rle(amodal & ~visible),
-                         "occlude_rate": float((amodal & ~visible).sum() / area) if area else 0.0,
+                         "occlude_rate": occlusion_rate(amodal, visible),
                          "order": int(a.get("order", 0))})
     return {"info": _info(view, split, "COCOA-cls"), "licenses": [], "categories": _categories(view, split),
             "images": images, "annotations": anns}

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .occlusion import rate
+
 __all__ = ["ObjectMasks", "derive_masks", "occluders"]
 
 
@@ -25,9 +27,8 @@ class ObjectMasks:
 
     @property
     def occlusion_rate(self) -> float:
-        """|occluded| / |amodal|, 0 for an empty amodal mask."""
-        a = int(self.amodal.sum())
-        return float(self.occluded.sum()) / a if a else 0.0
+        """|occluded| / |amodal|, 0 for an empty amodal mask (``occlusion.rate``)."""
+        return rate(self.occluded.sum(), self.amodal.sum())
 
 
 def derive_masks(instance_ids: np.ndarray, amodal_masks: np.ndarray, pass_indices) -> list[ObjectMasks]:

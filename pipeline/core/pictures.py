@@ -11,7 +11,7 @@ import os
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .checks import OCCLUSION_BINS
+from .occlusion import OCCLUSION_BINS
 from .dataset import DatasetView
 from .rle import decode_checked
 

@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from pipeline.core.occlusion import mask_fields
 from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, run
-
-from .rle import encode_mask, mask_bbox
 
 SHAPES = ("rectangle", "ellipse", "triangle")
 
@@ -79,26 +78,12 @@ def visible_masks(amodal: np.ndarray) -> np.ndarray:
 
 
 def _annotation(ann_id: int, image_id: int, kind: str, amodal: np.ndarray, visible: np.ndarray, order: int) -> dict:
-    occluded = amodal & ~visible
-    a_rle, v_rle = encode_mask(amodal), encode_mask(visible)
-    rate = float(occluded.sum() / max(amodal.sum(), 1))
     return {
         "id": ann_id,
         "image_id": image_id,
         "category_id": SHAPES.index(kind) + 1,
         "iscrowd": 0,
-        "segmentation": a_rle,
-        "area": int(amodal.sum()),
-        "bbox": mask_bbox(amodal),
-        "visible_mask": v_rle,
-        "visible_bbox": mask_bbox(visible),
-        "visible_area": int(visible.sum()),
-        "occluded_mask": encode_mask(occluded),
-        "occluded_area": int(occluded.sum()),
-        "occlude_rate": rate,
-        "occluded_rate": rate,
-        "inmodal_seg": v_rle,
-        "inmodal_bbox": mask_bbox(visible),
+        **mask_fields(amodal, visible),
         "order": order,
     }
 
