@@ -255,7 +255,7 @@ def reference_regions(built, render_cfg, boxes, seed: int = REFERENCE_SEED) -> l
     Light adds up, so this is the image with every light. One render with both is not: with the
     HDRI world and the area lights together, Cycles 5.0 loses much of the world's light that
     glossy surfaces reflect (a metal bin's walls: 19 levels darker on a tile, the same at 1024
-    and 16384 samples, light tree on or off; docs/scale.md, run 8), while each light alone
+    and 16384 samples, light tree on or off; docs/scale.md), while each light alone
     renders the same with the light tree on and off.
     """
     scene = built.scene
