@@ -12,9 +12,36 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+def bf16_supported(device: torch.device) -> bool:
+    """Whether ``device`` runs bf16 kernels: CUDA from Ampere on, CPUs with AVX512-BF16 / AMX
+    (oneDNN's check); elsewhere autocast would emulate bf16 slowly or refuse it."""
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        try:
+            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):  # a torch build without oneDNN
+            return False
+    return False
+
+
+def uses_bf16(device: torch.device, amp: str) -> bool:
+    """Whether ``autocast_for(device, amp)`` autocasts to bf16: ``amp`` "bf16" anywhere the
+    device supports it, "auto" on a CUDA device that does, never for "off"."""
+    wanted = amp == "bf16" or (amp == "auto" and device.type == "cuda")
+    return wanted and bf16_supported(device)
+
+
+def precision_note(device: torch.device, amp: str) -> str:
+    """One line saying what ``amp`` gives on ``device`` (and why, when bf16 was asked for and is off)."""
+    if uses_bf16(device, amp):
+        return "bf16 autocast, weights and optimiser in fp32"
+    if amp == "bf16":
+        what = "this CPU has no bf16 support in oneDNN" if device.type == "cpu" else f"{device} has no bf16 support"
+        return f"fp32 (note: amp = bf16 asked for, but {what}; running fp32)"
+    return "fp32"
+
+
 def autocast_for(device: torch.device, amp: str):
-    """bf16 autocast on CUDA for ``amp`` auto/bf16, on CPU for ``amp`` bf16, nothing otherwise."""
-    enabled = device.type == "cuda" and amp in ("auto", "bf16")
-    if amp == "bf16" and device.type == "cpu":
-        return torch.autocast("cpu", dtype=torch.bfloat16)
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
+    """bf16 autocast where ``uses_bf16`` says so, a disabled autocast otherwise."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=uses_bf16(device, amp))

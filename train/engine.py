@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import shutil
 import time
 from pathlib import Path
 
@@ -20,10 +22,10 @@ from .data.formats import AmodalSet
 from .errors import InputError
 from .fingerprint import History, resume_changes, run_fingerprint
 from .distributed import DistInfo, barrier, cleanup, replicas_in_sync, setup_distributed
-from .logs import append_jsonl, plot_curves, read_jsonl
+from .logs import append_jsonl, format_duration, plot_curves, read_jsonl
 from .losses import vita_loss
 from .models import build_model, load_encoder_weights, load_matching_weights
-from .device import autocast_for, resolve_device
+from .device import autocast_for, precision_note, resolve_device
 from .predictor import Predictor
 from .sampler import EpochBatches, micro_batches_per_epoch
 from .scoring import score_split
@@ -126,6 +128,7 @@ class Trainer:
         self.dataset = CropDataset(self.train_set, crop_spec(cfg), aug if cfg.augment.enabled else None, cfg.data.crop_on,
                                    cache_mb=cfg.data.cache_mb, raw=True)
         self._data = None  # the DataLoader, made once: its workers (and their caches) live across epochs
+        self._saved_step = -1  # the step last.pt holds, so the run's end does not write it twice
         o = cfg.optim
         self.micro_per_epoch = micro_batches_per_epoch(len(self.dataset), o.batch_size, self.dist.world_size)
         self.steps_per_epoch = self.micro_per_epoch // o.grad_accum
@@ -242,40 +245,89 @@ class Trainer:
         return result
 
     def save(self, tag: str | None = None) -> Path | None:
-        """Write ``last.pt`` (and ``checkpoints/step_N.pt``) on rank 0."""
+        """Write ``last.pt`` (and ``checkpoints/step_N.pt``) on rank 0.
+
+        The step checkpoint is a hard link to the ``last.pt`` just written (a copy where the
+        file system has no links): a ViT-B checkpoint with its AdamW state is about 1.1 GB,
+        and the next save replaces ``last.pt`` by a rename, which leaves the link's file as it is.
+        """
         if not self.dist.is_main:
             return None
         cfgd, fp = config_to_dict(self.cfg), self.fingerprint
         path = save_checkpoint(self.out / "last.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd, fp)
+        self._saved_step = self.state.step
         if tag:
             step_dir = self.out / "checkpoints"
-            save_checkpoint(step_dir / f"{tag}.pt", self.model, self.optimizer, self.scheduler, self.state, cfgd, fp)
+            step_dir.mkdir(parents=True, exist_ok=True)
+            target, tmp = step_dir / f"{tag}.pt", step_dir / f"{tag}.pt.tmp"
+            tmp.unlink(missing_ok=True)
+            try:
+                os.link(path, tmp)
+            except OSError:
+                shutil.copyfile(path, tmp)
+            os.replace(tmp, target)
             old = sorted(step_dir.glob("step_*.pt"))[: -self.cfg.train.keep_checkpoints or None]
             for p in old if self.cfg.train.keep_checkpoints > 0 else []:
                 p.unlink()
         return path
 
+    def _samples_per_step(self) -> int:
+        return self.cfg.optim.batch_size * self.cfg.optim.grad_accum * self.dist.world_size
+
     def _throughput(self) -> float:
         """Training samples per second (all ranks) since the last call, validation excluded."""
         now = time.perf_counter()
-        done = self.state.step * self.cfg.optim.batch_size * self.cfg.optim.grad_accum * self.dist.world_size
+        done = self.state.step * self._samples_per_step()
         last_t, last_n = self._rate_mark
         self._rate_mark = (now, done)
         return (done - last_n) / max(now - last_t, 1e-9)
 
+    def _validations_left(self) -> int:
+        """Validations between the current step and this run's stop (each epoch's end for
+        ``eval_every = 0``, and always one at the last step)."""
+        t, s = self.cfg.train, self.state
+        if t.eval_every < 0 or self.val_set is None or s.step >= self._stop_at:
+            return 0
+        n = t.eval_every or self.steps_per_epoch  # every epoch has steps_per_epoch steps
+        marks = self._stop_at // n - s.step // n
+        return marks + (1 if self._stop_at == self.total_steps and self.total_steps % n else 0)
+
+    def _eta(self, interval_steps_per_s: float, validate_now: bool) -> tuple[float, float]:
+        """(steps/s, seconds left to this run's stop): the training rate since the first logged
+        step (start-up excluded; the interval's rate before that), plus the last validation's
+        duration for each validation still to come (``validate_now``: one runs after this step)."""
+        s = self.state
+        now = time.perf_counter()
+        if self._eta_mark is None:
+            self._eta_mark = (now, s.step, self._val_seconds_total)
+            rate = interval_steps_per_s
+        else:
+            t_mark, step_mark, val_mark = self._eta_mark
+            train_s = now - t_mark - (self._val_seconds_total - val_mark)
+            rate = (s.step - step_mark) / train_s if train_s > 0 and s.step > step_mark else interval_steps_per_s
+        left = (self._stop_at - s.step) / rate if rate > 0 else math.inf
+        return rate, left + (self._validations_left() + validate_now) * self._val_seconds_last
+
     def _step_done(self, parts: dict, t0: float, end_of_epoch: bool) -> None:
         t, s = self.cfg.train, self.state
+        every = lambda n: (n > 0 and s.step % n == 0) or (n == 0 and end_of_epoch) or s.step == self.total_steps  # noqa: E731
+        validate_now = t.eval_every >= 0 and every(t.eval_every)
         if self.dist.is_main and (s.step % t.log_every == 0 or s.step == 1):
             rate = self._throughput()
+            steps_rate, eta = self._eta(rate / self._samples_per_step(), validate_now)
             rec = {"kind": "train", "step": s.step, "epoch": s.epoch, "lr": self.scheduler.get_last_lr()[0],
                    "seconds": round(time.time() - t0, 2), "samples_per_s": round(rate, 2),
+                   "steps_per_s": round(steps_rate, 4), "eta_s": round(eta, 1) if math.isfinite(eta) else None,
                    **{k: round(v, 6) for k, v in parts.items()}}
             append_jsonl(self.out / "log.jsonl", rec)
             self._print(f"step {s.step}/{self.total_steps} epoch {s.epoch} loss {parts['loss']:.4f} lr {rec['lr']:.3g} "
-                        f"{rate:.1f} samples/s")
-        every = lambda n: (n > 0 and s.step % n == 0) or (n == 0 and end_of_epoch) or s.step == self.total_steps  # noqa: E731
-        if t.eval_every >= 0 and every(t.eval_every):
+                        f"{rate:.1f} samples/s {steps_rate:.3g} steps/s ETA {format_duration(eta)}")
+        if validate_now:
+            v0 = time.perf_counter()
             result = self.validate()
+            if result is not None:
+                self._val_seconds_last = time.perf_counter() - v0
+                self._val_seconds_total += self._val_seconds_last
             self._rate_mark = (time.perf_counter(), self._rate_mark[1])  # validation time is not training time
             if result is not None:
                 rec = {"kind": "val", "step": s.step, **{k: result[k] for k in ("mIoU_A", "mIoU_V", "mIoU_O", "n_instances")}}
@@ -298,11 +350,14 @@ class Trainer:
             self._record_start()
         self._print(
             f"training {cfg.model.name} on {len(self.dataset)} instances ({self.train_set.format}), "
-            f"{self.dist.world_size} rank(s) on {self.device}, {self.steps_per_epoch} steps/epoch, {self.total_steps} steps"
+            f"{self.dist.world_size} rank(s) on {self.device}, {self.steps_per_epoch} steps/epoch, {self.total_steps} steps, "
+            f"{precision_note(self.device, cfg.train.amp)}"
         )
         stop_at = min(self.total_steps, s.step + stop_after) if stop_after else self.total_steps
+        self._stop_at = stop_at
         t0 = time.time()
-        self._rate_mark = (time.perf_counter(), s.step * o.batch_size * o.grad_accum * self.dist.world_size)
+        self._rate_mark = (time.perf_counter(), s.step * self._samples_per_step())
+        self._eta_mark, self._val_seconds_last, self._val_seconds_total = None, 0.0, 0.0
         self.ddp.train()
         usable = self.steps_per_epoch * o.grad_accum
         while s.step < stop_at:
@@ -330,7 +385,7 @@ class Trainer:
                                                    "replicas_in_sync": in_sync, "seconds": round(time.time() - t0, 2)})
         if not in_sync:
             raise RuntimeError("DDP replicas diverged: parameters differ between ranks")
-        path = self.save()
+        path = self.save() if self._saved_step != s.step else self.out / "last.pt"
         if self.dist.is_main:
             plot_curves(self.out / "log.jsonl", self.out / "curves.png")
         barrier(self.dist)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from PIL import Image, ImageDraw
@@ -64,3 +65,13 @@ def plot_curves(log_path: str | Path, png_path: str | Path) -> Path:
     _panel(draw, (470, 30, 850, 350), miou, "validation mIoU (%)")
     img.save(png_path)
     return Path(png_path)
+
+
+def format_duration(seconds: float) -> str:
+    """``h:mm:ss`` (``m:ss`` under an hour; ``?`` when unknown) for progress lines."""
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    total = int(round(max(seconds, 0.0)))
+    h, rest = divmod(total, 3600)
+    m, sec = divmod(rest, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
