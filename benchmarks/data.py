@@ -66,6 +66,7 @@ def main(argv=None) -> None:
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds of each setting")
     p.add_argument("--limit", type=int, default=0, help="samples per round (0 = one epoch)")
+    p.add_argument("--json", help="also write the medians to this JSON file")
     a = p.parse_args(argv)
     torch.set_num_threads(1)  # one worker process = one core
     ann, root = resolve_split(a.data, a.split)
@@ -104,6 +105,12 @@ def main(argv=None) -> None:
     print(f"target 400 samples/s per worker core: {'met' if c >= 400 else 'NOT met'} per CPU second ({c:.0f}), "
           f"{'met' if w >= 400 else 'not met'} on the wall clock ({w:.0f}{', machine busy' if c > 1.5 * w else ''}); "
           f"4 workers on 4 free cores: ~{4 * c:.0f} samples/s")
+    if a.json:
+        from pipeline.core.writer import write_json
+
+        write_json(a.json, {"data": str(ann), "images": len(data.images), "instances": len(data.instances),
+                            "crop_size": a.crop_size, "batch_size": a.batch_size, "rounds": a.rounds,
+                            "samples_per_s": med, "samples_per_cpu_s": med_cpu})
 
 
 if __name__ == "__main__":

@@ -321,7 +321,7 @@ class Trainer:
                    **{k: round(v, 6) for k, v in parts.items()}}
             append_jsonl(self.out / "log.jsonl", rec)
             self._print(f"step {s.step}/{self.total_steps} epoch {s.epoch} loss {parts['loss']:.4f} lr {rec['lr']:.3g} "
-                        f"{rate:.1f} samples/s {steps_rate:.3g} steps/s ETA {format_duration(eta)}")
+                        f"{rate:.3g} samples/s {steps_rate:.3g} steps/s ETA {format_duration(eta)}")
         if validate_now:
             v0 = time.perf_counter()
             result = self.validate()
@@ -330,7 +330,8 @@ class Trainer:
                 self._val_seconds_total += self._val_seconds_last
             self._rate_mark = (time.perf_counter(), self._rate_mark[1])  # validation time is not training time
             if result is not None:
-                rec = {"kind": "val", "step": s.step, **{k: result[k] for k in ("mIoU_A", "mIoU_V", "mIoU_O", "n_instances")}}
+                rec = {"kind": "val", "step": s.step, **{k: result[k] for k in ("mIoU_A", "mIoU_V", "mIoU_O", "n_instances")},
+                       "seconds": round(self._val_seconds_last, 2)}
                 append_jsonl(self.out / "log.jsonl", rec)
                 self._print(f"  val mIoU_A {result['mIoU_A']} mIoU_V {result['mIoU_V']} mIoU_O {result['mIoU_O']}")
             barrier(self.dist)
@@ -381,8 +382,13 @@ class Trainer:
                     break
         in_sync = replicas_in_sync(self.model, self.dist)
         if self.dist.is_main:
-            append_jsonl(self.out / "log.jsonl", {"kind": "end", "step": s.step, "world_size": self.dist.world_size,
-                                                   "replicas_in_sync": in_sync, "seconds": round(time.time() - t0, 2)})
+            end = {"kind": "end", "step": s.step, "world_size": self.dist.world_size, "replicas_in_sync": in_sync,
+                   "seconds": round(time.time() - t0, 2), "device": str(self.device),
+                   "precision": precision_note(self.device, cfg.train.amp)}
+            if self.device.type == "cuda":
+                end["gpu"] = torch.cuda.get_device_name(self.device)
+                end["cuda_max_memory_mib"] = round(torch.cuda.max_memory_allocated(self.device) / 2**20)
+            append_jsonl(self.out / "log.jsonl", end)
         if not in_sync:
             raise RuntimeError("DDP replicas diverged: parameters differ between ranks")
         path = self.save() if self._saved_step != s.step else self.out / "last.pt"

@@ -157,6 +157,19 @@ def ort_providers(device: str = "auto") -> list[str]:
     return gpu + ["CPUExecutionProvider"]
 
 
+def preload_cuda_libraries() -> None:
+    """Let ONNX Runtime's CUDA provider find the CUDA / cuDNN libraries PyTorch's wheels
+    installed (onnxruntime-gpu >= 1.21 ``preload_dlls``); without them it falls back to the
+    CPU with only a logged warning. Older versions find them through the loader path only."""
+    import onnxruntime as ort
+
+    if hasattr(ort, "preload_dlls"):
+        try:
+            ort.preload_dlls()
+        except Exception:  # a missing library shows as the session's providers, checked by the caller
+            pass
+
+
 class OrtBackend:
     """ONNX Runtime session over a model ``train.export`` wrote.
 
@@ -180,11 +193,15 @@ class OrtBackend:
         so.intra_op_num_threads = threads
         so.inter_op_num_threads = 1
         so.log_severity_level = 3
+        providers = providers or ort_providers(device)
+        if any(str(p[0] if isinstance(p, tuple) else p) != "CPUExecutionProvider" for p in providers):
+            preload_cuda_libraries()
         try:
-            self.session = ort.InferenceSession(str(self.path), so, providers=providers or ort_providers(device))
+            self.session = ort.InferenceSession(str(self.path), so, providers=providers)
         except Exception as e:
             first = (str(e).strip().splitlines() or [""])[0][:200]
             raise InputError(f"{self.path}: ONNX Runtime cannot load it ({type(e).__name__}: {first})") from None
+        self.providers = self.session.get_providers()  # those in use: a GPU provider that failed to load is absent
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.input_dtype = np.float16 if "float16" in inp.type else np.float32
