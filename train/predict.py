@@ -1,54 +1,224 @@
 """Predict amodal masks for visible masks and write COCO results JSON.
 
     python -m train.predict --checkpoint runs/a/last.pt --data DIR --split val --out results.json
-    python -m train.predict --checkpoint ckpt.pt --ann val.json --detections dets.json --out results.json
+    python -m train.predict --checkpoint model.onnx --ann images.json --visible segmenter.json --out amodal.json
+    python -m train.predict --checkpoint model.onnx --ann images.json --yolo runs/segment/predict/labels --out amodal.json
 
-Visible masks come from the annotation file's ``visible_mask`` entries, or from any detector's
-COCO results file (``--detections``: ``image_id``, ``segmentation`` RLE or polygons, ``score``,
-``category_id``). Each result holds the amodal mask as ``segmentation`` (compressed RLE with
-string counts, loadable by ``COCO.loadRes``), plus ``visible_mask`` and ``occluded_mask``.
+The images are those of ``--ann`` (or ``--data DIR --split NAME``): a COCO file whose
+``images`` entries give ``id``, ``file_name`` (relative to ``--images``), ``width`` and
+``height``. The visible masks come from its own ``visible_mask`` entries, or from a segmenter:
+
+- ``--visible FILE``: a COCO results file, a list of ``{"image_id", "segmentation", "score",
+  "category_id"}`` with the segmentation an RLE (compressed or not) or polygons (a COCO file
+  with an ``annotations`` list is read the same way). A string ``image_id`` names the image by
+  its file name's stem, as Ultralytics' ``predictions.json`` does for non-numeric names.
+- ``--yolo DIR``: Ultralytics YOLO segmentation predictions saved as text (``save_txt=True``):
+  ``DIR/<image stem>.txt``, one line per instance, ``class x1 y1 x2 y2 ... [confidence]`` with
+  coordinates divided by the image width and height (the confidence is there with
+  ``save_conf=True``, else 1). Class k is the k-th category of ``--ann`` by id, as
+  ``pipeline.convert --to yolo-seg`` numbers them (k + 1 when the file lists no categories).
+
+``--score-threshold`` drops detections scoring below it. Every entry is checked before any
+prediction runs; one that cannot be used is refused (exit 2) naming the file and the entry.
+
+The output is a COCO results list, one result per detection kept (per visible mask): its
+``image_id`` and ``category_id``; ``segmentation`` = the amodal mask (compressed RLE, string
+counts; ``COCO.loadRes`` reads the list), ``bbox``, ``score`` (the detection's score times the
+mean amodal probability inside the mask), ``visible_mask`` (the input mask), ``occluded_mask``,
+and ``source_id``: the annotation id, the entry's index in the results file, or
+``"<stem>.txt:<line>"`` for YOLO input.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import math
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.fileio import atomic_write
+from pipeline.core.fileio import atomic_write, read_json
+from pipeline.core.rle import decode_checked, polygons_to_rle
 from pipeline.core.runner import ArgumentParser, check_output_file, run
 
 from .cli import annotation_source, check_at_least, check_model_files
 from .data import load_annotations, read_rgb
-from .data.rle import decode_mask, encode_mask, mask_bbox, to_rle
+from .data.formats import ImageInfo, check_image_files
+from .data.rle import decode_mask, encode_mask, mask_bbox
 from .errors import InputError, MissingInput
 from .predictor import Predictor
 
 
-def read_detections(path: Path, images: dict) -> dict[int, list[dict]]:
-    """Detector results grouped by image id, each with a decoded ``visible`` (H, W) bool mask."""
-    if not path.is_file():
-        raise MissingInput(f"detections file not found: {path}")
+def read_image_list(ann_file: Path, image_root: Path) -> tuple[dict[int, ImageInfo], list[int]]:
+    """The images of a COCO file (its ``annotations``, if any, are not read), and its category
+    ids in id order.
+
+    Raises:
+        MissingInput: naming a missing file or image folder.
+        InputError: naming the file and the entry that is not a usable image entry.
+    """
+    if not ann_file.is_file():
+        raise MissingInput(f"annotation file not found: {ann_file}")
+    if not image_root.is_dir():
+        raise MissingInput(f"image folder not found: {image_root}")
     try:
-        dets = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: not a JSON results file ({e})") from None
+        data = read_json(str(ann_file))
+    except ValueError as e:  # read_json names the file
+        raise InputError(str(e)) from None
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        raise InputError(f"{ann_file}: not a COCO file (an object with an 'images' list)")
+    images: dict[int, ImageInfo] = {}
+    for n, im in enumerate(data["images"]):
+        ok = isinstance(im, dict) and isinstance(im.get("file_name"), str) and all(
+            type(im.get(k)) is int for k in ("id", "width", "height"))
+        if not ok or im["width"] < 1 or im["height"] < 1:
+            raise InputError(f"{ann_file}: images[{n}] needs an integer id, a file_name and positive integer "
+                             f"width and height (got {im!r:.120})")
+        if im["id"] in images:
+            raise InputError(f"{ann_file}: images[{n}]: image id {im['id']} appears twice")
+        images[im["id"]] = ImageInfo(im["id"], image_root / im["file_name"], im["height"], im["width"])
+    cats = data.get("categories") or []
+    if not isinstance(cats, list) or not all(isinstance(c, dict) and type(c.get("id")) is int for c in cats):
+        raise InputError(f"{ann_file}: 'categories' must be a list of objects with an integer id")
+    return images, sorted({c["id"] for c in cats})
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _stems(images: dict[int, ImageInfo]) -> dict[str, ImageInfo]:
+    """Images by file-name stem; a stem that two images share cannot name one of them."""
+    by_stem: dict[str, ImageInfo] = {}
+    shared = set()
+    for im in images.values():
+        if im.path.stem in by_stem:
+            shared.add(im.path.stem)
+        by_stem[im.path.stem] = im
+    for stem in shared:
+        by_stem.pop(stem)
+    return by_stem
+
+
+def visible_mask(segm, im: ImageInfo) -> tuple[np.ndarray | None, str]:
+    """Decode a results entry's segmentation (RLE or polygons) for image ``im``: (mask, "") or (None, why)."""
+    if isinstance(segm, dict):
+        return decode_checked(segm, im.height, im.width)
+    if isinstance(segm, list) and segm and all(
+            isinstance(p, list) and len(p) >= 6 and len(p) % 2 == 0 and all(_number(v) for v in p) for p in segm):
+        return decode_mask(polygons_to_rle(segm, im.height, im.width)), ""
+    return None, "is neither an RLE nor a list of polygons (each an even list of at least 6 numbers)"
+
+
+def read_visible_results(path: Path, images: dict[int, ImageInfo], min_score: float) -> tuple[dict, dict]:
+    """A segmenter's COCO results file: ({image id: [detection]}, counts of what was left out).
+
+    Each detection is ``{"visible": (H, W) bool, "category_id", "score", "source"}``; entries
+    scoring below ``min_score`` and empty masks are left out and counted.
+
+    Raises:
+        MissingInput: naming a missing file.
+        InputError: naming the file and the first entry that cannot be used.
+    """
+    if not path.is_file():
+        raise MissingInput(f"visible-mask results file not found: {path}")
+    try:
+        dets = read_json(str(path))
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    if isinstance(dets, dict) and isinstance(dets.get("annotations"), list):
+        dets = dets["annotations"]
     if not isinstance(dets, list):
-        raise InputError(f"{path}: expected a COCO results list")
+        raise InputError(f"{path}: expected a COCO results list (or a COCO file with an 'annotations' list)")
+    by_stem = _stems(images)
     out: dict[int, list[dict]] = defaultdict(list)
+    left = {"below_threshold": 0, "empty": 0}
     for n, d in enumerate(dets):
-        im = images.get(int(d.get("image_id", -1)))
-        if im is None or "segmentation" not in d:
-            raise InputError(f"{path}: detection {n} has no known image_id or no segmentation")
-        vis = decode_mask(to_rle(d["segmentation"], im.height, im.width))
-        if vis.any():
-            out[im.id].append({"visible": vis, "category_id": int(d.get("category_id", 1)),
-                               "score": float(d.get("score", 1.0)), "source": n})
-    return out
+        where = f"{path}: entry {n}"
+        if not isinstance(d, dict):
+            raise InputError(f"{where}: a {type(d).__name__}, not an object")
+        iid = d.get("image_id")
+        if type(iid) is int:
+            im = images.get(iid)
+            if im is None:
+                raise InputError(f"{where}: image_id {iid} is not an image of the annotation file")
+        elif isinstance(iid, str):
+            im = by_stem.get(iid)
+            if im is None:
+                raise InputError(f"{where}: image_id {iid!r} names no image (by file-name stem) of the annotation file")
+        else:
+            raise InputError(f"{where}: image_id must be an integer image id (or a file-name stem), got {iid!r:.60}")
+        score = d.get("score", 1.0)
+        if not _number(score):
+            raise InputError(f"{where} (image {im.id}): score must be a finite number, got {score!r:.60}")
+        cat = d.get("category_id", 1)
+        if type(cat) is not int:
+            raise InputError(f"{where} (image {im.id}): category_id must be an integer, got {cat!r:.60}")
+        if "segmentation" not in d:
+            raise InputError(f"{where} (image {im.id}): no segmentation")
+        mask, why = visible_mask(d["segmentation"], im)
+        if mask is None:
+            raise InputError(f"{where} (image {im.id}): segmentation {why}")
+        if score < min_score:
+            left["below_threshold"] += 1
+        elif not mask.any():
+            left["empty"] += 1
+        else:
+            out[im.id].append({"visible": mask, "category_id": cat, "score": float(score), "source": n})
+    return out, left
+
+
+def read_yolo_labels(folder: Path, images: dict[int, ImageInfo], category_ids: list[int],
+                     min_score: float) -> tuple[dict, dict]:
+    """Ultralytics YOLO segmentation text predictions (module docstring): as ``read_visible_results``.
+
+    Raises:
+        MissingInput: naming a missing folder.
+        InputError: naming the file and line that cannot be used, or a file naming no image.
+    """
+    if not folder.is_dir():
+        raise MissingInput(f"YOLO labels folder not found: {folder}")
+    by_stem = _stems(images)
+    out: dict[int, list[dict]] = defaultdict(list)
+    left = {"below_threshold": 0, "empty": 0}
+    for txt in sorted(folder.glob("*.txt")):
+        im = by_stem.get(txt.stem)
+        if im is None:
+            raise InputError(f"{txt}: names no image of the annotation file (no single image has the stem {txt.stem!r})")
+        try:
+            lines = txt.read_text().splitlines()
+        except UnicodeDecodeError:
+            raise InputError(f"{txt}: not a text file") from None
+        for i, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            where = f"{txt}: line {i}"
+            fields = line.split()
+            try:
+                cls, values = int(fields[0]), [float(v) for v in fields[1:]]
+            except ValueError:
+                raise InputError(f"{where}: expected 'class x1 y1 x2 y2 ... [confidence]' numbers") from None
+            score = values.pop() if len(values) % 2 else 1.0
+            if len(values) < 6 or not all(math.isfinite(v) for v in values + [score]):
+                raise InputError(f"{where}: a polygon needs at least 3 finite points, got {len(values) // 2}")
+            if cls < 0 or (category_ids and cls >= len(category_ids)):
+                raise InputError(f"{where}: class {cls} is not one of the annotation file's "
+                                 f"{len(category_ids)} categories (0-{len(category_ids) - 1})")
+            if min(values) < -0.01 or max(values) > 1.01:  # normalised; a hair over from rounding is kept
+                raise InputError(f"{where}: coordinates must be divided by the image size (0..1), got "
+                                 f"{min(values):g}..{max(values):g}")
+            xy = np.clip(np.asarray(values).reshape(-1, 2), 0, 1) * (im.width, im.height)
+            mask = decode_mask(polygons_to_rle([xy.reshape(-1).tolist()], im.height, im.width))
+            if score < min_score:
+                left["below_threshold"] += 1
+            elif not mask.any():
+                left["empty"] += 1
+            else:
+                cat = category_ids[cls] if category_ids else cls + 1
+                out[im.id].append({"visible": mask, "category_id": cat, "score": score, "source": f"{txt.name}:{i}"})
+    return out, left
 
 
 def main(argv=None) -> list[dict]:
@@ -56,10 +226,15 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--checkpoint", required=True, help="trainer checkpoint (.pt) or exported model (.onnx)")
     p.add_argument("--data", help="dataset folder with annotations/<split>.json")
     p.add_argument("--split", default="val")
-    p.add_argument("--ann", help="annotation file giving the images (and visible masks)")
+    p.add_argument("--ann", help="COCO file giving the images (and, without --visible / --yolo, the visible masks)")
     p.add_argument("--images", help="image folder for --ann (default: the file's folder)")
     p.add_argument("--format", default="auto")
-    p.add_argument("--detections", help="COCO results JSON of visible masks from a detector")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--visible", "--detections", dest="visible", metavar="RESULTS_JSON",
+                     help="a segmenter's visible masks as a COCO results file (--detections: the same)")
+    src.add_argument("--yolo", metavar="LABELS_DIR", help="a folder of Ultralytics YOLO segmentation .txt predictions")
+    p.add_argument("--score-threshold", type=float, default=0.0,
+                   help="leave out detections scoring below this (default 0: keep all)")
     p.add_argument("--out", required=True, help="results JSON to write")
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int, default=32)
@@ -69,21 +244,29 @@ def main(argv=None) -> list[dict]:
     check_model_files(a.checkpoint)
     check_output_file(a.out, "--out")
     check_at_least(a.batch_size, 1, "--batch-size")
-    ann, images = annotation_source(a)
-    data = load_annotations(ann, images, a.format)
-    data.check_images()  # a missing, undecodable or resized picture is named before any prediction
-    if a.detections:
-        groups = read_detections(Path(a.detections), data.images)
+    if not math.isfinite(a.score_threshold):
+        raise InputError(f"--score-threshold: expected a number, got {a.score_threshold}")
+    ann, image_root = annotation_source(a)
+    left = None
+    if a.visible or a.yolo:
+        images, category_ids = read_image_list(ann, image_root)
+        if a.visible:
+            groups, left = read_visible_results(Path(a.visible), images, a.score_threshold)
+        else:
+            groups, left = read_yolo_labels(Path(a.yolo), images, category_ids, a.score_threshold)
     else:
+        data = load_annotations(ann, image_root, a.format)
+        images = data.images
         groups = defaultdict(list)
         for i, inst in enumerate(data.instances):
             groups[inst.image_id].append({"visible": data.masks(i)[1], "category_id": inst.category_id,
                                           "score": 1.0, "source": inst.ann_id})
+    check_image_files(images[i] for i in sorted(groups))  # a missing, undecodable or resized picture, before any prediction
     predictor = Predictor.load(a.checkpoint, a.device, a.batch_size, a.backend)
     results = []
     for n, image_id in enumerate(sorted(groups)):
         items = groups[image_id]
-        pred = predictor.predict(read_rgb(data.images[image_id].path), np.stack([d["visible"] for d in items]))
+        pred = predictor.predict(read_rgb(images[image_id].path), np.stack([d["visible"] for d in items]))
         for k, d in enumerate(items):
             results.append({
                 "image_id": image_id,
@@ -99,7 +282,9 @@ def main(argv=None) -> list[dict]:
             print(f"  {n + 1}/{len(groups)} images", file=sys.stderr, flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write(a.out, json.dumps(results).encode())
-    print(f"wrote {len(results)} results for {len(groups)} images to {a.out}")
+    dropped = "" if left is None else (f" ({left['below_threshold']} detections below --score-threshold "
+                                       f"{a.score_threshold:g} and {left['empty']} with empty masks left out)")
+    print(f"wrote {len(results)} results for {len(groups)} images to {a.out}{dropped}")
     return results
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from train.predictor import precision_note
+from train.device import precision_note
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "benchmarks"))

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from train.data.toy import export_toy_dataset
-from train.predictor import precision_note, resolve_device
+from train.device import precision_note, resolve_device
 
 REPO = Path(__file__).resolve().parents[2]
 GPU_CONFIG = REPO / "train" / "configs" / "experiment_gpu.toml"

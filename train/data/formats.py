@@ -74,34 +74,44 @@ class AmodalSet:
         return decode_mask(inst.amodal), decode_mask(inst.visible)
 
     def check_images(self) -> None:
-        """Every image an instance uses exists, is a picture and has the size its entry says.
-
-        Reads the file headers only (no decoding), so it is cheap enough to run before any work.
+        """Every image an instance uses exists, is a picture and has the size its entry says
+        (``check_image_files``).
 
         Raises:
             InputError: naming the first image that is missing, not a picture or of another size,
                 and how many are.
         """
-        from PIL import Image, UnidentifiedImageError
+        check_image_files(self.images[i] for i in sorted({inst.image_id for inst in self.instances}))
 
-        problems = []
-        for image_id in sorted({inst.image_id for inst in self.instances}):
-            info = self.images[image_id]
-            try:
-                with Image.open(info.path) as pic:
-                    size = pic.size
-            except FileNotFoundError:
-                problems.append(f"image {info.path} is missing")
-                continue
-            except (UnidentifiedImageError, OSError) as exc:
-                problems.append(f"image {info.path} is not a readable picture ({type(exc).__name__})")
-                continue
-            if size != (info.width, info.height):
-                problems.append(f"image {info.path} is {size[0]}x{size[1]} pixels, its image entry "
-                                f"says {info.width}x{info.height}")
-        if problems:
-            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-            raise InputError(f"{problems[0]}{more}")
+
+def check_image_files(infos) -> None:
+    """Each ``ImageInfo`` of ``infos`` exists, is a picture and has the size its entry says.
+
+    Reads the file headers only (no decoding), so it is cheap enough to run before any work.
+
+    Raises:
+        InputError: naming the first image that is missing, not a picture or of another size,
+            and how many are.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    problems = []
+    for info in infos:
+        try:
+            with Image.open(info.path) as pic:
+                size = pic.size
+        except FileNotFoundError:
+            problems.append(f"image {info.path} is missing")
+            continue
+        except (UnidentifiedImageError, OSError) as exc:
+            problems.append(f"image {info.path} is not a readable picture ({type(exc).__name__})")
+            continue
+        if size != (info.width, info.height):
+            problems.append(f"image {info.path} is {size[0]}x{size[1]} pixels, its image entry "
+                            f"says {info.width}x{info.height}")
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise InputError(f"{problems[0]}{more}")
 
 
 def detect_format(data: dict, source: str) -> str:

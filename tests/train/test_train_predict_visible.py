@@ -1,0 +1,179 @@
+"""The two-stage path: a segmenter's visible masks (COCO results, Ultralytics YOLO text) into
+train.predict, amodal results out; and the refusals of entries that cannot be used."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+
+from pipeline.core.rle import encode_rle
+from train import fit
+from train.config import config_from_dict, dump_toml
+from train.errors import InputError
+from train.predict import read_image_list, read_visible_results, read_yolo_labels
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "train.predict", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def model(tiny_root, tmp_path_factory):
+    """A dual-head micro model after one step: the plumbing is under test, not the masks."""
+    out = tmp_path_factory.mktemp("predict")
+    sections = {"model": {"name": "vita_dual_micro"}, "data": {"root": str(tiny_root), "crop_size": 32, "num_workers": 0},
+                "optim": {"lr": 1e-3, "batch_size": 4, "warmup_steps": 1},
+                "train": {"out_dir": str(out / "run"), "max_steps": 1, "eval_every": -1, "threads": 1}}
+    config_from_dict(sections, "test")
+    (out / "c.toml").write_text(dump_toml(sections))
+    fit.main(["--config", str(out / "c.toml")])
+    return out / "run" / "last.pt"
+
+
+def segmenter_results(gt: COCO) -> list[dict]:
+    """A segmenter's output for the val images: the ground-truth visible masks, as RLE for half
+    of them and as polygons (each mask's box, a different mask) for the rest, with scores."""
+    dets = []
+    for n, a in enumerate(gt.dataset["annotations"]):
+        x, y, w, h = a["visible_bbox"]
+        segm = a["visible_mask"] if n % 2 == 0 else [[x, y, x + w, y, x + w, y + h, x, y + h]]
+        dets.append({"image_id": a["image_id"], "category_id": a["category_id"], "segmentation": segm,
+                     "score": 0.9 if n % 3 else 0.2, "bbox": [x, y, w, h]})
+    return dets
+
+
+def decoded(segm, h, w) -> np.ndarray:
+    rle = mask_utils.frPyObjects(segm, h, w) if isinstance(segm, list) else dict(segm, counts=segm["counts"].encode())
+    return mask_utils.decode(mask_utils.merge(rle) if isinstance(rle, list) else rle).astype(bool)
+
+
+def test_visible_masks_from_a_results_file_in_amodal_results_out(model, tiny_root, tmp_path):
+    ann = tiny_root / "annotations" / "val.json"
+    gt = COCO(str(ann))
+    # a robot's images file: images only, no annotations at all
+    images_only = tmp_path / "images.json"
+    images_only.write_text(json.dumps({"images": gt.dataset["images"], "categories": gt.dataset["categories"]}))
+    dets = segmenter_results(gt)
+    res_file = tmp_path / "segmenter.json"
+    res_file.write_text(json.dumps(dets))
+    out = tmp_path / "amodal.json"
+    proc = run("--checkpoint", model, "--ann", images_only, "--images", tiny_root, "--visible", res_file,
+               "--score-threshold", "0.5", "--out", out, "--device", "cpu")
+    assert proc.returncode == 0, proc.stderr
+    kept = [n for n, d in enumerate(dets) if d["score"] >= 0.5]
+    assert 0 < len(kept) < len(dets)
+    assert f"{len(dets) - len(kept)} detections below --score-threshold 0.5" in proc.stdout
+    results = json.loads(out.read_text())
+    assert sorted(r["source_id"] for r in results) == kept  # one result per detection kept
+    sizes = {im["id"]: (im["height"], im["width"]) for im in gt.dataset["images"]}
+    for r in results:
+        d = dets[r["source_id"]]
+        assert r["image_id"] == d["image_id"] and r["category_id"] == d["category_id"]
+        h, w = sizes[r["image_id"]]
+        for key in ("segmentation", "visible_mask", "occluded_mask"):
+            assert r[key]["size"] == [h, w] and isinstance(r[key]["counts"], str)
+            decoded(r[key], h, w)
+        assert np.array_equal(decoded(r["visible_mask"], h, w), decoded(d["segmentation"], h, w))
+        assert 0 <= r["score"] <= 1
+    loaded = gt.loadRes(str(out))  # what a COCO evaluation reads
+    assert len(loaded.anns) == len(kept)
+
+
+def test_yolo_text_predictions_in(model, tiny_root, tmp_path):
+    from pipeline.core.yolo import label_line, mask_to_yolo_polygon
+
+    ann = tiny_root / "annotations" / "val.json"
+    gt = COCO(str(ann))
+    cats = sorted(c["id"] for c in gt.dataset["categories"])
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    expected = {}
+    for im in gt.dataset["images"]:
+        lines = []
+        for a in gt.loadAnns(gt.getAnnIds(imgIds=im["id"])):
+            vis = decoded(a["visible_mask"], im["height"], im["width"])
+            poly = mask_to_yolo_polygon(vis)
+            lines.append(label_line(cats.index(a["category_id"]), poly, im["width"], im["height"]) + " 0.75")
+            expected[(Path(im["file_name"]).stem + ".txt", len(lines))] = (im["id"], a["category_id"], vis)
+        (labels / (Path(im["file_name"]).stem + ".txt")).write_text("\n".join(lines) + "\n")
+    out = tmp_path / "amodal.json"
+    proc = run("--checkpoint", model, "--ann", ann, "--images", tiny_root, "--yolo", labels, "--out", out,
+               "--device", "cpu")
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(out.read_text())
+    assert len(results) == len(expected)
+    for r in results:
+        name, line = r["source_id"].rsplit(":", 1)
+        image_id, cat, vis = expected[(name, int(line))]
+        assert r["image_id"] == image_id and r["category_id"] == cat
+        h, w = vis.shape
+        got = decoded(r["visible_mask"], h, w)
+        assert (got & vis).sum() / (got | vis).sum() >= 0.95  # the polygon rasterised back
+        assert r["score"] <= 0.75 + 1e-6  # the line's confidence times the mean amodal probability
+
+
+@pytest.mark.parametrize("entry, message", [
+    ({"segmentation": "RLE"}, "entry 0: image_id must be an integer image id"),
+    ({"image_id": 999, "segmentation": []}, "entry 0: image_id 999 is not an image of the annotation file"),
+    ({"image_id": "nosuchstem", "segmentation": []}, "image_id 'nosuchstem' names no image"),
+    ({"image_id": "ID", "score": "high", "segmentation": [[0, 0, 4, 0, 4, 4]]}, "score must be a finite number"),
+    ({"image_id": "ID", "category_id": 1.5, "segmentation": [[0, 0, 4, 0, 4, 4]]}, "category_id must be an integer"),
+    ({"image_id": "ID"}, "no segmentation"),
+    ({"image_id": "ID", "segmentation": [[0, 0, 4, 0]]}, "segmentation is neither an RLE nor a list of polygons"),
+    ({"image_id": "ID", "segmentation": {"size": [3, 3], "counts": "00"}}, "segmentation has size [3, 3]"),
+    ({"image_id": "ID", "segmentation": {"size": "SIZE", "counts": "zz"}}, "segmentation does not decode"),
+])
+def test_unusable_results_entries_are_refused_naming_them(entry, message, tiny_root, tmp_path):
+    ann = tiny_root / "annotations" / "val.json"
+    images, _ = read_image_list(ann, tiny_root)
+    im = next(iter(images.values()))
+    entry = {k: (im.id if v == "ID" else [im.height, im.width] if v == "SIZE" else v) for k, v in entry.items()}
+    good = {"image_id": im.id, "segmentation": encode_rle(np.ones((im.height, im.width), bool))}
+    res = tmp_path / "r.json"
+    res.write_text(json.dumps([good, entry]))
+    with pytest.raises(InputError) as e:
+        read_visible_results(res, images, 0.0)
+    assert str(e.value).startswith(f"{res}: entry 1") and message.replace("entry 0", "entry 1") in str(e.value)
+
+
+@pytest.mark.parametrize("line, message", [
+    ("0 0.1 0.1 0.5 0.1", "a polygon needs at least 3 finite points"),
+    ("zero 0.1 0.1 0.5 0.1 0.5 0.5", "expected 'class x1 y1 x2 y2 ... [confidence]' numbers"),
+    ("7 0.1 0.1 0.5 0.1 0.5 0.5", "class 7 is not one of the annotation file's 3 categories"),
+    ("0 10 10 50 10 50 50", "coordinates must be divided by the image size"),
+    ("0 0.1 0.1 0.5 0.1 0.5 nan", "a polygon needs at least 3 finite points"),
+])
+def test_unusable_yolo_lines_are_refused_naming_them(line, message, tiny_root, tmp_path):
+    ann = tiny_root / "annotations" / "val.json"
+    images, cats = read_image_list(ann, tiny_root)
+    im = next(iter(images.values()))
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    txt = labels / (im.path.stem + ".txt")
+    txt.write_text("0 0.1 0.1 0.9 0.1 0.9 0.9\n" + line + "\n")
+    with pytest.raises(InputError, match="^" + re.escape(f"{txt}: line 2: {message}")):
+        read_yolo_labels(labels, images, cats, 0.0)
+    txt.unlink()
+    (labels / "stranger.txt").write_text("0 0.1 0.1 0.9 0.1 0.9 0.9\n")
+    with pytest.raises(InputError, match="stranger.txt: names no image"):
+        read_yolo_labels(labels, images, cats, 0.0)
+
+
+def test_the_command_exits_2_on_a_bad_entry_and_writes_nothing(model, tiny_root, tmp_path):
+    ann = tiny_root / "annotations" / "val.json"
+    res = tmp_path / "r.json"
+    res.write_text(json.dumps([{"image_id": 123456, "segmentation": [[0, 0, 4, 0, 4, 4]]}]))
+    out = tmp_path / "o.json"
+    proc = run("--checkpoint", model, "--ann", ann, "--images", tiny_root, "--visible", res, "--out", out)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == f"error: {res}: entry 0: image_id 123456 is not an image of the annotation file"
+    assert not out.exists()
