@@ -136,7 +136,9 @@ def test_unusable_results_entries_are_refused_naming_them(entry, message, tiny_r
     ann = tiny_root / "annotations" / "val.json"
     images, _ = read_image_list(ann, tiny_root)
     im = next(iter(images.values()))
-    entry = {k: (im.id if v == "ID" else [im.height, im.width] if v == "SIZE" else v) for k, v in entry.items()}
+    entry = {k: (im.id if v == "ID" else v) for k, v in entry.items()}
+    if isinstance(entry.get("segmentation"), dict) and entry["segmentation"]["size"] == "SIZE":
+        entry["segmentation"] = {"size": [im.height, im.width], "counts": entry["segmentation"]["counts"]}
     good = {"image_id": im.id, "segmentation": encode_rle(np.ones((im.height, im.width), bool))}
     res = tmp_path / "r.json"
     res.write_text(json.dumps([good, entry]))
