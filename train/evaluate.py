@@ -37,9 +37,15 @@ def _fmt(v) -> str:
 
 
 def format_table(dataset: str, rows: dict[str, dict]) -> str:
-    """The paper's layout: one row per model, mIoU_A / mIoU_V / mIoU_O, then mIoU_O per bin."""
+    """The paper's layout: one row per model, mIoU_A / mIoU_V / mIoU_O, then mIoU_O per bin.
+
+    The header names the metric of the per-bin columns (mIoU_O), and a last line says what the
+    bins are: in the non-occluded bin the occluded ground truth is empty, so its mIoU_O is the
+    share of those instances for which no hidden part is predicted ("amodal = visible": 100).
+    """
     head = f"{'model':<28}{'mIoU_A':>8}{'mIoU_V':>8}{'mIoU_O':>8}  |" + "".join(f"{BIN_TITLES[b]:>9}" for b in BINS)
-    lines = [f"dataset: {dataset}", head, "-" * len(head)]
+    group = f"{'':<52}  |  mIoU_O per occlusion bin"
+    lines = [f"dataset: {dataset}", group, head, "-" * len(head)]
     for name, r in rows.items():
         lines.append(
             f"{name:<28}{_fmt(r['mIoU_A']):>8}{_fmt(r['mIoU_V']):>8}{_fmt(r['mIoU_O']):>8}  |"
@@ -50,6 +56,9 @@ def format_table(dataset: str, rows: dict[str, dict]) -> str:
         f"{'instances per bin (%)':<52}  |" + "".join(f"{_fmt(any_row['bins'][b]['share']):>9}" for b in BINS)
     )
     lines.append(f"{any_row['n_instances']} instances, {any_row['n_occluded']} occluded")
+    lines.append("bins by the hidden share of the amodal mask: non-occ <= 0.1 %, low 0.1-20 %, medium 20-50 %, "
+                 "high >= 50 %;")
+    lines.append("non-occ has no hidden part to find: its mIoU_O is the share of those instances predicted with none")
     return "\n".join(lines)
 
 

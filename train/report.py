@@ -89,6 +89,15 @@ def bar_verdict(model: dict, baseline: dict, minutes: float | None) -> str:
     return "; ".join(parts)
 
 
+def tier_line(model: dict, baseline: dict, minutes: float | None, records: list[dict]) -> str:
+    """The CPU tier's bar for a run trained on the CPU; for a GPU run, where it trained instead."""
+    end = next((r for r in reversed(records) if r.get("kind") == "end"), {})
+    if str(end.get("device", "cpu")).startswith("cuda"):
+        return (f"Trained on {end.get('gpu') or end['device']} ({end.get('precision', '')}); the CPU-tier bar "
+                f"does not apply to a GPU run.")
+    return f"CPU-tier bar: {bar_verdict(model, baseline, minutes)}."
+
+
 def pick_instances(data, n: int) -> list[int]:
     """Val instances with a large hidden part (occlusion 15-75 %), at most two per image."""
     cands = []
@@ -270,7 +279,7 @@ images, COCOA pre-training; no per-bin values published), for reference, not a l
 
 {table}
 
-CPU-tier bar: {bar_verdict(model, baseline, minutes)}.
+{tier_line(model, baseline, minutes, records)}
 
 Training throughput: {f'{rate:.1f} samples/s (median over the log)' if rate else 'n/a'}.
 

@@ -54,3 +54,14 @@ def test_gpu_tier_config_runs_end_to_end(tmp_path):
     assert model["n_instances"] == ev["results"]["amodal = visible"]["n_instances"] > 0
     readme = (out / "report" / "README.md").read_text()
     assert "Model `vita_dual`, 224x224 crops" in readme
+
+
+def test_the_report_applies_the_cpu_bar_to_cpu_runs_only():
+    from train.report import tier_line
+
+    model, baseline = {"mIoU_A": 70.0, "mIoU_O": 35.0}, {"mIoU_A": 65.0}
+    cpu = tier_line(model, baseline, 30.0, [{"kind": "end", "device": "cpu"}])
+    assert cpu.startswith("CPU-tier bar: mIoU_A 70.00 vs 65.00") and "within the 40 min bar" in cpu
+    gpu = tier_line(model, baseline, 30.0, [{"kind": "end", "device": "cuda:0", "gpu": "NVIDIA H100 80GB HBM3",
+                                             "precision": "bf16 autocast, weights and optimiser in fp32"}])
+    assert gpu.startswith("Trained on NVIDIA H100 80GB HBM3 (bf16 autocast") and "does not apply" in gpu

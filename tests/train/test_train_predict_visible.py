@@ -179,3 +179,44 @@ def test_the_command_exits_2_on_a_bad_entry_and_writes_nothing(model, tiny_root,
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == f"error: {res}: entry 0: image_id 123456 is not an image of the annotation file"
     assert not out.exists()
+
+
+def docs_visible_block() -> str:
+    """docs/train.md's lines that make visible_masks.npy (the block defining ``visible_masks``)."""
+    section = (REPO / "docs" / "train.md").read_text().split("### Run an exported model", 1)[1]
+    return next(b for b in re.findall(r"```python\n(.*?)```", section, re.S) if "def visible_masks(" in b)
+
+
+def uncompressed(mask: np.ndarray) -> dict:
+    flat = mask.flatten(order="F").astype(np.int8)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flat, [1 - flat[-1]]])))
+    return {"size": list(mask.shape), "counts": np.diff(np.concatenate([[0], edges])).tolist()}
+
+
+def test_the_docs_lines_making_visible_masks_run(tiny_root, tmp_path, monkeypatch):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "dataset").symlink_to(tiny_root)
+    (tmp_path / "vis.py").write_text(docs_visible_block())
+    proc = subprocess.run([sys.executable, "vis.py"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    gt = COCO(str(tiny_root / "annotations" / "val.json"))
+    im = gt.dataset["images"][0]
+    h, w = im["height"], im["width"]
+    anns = gt.loadAnns(gt.getAnnIds(imgIds=im["id"]))
+    want = np.stack([decoded(a["visible_mask"], h, w) for a in anns])
+    assert np.array_equal(np.load(tmp_path / "visible_masks.npy"), want)
+
+    masks = [decoded(a["visible_mask"], h, w) for a in anns]
+    results = [{"image_id": im["id"], "segmentation": uncompressed(masks[0]), "score": 0.9},
+               {"image_id": im["id"], "segmentation": [[1, 1, 9, 1, 9, 9, 1, 9]], "score": 0.8},
+               {"image_id": im["id"], "segmentation": anns[-1]["visible_mask"], "score": 0.1}]
+    (tmp_path / "seg.json").write_text(json.dumps(results))
+    monkeypatch.chdir(tmp_path)  # importing it runs its last lines again, in that folder
+    sys.path.insert(0, str(tmp_path))
+    try:
+        vis = __import__("vis")
+    finally:
+        sys.path.remove(str(tmp_path))
+    got = vis.visible_masks(str(tmp_path / "out/dataset/annotations/val.json"), im["file_name"], str(tmp_path / "seg.json"))
+    assert got.shape == (2, h, w)  # the 0.1-score entry left out
+    assert np.array_equal(got[0], masks[0]) and np.array_equal(got[1], decoded(results[1]["segmentation"], h, w))
