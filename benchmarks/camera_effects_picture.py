@@ -13,13 +13,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 # (caption, [sensor] overrides from everything off)
 PANELS = [
@@ -64,6 +60,7 @@ def main(argv=None) -> int:
 
     from pipeline.cli import build_parser, resolve_config
     from pipeline.core.camera_effects import apply_camera_effects
+    from pipeline.core.pictures import save_picture, tile_grid
     from pipeline.core.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
 
@@ -97,14 +94,7 @@ def main(argv=None) -> int:
         canvas.paste(tile, (0, 0))
         ImageDraw.Draw(canvas).text((4, tile.size[1] + 3), caption, fill=(0, 0, 0), font=font)
         tiles.append(canvas)
-    cols = 4
-    tw, th = tiles[0].size
-    rows = -(-len(tiles) // cols)
-    sheet = Image.new("RGB", (cols * tw + (cols - 1) * 6, rows * th + (rows - 1) * 6), (255, 255, 255))
-    for k, tile in enumerate(tiles):
-        sheet.paste(tile, ((k % cols) * (tw + 6), (k // cols) * (th + 6)))
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    sheet.save(args.out, optimize=True)
+    save_picture(tile_grid(tiles, 4, 6), args.out)
     print(f"{args.out}: {len(tiles)} crops of image {job.image_id} ({w}x{h}, crop {cw}x{ch} at x {x0}, y {y0})")
     return 0
 

@@ -11,11 +11,7 @@ look a dataset has. Re-run it to remake the picture (``make pictures`` does):
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv=None) -> int:
@@ -36,6 +32,7 @@ def main(argv=None) -> int:
     from PIL import Image, ImageDraw, ImageFont
 
     from pipeline.cli import build_parser, resolve_config
+    from pipeline.core.pictures import save_picture, tile_grid
     from pipeline.core.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
 
@@ -58,14 +55,7 @@ def main(argv=None) -> int:
                                   fill=(0, 0, 0), font=font)
         tiles.append(tile)
         print(f"  {family}: rendered", flush=True)
-    cols = min(args.columns, len(tiles))
-    rows = -(-len(tiles) // cols)
-    tw, th = tiles[0].size
-    sheet = Image.new("RGB", (cols * tw + (cols - 1) * 8, rows * th + (rows - 1) * 8), (255, 255, 255))
-    for k, tile in enumerate(tiles):
-        sheet.paste(tile, ((k % cols) * (tw + 8), (k // cols) * (th + 8)))
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    sheet.save(args.out, optimize=True)
+    save_picture(tile_grid(tiles, min(args.columns, len(tiles)), 8), args.out)
     print(f"{args.out}: {len(tiles)} families, {width}x{height} each")
     return 0
 

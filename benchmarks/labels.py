@@ -33,11 +33,7 @@ import os
 import platform
 import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 TARGET_RATIO, TARGET_SHARE, TARGET_PRINTED = 2.0, 0.8, 0.3
 PRINTED = ("can", "bottle", "box", "jar", "tube", "pouch", "carton", "tall_bottle", "canister", "slim_box")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from pipeline.core.fileio import atomic_write, read_json
 from pipeline.core.rle import decode_checked
-from pipeline.core.runner import ArgumentParser, check_output_file, run
+from pipeline.core.runner import ArgumentParser, check_output_file, command
 
 from .cli import annotation_source, check_at_least, check_model_files
 from .data import CropSpec, load_annotations
@@ -229,9 +229,7 @@ def main(argv=None) -> dict:
     return result
 
 
-def cli(argv=None) -> int:
-    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
-    return run(main, argv, what="evaluating")
+cli = command(main, what="evaluating")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 from pipeline.core.fileio import atomic_write, write_json
-from pipeline.core.runner import ArgumentParser, Failed, check_output_folder, run
+from pipeline.core.runner import ArgumentParser, Failed, check_output_folder, command
 
 from .config import ConfigError, config_to_dict, dump_toml, load_config
 from .data import resolve_split
@@ -342,9 +342,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def cli(argv=None) -> int:
-    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
-    return run(main, argv, what="the experiment", interrupted="rerun the same command to continue where it stopped")
+cli = command(main, what="the experiment", interrupted="rerun the same command to continue where it stopped")
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from pipeline.core.fileio import atomic_write, sha256_file
-from pipeline.core.runner import ArgumentParser, Failed, check_output_file, run
+from pipeline.core.runner import ArgumentParser, Failed, check_output_file, command
 
 from .cli import check_model_files
 from .contract import CONTRACT_KEY, CONTRACT_VERSION, contract, flat_metadata, output_names, read_contract  # noqa: F401
@@ -224,9 +224,7 @@ def main(argv=None) -> Path:
     return out
 
 
-def cli(argv=None) -> int:
-    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
-    return run(main, argv, what="exporting")
+cli = command(main, what="exporting")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.core.runner import ArgumentParser, check_output_folder, run
+from pipeline.core.runner import ArgumentParser, check_output_folder, command
 
 from .checkpoint import load_checkpoint
 from .cli import check_at_least
@@ -69,9 +69,7 @@ def main(argv: list[str] | None = None) -> None:
         trainer.close()
 
 
-def cli(argv=None) -> int:
-    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
-    return run(main, argv, what="training", interrupted="rerun with --resume auto to continue from the last checkpoint")
+cli = command(main, what="training", interrupted="rerun with --resume auto to continue from the last checkpoint")
 
 
 if __name__ == "__main__":

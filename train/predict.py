@@ -41,7 +41,7 @@ import numpy as np
 
 from pipeline.core.fileio import atomic_write, read_json
 from pipeline.core.rle import decode_checked, polygons_to_rle
-from pipeline.core.runner import ArgumentParser, check_output_file, run
+from pipeline.core.runner import ArgumentParser, check_output_file, command
 
 from .cli import annotation_source, check_at_least, check_model_files
 from .data import load_annotations, read_rgb
@@ -288,9 +288,7 @@ def main(argv=None) -> list[dict]:
     return results
 
 
-def cli(argv=None) -> int:
-    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
-    return run(main, argv, what="predicting")
+cli = command(main, what="predicting")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,15 @@ UV_LAYER = "UVMap"
 COLOR_ATTRIBUTE = "Col"
 
 
+def empty_node_tree(block) -> tuple:
+    """(nodes, links) of a material's or world's node tree, emptied; Blender before 5.0 needs
+    ``use_nodes`` switched on first (5.0 always uses nodes)."""
+    if bpy.app.version < (5, 0, 0):
+        block.use_nodes = True
+    block.node_tree.nodes.clear()
+    return block.node_tree.nodes, block.node_tree.links
+
+
 def _principled(nodes, color, metallic, roughness, transmission=0.0, ior=1.45):
     bsdf = nodes.new("ShaderNodeBsdfPrincipled")
     bsdf.inputs["Base Color"].default_value = (*color, 1.0)
@@ -23,30 +32,42 @@ def _principled(nodes, color, metallic, roughness, transmission=0.0, ior=1.45):
     return bsdf
 
 
+def _times_test(nodes, links, factor, socket, op: str, edge: float):
+    """The socket of ``factor`` times (``socket`` ``op`` ``edge``), ``op`` a Math node's
+    comparison (GREATER_THAN, LESS_THAN): 0 where the test fails."""
+    test = nodes.new("ShaderNodeMath")
+    test.operation = op
+    links.new(socket, test.inputs[0])
+    test.inputs[1].default_value = edge
+    both = nodes.new("ShaderNodeMath")
+    both.operation = "MULTIPLY"
+    links.new(factor, both.inputs[0])
+    links.new(test.outputs[0], both.inputs[1])
+    return both.outputs[0]
+
+
+def _print_texture(nodes, name: str, rgba, extension: str):
+    """An Image Texture node of a print's RGBA pixels (straight alpha, linear interpolation)."""
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = _image(name, rgba, True, pack=False)
+    tex.image.alpha_mode = "STRAIGHT"
+    tex.extension = extension
+    tex.interpolation = "Linear"
+    return tex
+
+
 def _label_factor(nodes, links, label, name: str):
     """(colour socket, factor socket) of a label: its image through the mesh's UVs, and
     where it covers the surface (the image's alpha where 0 <= v <= 1; u repeats)."""
     uv = nodes.new("ShaderNodeUVMap")
     uv.uv_map = UV_LAYER
-    tex = nodes.new("ShaderNodeTexImage")
-    tex.image = _image(f"{name}_label", label.rgba, True, pack=False)
-    tex.image.alpha_mode = "STRAIGHT"
-    tex.extension = "REPEAT"
-    tex.interpolation = "Linear"
+    tex = _print_texture(nodes, f"{name}_label", label.rgba, "REPEAT")
     links.new(uv.outputs["UV"], tex.inputs["Vector"])
     xyz = nodes.new("ShaderNodeSeparateXYZ")
     links.new(uv.outputs["UV"], xyz.inputs[0])
     factor = tex.outputs["Alpha"]
     for op, edge in (("GREATER_THAN", 0.0), ("LESS_THAN", 1.0)):
-        test = nodes.new("ShaderNodeMath")
-        test.operation = op
-        links.new(xyz.outputs["Y"], test.inputs[0])
-        test.inputs[1].default_value = edge
-        both = nodes.new("ShaderNodeMath")
-        both.operation = "MULTIPLY"
-        links.new(factor, both.inputs[0])
-        links.new(test.outputs[0], both.inputs[1])
-        factor = both.outputs[0]
+        factor = _times_test(nodes, links, factor, xyz.outputs["Y"], op, edge)
     return tex.outputs["Color"], factor
 
 
@@ -60,26 +81,14 @@ def _top_factor(nodes, links, label, name: str):
     mapping.inputs["Scale"].default_value = (k, k, 0.0)
     mapping.inputs["Location"].default_value = (0.5, 0.5, 0.0)
     links.new(coord.outputs["Object"], mapping.inputs["Vector"])
-    tex = nodes.new("ShaderNodeTexImage")
-    tex.image = _image(f"{name}_top", label.top, True, pack=False)
-    tex.image.alpha_mode = "STRAIGHT"
-    tex.extension = "CLIP"
-    tex.interpolation = "Linear"
+    tex = _print_texture(nodes, f"{name}_top", label.top, "CLIP")
     links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
     position, normal = nodes.new("ShaderNodeSeparateXYZ"), nodes.new("ShaderNodeSeparateXYZ")
     links.new(coord.outputs["Object"], position.inputs[0])
     links.new(coord.outputs["Normal"], normal.inputs[0])
     factor = tex.outputs["Alpha"]
     for socket, edge in ((normal.outputs["Z"], 0.9), (position.outputs["Z"], label.top_z)):
-        test = nodes.new("ShaderNodeMath")
-        test.operation = "GREATER_THAN"
-        links.new(socket, test.inputs[0])
-        test.inputs[1].default_value = edge
-        both = nodes.new("ShaderNodeMath")
-        both.operation = "MULTIPLY"
-        links.new(factor, both.inputs[0])
-        links.new(test.outputs[0], both.inputs[1])
-        factor = both.outputs[0]
+        factor = _times_test(nodes, links, factor, socket, "GREATER_THAN", edge)
     return tex.outputs["Color"], factor
 
 
@@ -98,10 +107,7 @@ def make_print_coverage_material(spec, name: str) -> bpy.types.Material:
     """An emission of 1 where ``spec``'s label covers the surface and 0 elsewhere: rendered
     flat, it shows which pixels carry print (``benchmarks/print.py``)."""
     mat = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
+    nodes, links = empty_node_tree(mat)
     out = nodes.new("ShaderNodeOutputMaterial")
     emit = nodes.new("ShaderNodeEmission")
     emit.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
@@ -135,10 +141,7 @@ def make_material(spec, name: str) -> bpy.types.Material:
     if getattr(spec, "own", None) is not None:
         return _own_material(spec.own, name)
     mat = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):  # 5.0 materials always use nodes
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
+    nodes, links = empty_node_tree(mat)
     out = nodes.new("ShaderNodeOutputMaterial")
     noise = None
     if spec.pattern_scale > 0:
@@ -216,10 +219,7 @@ def _own_material(look, name: str) -> bpy.types.Material:
     Normal Map node.
     """
     mat = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
+    nodes, links = empty_node_tree(mat)
     out = nodes.new("ShaderNodeOutputMaterial")
     bsdf = _principled(nodes, look.base_color[:3], look.metallic, look.roughness)
     uv = None
@@ -285,10 +285,7 @@ def make_amodal_material(aov_name: str) -> bpy.types.Material:
     its silhouette is, whatever lies in front (REFERENCE.md section 7).
     """
     mat = bpy.data.materials.new(f"amodal_{aov_name}")
-    if bpy.app.version < (5, 0, 0):  # 5.0 materials always use nodes
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
+    nodes, links = empty_node_tree(mat)
     out = nodes.new("ShaderNodeOutputMaterial")
     transparent = nodes.new("ShaderNodeBsdfTransparent")
     transparent.inputs["Color"].default_value = (1, 1, 1, 1)

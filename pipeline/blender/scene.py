@@ -20,7 +20,7 @@ from ..core.config import RenderConfig
 from ..core.contacts import bin_boxes, ground_box
 from ..core.geometry import BLENDER_FROM_CV, quaternion_to_matrix
 from ..core.shading import shade_mesh
-from .materials import COLOR_ATTRIBUTE, UV_LAYER, make_material
+from .materials import COLOR_ATTRIBUTE, UV_LAYER, empty_node_tree, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts", "boxes_mesh",
            "studio_light_path", "object_poses", "id_pointers", "tag_new_ids", "made_ids", "place_camera",
@@ -155,10 +155,7 @@ def _world(scene, lighting, map_px: int) -> None:
     # pipeline does (configure_photoreal sets it again before each photoreal render).
     world.cycles.sampling_method = "MANUAL"
     world.cycles.sample_map_resolution = map_px
-    if bpy.app.version < (5, 0, 0):
-        world.use_nodes = True
-    nodes, links = world.node_tree.nodes, world.node_tree.links
-    nodes.clear()
+    nodes, links = empty_node_tree(world)
     out = nodes.new("ShaderNodeOutputWorld")
     bg = nodes.new("ShaderNodeBackground")
     bg.inputs["Strength"].default_value = lighting.hdri_strength

@@ -82,12 +82,11 @@ def _masks(im: dict, ann: dict) -> dict | None:
 
 def _decoded_annotations(view: DatasetView):
     """Yield (split, image, annotation, ``_masks`` dict) for every annotation whose masks all decode."""
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                m = _masks(im, ann)
-                if m is not None:
-                    yield split, im, ann, m
+    for split, im, anns in view.each_image():
+        for ann in anns:
+            m = _masks(im, ann)
+            if m is not None:
+                yield split, im, ann, m
 
 
 def check_files(view: DatasetView) -> list[str]:
@@ -159,16 +158,15 @@ def check_split_files(view: DatasetView) -> list[str]:
 def check_masks_decode(view: DatasetView) -> list[str]:
     """Every mask field of every annotation is a valid RLE of its image's size."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                for name in MASK_FIELDS:
-                    if name not in ann:
-                        out.append(f"{_where(split, im, ann)}: no {name!r}")
-                        continue
-                    _, why = decode_checked(ann[name], im.get("height"), im.get("width"))
-                    if why:
-                        out.append(f"{_where(split, im, ann)}: {name} {why}")
+    for split, im, anns in view.each_image():
+        for ann in anns:
+            for name in MASK_FIELDS:
+                if name not in ann:
+                    out.append(f"{_where(split, im, ann)}: no {name!r}")
+                    continue
+                _, why = decode_checked(ann[name], im.get("height"), im.get("width"))
+                if why:
+                    out.append(f"{_where(split, im, ann)}: {name} {why}")
     return out
 
 
@@ -214,19 +212,18 @@ def check_area_bbox(view: DatasetView) -> list[str]:
 def check_occlusion_rate(view: DatasetView) -> list[str]:
     """occlude_rate == occluded_rate == occluded_area / area, within 1e-6."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                area, occ = ann.get("area"), ann.get("occluded_area")
-                if not isinstance(area, int) or not isinstance(occ, int) or area <= 0:
-                    out.append(f"{_where(split, im, ann)}: cannot compute the occlusion rate "
-                               f"(area {area!r}, occluded_area {occ!r})")
-                    continue
-                want = rate(occ, area)
-                for key in ("occlude_rate", "occluded_rate"):
-                    got = ann.get(key)
-                    if not isinstance(got, (int, float)) or abs(got - want) > RATE_TOL:
-                        out.append(f"{_where(split, im, ann)}: {key} is {got}, occluded_area / area is {want:.6f}")
+    for split, im, anns in view.each_image():
+        for ann in anns:
+            area, occ = ann.get("area"), ann.get("occluded_area")
+            if not isinstance(area, int) or not isinstance(occ, int) or area <= 0:
+                out.append(f"{_where(split, im, ann)}: cannot compute the occlusion rate "
+                           f"(area {area!r}, occluded_area {occ!r})")
+                continue
+            want = rate(occ, area)
+            for key in ("occlude_rate", "occluded_rate"):
+                got = ann.get(key)
+                if not isinstance(got, (int, float)) or abs(got - want) > RATE_TOL:
+                    out.append(f"{_where(split, im, ann)}: {key} is {got}, occluded_area / area is {want:.6f}")
     return out
 
 
@@ -301,36 +298,34 @@ def check_disjoint_geometry(view: DatasetView) -> list[str]:
 def check_order(view: DatasetView) -> list[str]:
     """Each image's ``order`` values are a permutation of 1..N (1 = nearest)."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            orders = [a.get("order") for a in anns]
-            ints = all(isinstance(o, int) and not isinstance(o, bool) for o in orders)
-            if not ints or sorted(orders) != list(range(1, len(anns) + 1)):
-                out.append(f"{_where(split, im)}: order values {sorted(orders, key=str)} are not a "
-                           f"permutation of 1..{len(anns)}")
+    for split, im, anns in view.each_image():
+        orders = [a.get("order") for a in anns]
+        ints = all(isinstance(o, int) and not isinstance(o, bool) for o in orders)
+        if not ints or sorted(orders) != list(range(1, len(anns) + 1)):
+            out.append(f"{_where(split, im)}: order values {sorted(orders, key=str)} are not a "
+                       f"permutation of 1..{len(anns)}")
     return out
 
 
 def check_occluded_by(view: DatasetView) -> list[str]:
     """occluded_by names other annotations of the same image, and occludes is its inverse."""
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            ids = {a.get("id") for a in anns}
-            inverse = {i: set() for i in ids}
-            for a in anns:
-                for j in a.get("occluded_by", []):
-                    if j == a.get("id"):
-                        out.append(f"{_where(split, im, a)}: occluded_by names itself")
-                    elif j not in ids:
-                        out.append(f"{_where(split, im, a)}: occluded_by names annotation {j}, "
-                                   f"which is not in this image")
-                    else:
-                        inverse[j].add(a.get("id"))
-            for a in anns:
-                if "occludes" in a and set(a["occludes"]) != inverse[a.get("id")]:
-                    out.append(f"{_where(split, im, a)}: occludes is {sorted(a['occludes'], key=str)}, "
-                               f"occluded_by entries give {sorted(inverse[a.get('id')], key=str)}")
+    for split, im, anns in view.each_image():
+        ids = {a.get("id") for a in anns}
+        inverse = {i: set() for i in ids}
+        for a in anns:
+            for j in a.get("occluded_by", []):
+                if j == a.get("id"):
+                    out.append(f"{_where(split, im, a)}: occluded_by names itself")
+                elif j not in ids:
+                    out.append(f"{_where(split, im, a)}: occluded_by names annotation {j}, "
+                               f"which is not in this image")
+                else:
+                    inverse[j].add(a.get("id"))
+        for a in anns:
+            if "occludes" in a and set(a["occludes"]) != inverse[a.get("id")]:
+                out.append(f"{_where(split, im, a)}: occludes is {sorted(a['occludes'], key=str)}, "
+                           f"occluded_by entries give {sorted(inverse[a.get('id')], key=str)}")
     return out
 
 
@@ -341,14 +336,13 @@ def check_order_vs_occlusion(view: DatasetView) -> list[str]:
     can hide part of one whose centre is nearer the camera.
     """
     out = []
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            order = {a.get("id"): a.get("order") for a in anns}
-            for a in anns:
-                for j in a.get("occluded_by", []):
-                    if isinstance(order.get(j), int) and isinstance(a.get("order"), int) and order[j] > a["order"]:
-                        out.append(f"{_where(split, im, a)}: order {a['order']} but occluded by annotation {j} "
-                                   f"of order {order[j]} (farther)")
+    for split, im, anns in view.each_image():
+        order = {a.get("id"): a.get("order") for a in anns}
+        for a in anns:
+            for j in a.get("occluded_by", []):
+                if isinstance(order.get(j), int) and isinstance(a.get("order"), int) and order[j] > a["order"]:
+                    out.append(f"{_where(split, im, a)}: order {a['order']} but occluded by annotation {j} "
+                               f"of order {order[j]} (farther)")
     return out
 
 
@@ -571,14 +565,13 @@ def check_file_hashes(view: DatasetView) -> list[str]:
 def check_annotation_keys(view: DatasetView) -> list[str]:
     """Every annotation holds only the keys the writer writes (``annotations.ANNOTATION_KEYS``)."""
     out, known = [], set(ANNOTATION_KEYS)
-    for split in view.splits:
-        for im, anns in view.image_annotations(split):
-            for ann in anns:
-                unknown = sorted(k for k in ann if k not in known)
-                if unknown:
-                    out.append(f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}: unknown "
-                               f"key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (not one "
-                               f"Amodal Studio writes)")
+    for split, im, anns in view.each_image():
+        for ann in anns:
+            unknown = sorted(k for k in ann if k not in known)
+            if unknown:
+                out.append(f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}: unknown "
+                           f"key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (not one "
+                           f"Amodal Studio writes)")
     return out
 
 

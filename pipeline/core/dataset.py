@@ -86,6 +86,12 @@ class DatasetView:
             return _dicts(data.get("annotations"))
         return [a for r in self.records.get(split, []) for a in _dicts(r.get("annotations"))]
 
+    def each_image(self):
+        """Yield (split, image entry, [its annotations]) for every image of every split."""
+        for split in self.splits:
+            for im, anns in self.image_annotations(split):
+                yield split, im, anns
+
     def image_annotations(self, split: str):
         """Yield (image entry, [its annotations]) for every image of a split."""
         by_image = {}

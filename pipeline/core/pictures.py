@@ -15,7 +15,8 @@ from .occlusion import OCCLUSION_BINS
 from .dataset import DatasetView
 from .rle import decode_checked
 
-__all__ = ["LAYERS", "instance_colour", "overlay_pixels", "overlay_image", "outline", "contact_sheet", "occlusion_histogram", "write_pictures"]
+__all__ = ["LAYERS", "instance_colour", "overlay_pixels", "overlay_image", "outline", "contact_sheet", "tile_grid", "save_picture", "occlusion_histogram",
+           "write_pictures"]
 
 OCCLUDED_HATCH_PERIOD = 4  # px of the drawn picture between hatch lines
 BIN_COLOURS = {"low": (214, 238, 214), "medium": (250, 236, 204), "high": (246, 214, 214)}
@@ -156,6 +157,22 @@ def contact_sheet(images: list[Image.Image], columns: int = 4, thumb_width: int 
         r, c = divmod(i, cols)
         sheet.paste(t, (gap + c * (thumb_width + gap), gap + r * (cell_h + gap)))
     return sheet
+
+
+def tile_grid(tiles: list[Image.Image], columns: int, gap: int, background=(255, 255, 255)) -> Image.Image:
+    """``tiles`` (each the size of the first) in rows of ``columns``, ``gap`` px apart, on ``background``."""
+    tw, th = tiles[0].size
+    rows = -(-len(tiles) // columns)
+    sheet = Image.new("RGB", (columns * tw + (columns - 1) * gap, rows * th + (rows - 1) * gap), background)
+    for k, tile in enumerate(tiles):
+        sheet.paste(tile, ((k % columns) * (tw + gap), (k // columns) * (th + gap)))
+    return sheet
+
+
+def save_picture(image: Image.Image, path: str) -> None:
+    """Write ``image`` as an optimised PNG at ``path``, making its folder."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    image.save(path, optimize=True)
 
 
 def occlusion_histogram(rates: list[float], width: int = 640, height: int = 360, step: float = 0.05) -> Image.Image:

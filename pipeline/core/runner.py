@@ -36,7 +36,7 @@ import traceback
 from typing import Callable
 
 __all__ = ["DONE", "FAILED", "BAD_INPUT", "INTERRUPTED", "EXIT_CODES", "BadInput", "MissingInput", "Failed",
-           "ArgumentParser", "run", "check_output_file", "check_output_folder"]
+           "ArgumentParser", "run", "command", "check_output_file", "check_output_folder"]
 
 DONE, FAILED, BAD_INPUT, INTERRUPTED = 0, 1, 2, 130
 EXIT_CODES = {DONE: "done", FAILED: "failed while working", BAD_INPUT: "bad input", INTERRUPTED: "interrupted"}
@@ -114,6 +114,14 @@ def run(main: Callable, argv: list[str] | None = None, *, what: str = "", interr
     return code if isinstance(code, int) and not isinstance(code, bool) else DONE
 
 
+
+def command(main: Callable, *, what: str = "", interrupted: str = "") -> Callable[..., int]:
+    """``main`` as a command: a function of ``argv`` (None: the process's) that returns its exit
+    code through :func:`run`; what a module's ``__main__`` block and its entry point call."""
+    def entry(argv: list[str] | None = None) -> int:
+        return run(main, argv, what=what, interrupted=interrupted)
+    return entry
+
 def _first_existing(path: str) -> str:
     """The nearest ancestor of ``path`` (itself included) that exists."""
     probe = os.path.abspath(path)
@@ -133,6 +141,14 @@ def _check_ancestors(path: str, flag: str) -> None:
         raise BadInput(f"{flag} {path}: cannot write in {parent} (permission denied)")
 
 
+def _given(path, flag: str, what: str) -> str:
+    """``path`` as a string; an empty one is bad input naming ``flag``."""
+    path = os.fspath(path)
+    if not path:
+        raise BadInput(f"{flag}: empty path; give {what}")
+    return path
+
+
 def check_output_file(path, flag: str) -> str:
     """Check, before any work and writing nothing, that ``path`` can become a file.
 
@@ -142,9 +158,7 @@ def check_output_file(path, flag: str) -> str:
     Raises:
         BadInput: naming ``flag`` and the path.
     """
-    path = os.fspath(path)
-    if not path:
-        raise BadInput(f"{flag}: empty path; give a file name")
+    path = _given(path, flag, "a file name")
     if os.path.isdir(path):
         raise BadInput(f"{flag} {path}: is a folder; give a file name such as {os.path.join(path, 'out')}")
     if os.path.lexists(path) and not os.path.isfile(path):
@@ -159,9 +173,7 @@ def check_output_folder(path, flag: str) -> str:
     Raises:
         BadInput: naming ``flag`` and the path.
     """
-    path = os.fspath(path)
-    if not path:
-        raise BadInput(f"{flag}: empty path; give a folder")
+    path = _given(path, flag, "a folder")
     if os.path.lexists(path):
         if not os.path.isdir(path):
             raise BadInput(f"{flag} {path}: is a file, not a folder")

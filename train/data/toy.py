@@ -18,7 +18,7 @@ import numpy as np
 from PIL import Image
 
 from pipeline.core.occlusion import mask_fields
-from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, run
+from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, command
 
 SHAPES = ("rectangle", "ellipse", "triangle")
 
@@ -153,9 +153,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{split}: {len(d['images'])} images, {len(d['annotations'])} instances -> {out / 'annotations' / (split + '.json')}")
 
 
-def cli(argv=None) -> int:
-    """The command, for ``python -m`` and its entry point; returns the runner's exit code."""
-    return run(main, argv, what="writing the toy set")
+cli = command(main, what="writing the toy set")
 
 
 if __name__ == "__main__":

@@ -76,12 +76,7 @@ class DualHeadDecoder(nn.Module):
     At scale 1 and a 224 input: shared [768,14,14] -> [512,28,28] -> [256,56,56]; each branch
     maps to [128,56,56] and runs 2 blocks -> [64,112,112] -> [32,224,224]. The occluded
     branch's 32 channels are concatenated to the amodal branch's: amodal head conv 64->32->1,
-    occluded head conv 32->1.
-
-    Args:
-        in_dim: encoder width.
-        block: block kind, one of ``BLOCK_KINDS``.
-        scale: channel multiplier for smaller (CPU) models.
+    occluded head conv 32->1. Its arguments are :class:`SingleHeadDecoder`'s.
     """
 
     def __init__(self, in_dim: int, block: str = "paper", scale: float = 1.0):

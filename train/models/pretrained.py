@@ -94,29 +94,16 @@ def load_encoder_weights(encoder: ViTEncoder, path: str | Path) -> LoadReport:
     sd = read_state_dict(path)
     if any(k.startswith("encoder.") for k in sd):
         sd = {k.removeprefix("encoder."): v for k, v in sd.items() if k.startswith("encoder.")}
-    report = LoadReport()
-    own = encoder.state_dict()
     grid = encoder.spec.img_size // encoder.spec.patch_size
-    new = {}
-    for key, value in sd.items():
-        if key not in own:
-            if not key.startswith(_IGNORED_PREFIXES):
-                report.unexpected.append(key)
-            continue
-        if key == "patch_embed.proj.weight" and value.shape[1] < own[key].shape[1]:
-            value = adapt_patch_embed(value, own[key].shape[1])
-            report.adapted.append(key)
-        if key == "pos_embed" and value.shape != own[key].shape:
-            value = interpolate_pos_embed(value, (grid, grid))
-            report.adapted.append(key)
-        if value.shape != own[key].shape:
-            report.mismatched.append(f"{key} {tuple(value.shape)} vs {tuple(own[key].shape)}")
-            continue
-        new[key] = value
-    encoder.load_state_dict(new, strict=False)
-    report.loaded = sorted(new)
-    report.missing = sorted(set(own) - set(new))
-    return report
+
+    def adapt(key, value, want):
+        if key == "patch_embed.proj.weight" and value.shape[1] < want.shape[1]:
+            return adapt_patch_embed(value, want.shape[1])
+        if key == "pos_embed" and value.shape != want.shape:
+            return interpolate_pos_embed(value, (grid, grid))
+        return None
+
+    return _load_matching(encoder, sd, adapt, ignored=_IGNORED_PREFIXES)
 
 
 def load_matching_weights(model: nn.Module, path: str | Path) -> LoadReport:
@@ -125,23 +112,36 @@ def load_matching_weights(model: nn.Module, path: str | Path) -> LoadReport:
     Copies every tensor whose name and shape match (so a single-head checkpoint seeds the
     encoder of a dual-head model); ``pos_embed`` is interpolated when the crop size differs.
     """
-    sd = read_state_dict(path)
-    own = model.state_dict()
+    def adapt(key, value, want):
+        if key.endswith("pos_embed") and value.shape != want.shape:
+            side = int(round((want.shape[1] - 1) ** 0.5))
+            return interpolate_pos_embed(value, (side, side))
+        return None
+
+    return _load_matching(model, read_state_dict(path), adapt)
+
+
+def _load_matching(module: nn.Module, sd: dict, adapt, ignored: tuple = ()) -> LoadReport:
+    """Load every tensor of ``sd`` whose name ``module`` has and whose shape matches, after
+    ``adapt(key, value, own tensor)`` (an adapted tensor, or None to keep ``value``); keys
+    starting with ``ignored`` are left out without a report."""
+    own = module.state_dict()
     report = LoadReport()
     new = {}
     for key, value in sd.items():
         if key not in own:
-            report.unexpected.append(key)
+            if not key.startswith(ignored):
+                report.unexpected.append(key)
             continue
-        if key.endswith("pos_embed") and value.shape != own[key].shape:
-            side = int(round((own[key].shape[1] - 1) ** 0.5))
-            value = interpolate_pos_embed(value, (side, side))
+        adapted = adapt(key, value, own[key])
+        if adapted is not None:
+            value = adapted
             report.adapted.append(key)
         if value.shape != own[key].shape:
             report.mismatched.append(f"{key} {tuple(value.shape)} vs {tuple(own[key].shape)}")
             continue
         new[key] = value
-    model.load_state_dict(new, strict=False)
+    module.load_state_dict(new, strict=False)
     report.loaded = sorted(new)
     report.missing = sorted(set(own) - set(new))
     return report
