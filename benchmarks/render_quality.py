@@ -1,37 +1,45 @@
 """Seconds per image next to image quality, for Cycles settings side by side in one run.
 
 Each scene of the preset is built and dropped once, then rendered by every candidate
-setting (full frame, exactly as the pipeline renders it: ``render_photoreal``) and by a
-converged reference. The reference is affordable because it renders only small regions
-of the frame, 3 x 3 of them on a regular grid (``--tiles``), so that the ground around the
-bin, its walls and the objects weigh as much as they do in the image (``render.use_border``;
-Cycles' samples depend on the pixel, not on the border, so a region's pixels are the ones a
-full-frame render would give, up to Blender's dither of the 8-bit image;
-tests/test_render_quality.py checks it), with many samples and a very low adaptive
-threshold, under a Cycles seed of its own, and lit in two renders, one by the HDRI world
-alone and one by the lamps alone, summed in linear light (``reference_regions``: one render
-with both loses much of the world's light on glossy surfaces). PSNR and SSIM of the display-referred RGB (the
-8-bit image the dataset stores) are taken over the regions' pixels together, each less a
-margin where a cropped denoise sees fewer neighbours; a denoised candidate is
-compared with the denoised reference, an undenoised one with the undenoised reference
-("after the same denoiser").
+setting (full frame, exactly as the pipeline renders it) and by a converged reference.
+The reference is one render of the whole scene, world and lamps together, with a fixed
+number of samples per pixel, no adaptive stopping, no denoiser, no clamp and no glossy
+filter (``reference_config``), under Cycles seeds of its own. It is affordable because it
+renders only small regions of the frame, 3 x 3 of them on a regular grid (``--tiles``), so
+that the ground around the bin, its walls and the objects weigh as much as they do in the
+image (``render.use_border``; Cycles' samples depend on the pixel, not on the border, so a
+region's pixels are the ones a full-frame render would give; tests/test_render_quality.py
+checks it).
 
-Candidates run one after another on the same scene, in an order rotated from scene to
-scene, so a shared machine's load falls on all of them alike; the table gives medians
-over the scenes, wall seconds and the process's CPU seconds (all render threads). The
-images/hour column adds the scene's physics and mask time (the same for every render
-setting) to the render time.
+Two checks say whether the reference can be trusted, on every scene:
+
+- **Light adds up.** The scene lit by the world alone plus the scene lit by the lamps alone
+  must hold the light of the scene lit by both, within 1 % (mean linear light). Where it
+  does not, Cycles' estimators disagree and no render with both lights is the truth: the
+  benchmark stops with exit code 1, naming the scene.
+- **Converged.** The reference's samples come in two halves under two seeds; the PSNR of one
+  half against the other measures the noise left in their mean (its own PSNR is 6.02 dB
+  above their agreement). The summary prints by how much that noise can lower the best
+  candidate's PSNR; it must stay within ``REFERENCE_BIAS_DB``.
+
+PSNR and SSIM are taken on the display-referred RGB, the stored 8-bit image of a candidate
+against the reference put through the same colour management without the 8-bit step, over
+the regions' pixels together. Candidates run one after another on the same scene, in an
+order rotated from scene to scene, so a shared machine's load falls on all of them alike;
+the table gives medians over the scenes, wall seconds and the process's CPU seconds (all
+render threads). The images/hour column adds the scene's physics and mask time (the same
+for every render setting) to the render time.
 
     python benchmarks/render_quality.py                        # 3 default-preset scenes, 640x480
-    python benchmarks/render_quality.py --scenes 1 --set camera.width_px=320 --set camera.height_px=240
-    python benchmarks/render_quality.py --levers               # also every lever alone, from today's settings
+    python benchmarks/render_quality.py --scenes 1 --set camera.width_px=160 --set camera.height_px=120
+    python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"   # from the previous
     real-blender -b --python benchmarks/render_quality.py -- --scenes 1   # inside a Blender program
-    python benchmarks/render_quality.py --candidate "s32:samples=32,adaptive_threshold=0.05"   # from today's
 
-Target (issue 13): the preset's settings give at least 2x the images per hour of
-"today" (64 samples, threshold 0.02, OpenImageDenoise) at a PSNR at most 0.5 dB lower: the
-median over the scenes of each scene's PSNR change against today's on the same scene (the
-table also gives the worst scene's). Exit code 1 when it is missed.
+Target (issues 13 and 24): the preset's settings give at least 2x the images per hour of the
+previous default (64 samples + OpenImageDenoise, light tree on, clamp 10, tabulated Sobol)
+on an idle machine, at a median PSNR change per scene of at least -0.5 dB and no scene
+worse than -1.5 dB (each scene's PSNR against the previous default's on the same scene).
+Exit code 1 when it is missed, or when a check of the reference fails.
 """
 
 from __future__ import annotations
@@ -52,23 +60,27 @@ if __name__ == "__main__":  # also run inside a Blender program, where the packa
 
 import numpy as np  # noqa: E402
 
-TARGET_SPEEDUP, TARGET_PSNR_DROP = 2.0, 0.5
+TARGET_SPEEDUP, TARGET_PSNR_DROP, TARGET_WORST_DROP = 2.0, 0.5, 1.5
+# World + lamps together against apart, mean linear light: 1 within this.
+LIGHT_SUM_TOLERANCE = 0.01
+# The most the reference's own noise may lower the best candidate's PSNR, dB.
+REFERENCE_BIAS_DB = 0.5
 
 # The reference's Cycles seed. Candidates render with the pipeline's seed 0; with the same seed
 # a candidate's samples would be the reference's first ones, and the more samples a candidate
 # takes, the more its PSNR would read high.
 REFERENCE_SEED = 7
 
-# The settings the pipeline rendered with before issue 13 (Cycles' own defaults for the rest).
-TODAY = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
+# The previous default (before issue 13 changed it; Cycles' own defaults for the rest).
+PREVIOUS = {"samples": 64, "adaptive_threshold": 0.02, "adaptive_min_samples": 0, "denoise": True,
          "denoise_passes": "albedo_normal", "denoise_prefilter": "accurate", "denoise_quality": "high",
          "max_bounces": 8, "light_tree": True, "clamp_indirect": 10.0, "caustics": True,
          "filter_glossy": 1.0, "path_guiding": False, "world_map_px": 512, "sampling_pattern": "tabulated_sobol"}
 
-# Today's physics, where the preset changed it (the drop is timed with both).
-TODAY_PHYSICS = {"substeps": 10}
+# The previous physics, where the preset changed it (the drop is timed with both).
+PREVIOUS_PHYSICS = {"substeps": 10}
 
-# One lever at a time, each from TODAY.
+# One lever at a time, each from PREVIOUS.
 LEVERS = [
     ("samples 32", {"samples": 32}),
     ("samples 16", {"samples": 16}),
@@ -91,7 +103,7 @@ LEVERS = [
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """Peak signal-to-noise ratio of two uint8 images, dB (inf when equal)."""
+    """Peak signal-to-noise ratio of two images on the 0-255 scale (uint8 or float), dB (inf when equal)."""
     mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
     return float("inf") if mse == 0 else float(10 * np.log10(255.0 ** 2 / mse))
 
@@ -108,7 +120,7 @@ def _gaussian_blur(x: np.ndarray, sigma: float = 1.5, radius: int = 5) -> np.nda
 
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
     """Mean structural similarity (Wang et al. 2004: 11-tap Gaussian window, sigma 1.5, K1 0.01,
-    K2 0.03, L 255) of two uint8 images, averaged over the colour channels."""
+    K2 0.03, L 255) of two images on the 0-255 scale, averaged over the colour channels."""
     x, y = a.astype(np.float64), b.astype(np.float64)
     if x.ndim == 2:
         x, y = x[..., None], y[..., None]
@@ -121,15 +133,15 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
     return float(s.mean())
 
 
-def paired_psnr_change(rows: dict, today: str) -> dict:
-    """Per setting: (median, worst) over the scenes of its PSNR minus today's PSNR on the same
-    scene, dB. Scenes differ by several dB, so the difference of two rows' medians can hide a
-    loss on every scene but one: the target is judged on these paired differences."""
-    base = [r["psnr"] for r in rows[today]]
+def paired_psnr_change(rows: dict, base_name: str) -> dict:
+    """Per setting: (median, worst) over the scenes of its PSNR minus the ``base_name`` row's PSNR
+    on the same scene, dB. Scenes differ by several dB, so the difference of two rows' medians
+    can hide a loss on every scene but one: the target is judged on these paired differences."""
+    base = [r["psnr"] for r in rows[base_name]]
     out = {}
     for name, r in rows.items():
         if len(r) != len(base):
-            raise ValueError(f"{name!r} has {len(r)} scenes, today's row {len(base)}")
+            raise ValueError(f"{name!r} has {len(r)} scenes, {base_name!r} {len(base)}")
         d = [x["psnr"] - b for x, b in zip(r, base)]
         out[name] = (statistics.median(d), min(d))
     return out
@@ -214,7 +226,7 @@ def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED, linear: bo
             configure_photoreal(built.scene, render_cfg, seed=seed)
             with tempfile.TemporaryDirectory() as tmp:
                 ch, _ = render_to_arrays(built.scene, tmp, "reference")
-            rgb = np.stack([ch[f"Combined.{c}"] for c in "RGB"], axis=-1)
+            rgb = linear_rgb(ch)
         else:
             rgb, _, _ = render_photoreal(built, render_cfg, seed=seed)
     finally:
@@ -226,9 +238,12 @@ def render_region(built, render_cfg, box, seed: int = REFERENCE_SEED, linear: bo
     return rgb
 
 
-def display_rgb(scene, linear: np.ndarray) -> np.ndarray:
-    """Scene-linear float RGB (H, W, 3) through ``scene``'s view transform, look, exposure and
-    dither to the 8-bit RGB a render's PNG holds (Blender's own colour management)."""
+def linear_rgb(channels: dict) -> np.ndarray:
+    """(H, W, 3) float32 scene-linear RGB of a render's Combined pass."""
+    return np.stack([channels[f"Combined.{c}"] for c in "RGB"], axis=-1).astype(np.float32)
+
+
+def _through_colour_management(scene, linear: np.ndarray, depth: str) -> np.ndarray:
     import bpy
     from PIL import Image
 
@@ -241,57 +256,182 @@ def display_rgb(scene, linear: np.ndarray) -> np.ndarray:
         img.pixels.foreach_set(np.ascontiguousarray(rgba, np.float32).ravel())
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, "display.png")
-            save_png(scene, path, image=img)
+            save_png(scene, path, image=img, bits=int(depth))
+            if depth == "16":
+                return read_png16(path)[..., :3] * (255.0 / 65535.0)
             with Image.open(path) as im:
                 return np.array(im.convert("RGB"))
     finally:
         bpy.data.images.remove(img)
 
 
-def reference_regions(built, render_cfg, boxes, seed: int = REFERENCE_SEED) -> list:
-    """The converged reference of each box in ``boxes``: the image lit by the world alone plus
-    the image lit by the lamps alone, summed in linear light, through the view transform.
+def read_png16(path: str) -> np.ndarray:
+    """(H, W, C) float64 samples of a 16-bit, non-interlaced RGB or RGBA PNG (Pillow reads such
+    a file as 8-bit)."""
+    import struct
+    import zlib
 
-    Light adds up, so this is the image with every light. One render with both is not: with the
-    HDRI world and the area lights together, Cycles 5.0 loses much of the world's light that
-    glossy surfaces reflect (a metal bin's walls: 19 levels darker on a tile, the same at 1024
-    and 16384 samples, light tree on or off; docs/scale.md), while each light alone
-    renders the same with the light tree on and off.
-    """
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError(f"{path}: not a PNG")
+    pos, idat, header = 8, [], None
+    while pos < len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            header = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat.append(body)
+        pos += 12 + length
+    w, h, depth, colour, _, _, interlace = header
+    channels = {2: 3, 6: 4}.get(colour)
+    if depth != 16 or channels is None or interlace:
+        raise ValueError(f"{path}: {depth}-bit colour type {colour} interlace {interlace}, not 16-bit RGB(A)")
+    bpp, stride = 2 * channels, 2 * channels * w
+    raw = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8).reshape(h, stride + 1)
+    out = np.zeros((h, stride), np.int32)
+    prev = np.zeros(stride, np.int32)
+    for y in range(h):
+        kind, line = raw[y, 0], raw[y, 1:].astype(np.int32)
+        if kind == 0:
+            row = line
+        elif kind == 2:
+            row = (line + prev) & 255
+        else:  # Sub, Average and Paeth depend on the reconstructed byte to the left
+            row = line.copy()
+            for x in range(stride):
+                left = row[x - bpp] if x >= bpp else 0
+                up, corner = prev[x], prev[x - bpp] if x >= bpp else 0
+                if kind == 1:
+                    pred = left
+                elif kind == 3:
+                    pred = (left + up) >> 1
+                else:
+                    p = left + up - corner
+                    pa, pb, pc = abs(p - left), abs(p - up), abs(p - corner)
+                    pred = left if pa <= pb and pa <= pc else up if pb <= pc else corner
+                row[x] = (line[x] + pred) & 255
+        out[y] = prev = row
+    return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, channels).astype(np.float64)
+
+
+def display_rgb(scene, linear: np.ndarray) -> np.ndarray:
+    """Scene-linear float RGB (H, W, 3) through ``scene``'s view transform, look, exposure and
+    dither to the 8-bit RGB a render's PNG holds (Blender's own colour management)."""
+    return _through_colour_management(scene, linear, "8")
+
+
+def display_float(scene, linear: np.ndarray) -> np.ndarray:
+    """The same colour management without the 8-bit step: (H, W, 3) float64 on the 0-255 scale
+    (through a 16-bit PNG, no dither), what a converged reference is compared in."""
+    return _through_colour_management(scene, linear, "16")
+
+
+def reference_config(render_cfg, samples: int):
+    """The reference's settings: ``samples`` per pixel, every pixel all of them (no adaptive
+    stopping), no denoiser, no clamp, no glossy filter, caustics on, the preset's bounces, and
+    a 4096 world importance map (or the preset's, if larger); tabulated Sobol, which with a
+    seed of its own is independent of the candidates' samples."""
+    return render_cfg.__class__(**{**render_cfg.__dict__, "samples": samples, "adaptive_threshold": 0.0,
+                                   "adaptive_min_samples": 0, "denoise": False, "clamp_indirect": 0.0,
+                                   "caustics": True, "filter_glossy": 0.0, "path_guiding": False,
+                                   "world_map_px": max(render_cfg.world_map_px, 4096),
+                                   "sampling_pattern": "tabulated_sobol"})
+
+
+class LightSumError(RuntimeError):
+    """World and lamps rendered together do not add up to the two rendered apart."""
+
+
+def lit_apart(built, render_cfg, boxes, seed: int) -> tuple:
+    """(world-lit, lamp-lit) linear crops of ``boxes``: the scene lit by the HDRI world alone,
+    then by the lamps alone; the lamps and the world are back afterwards."""
     scene = built.scene
     lamps = [ob for ob in built.collection.all_objects if ob.type == "LIGHT" and not ob.hide_render]
-    if scene.world is None or not lamps:
-        return [render_region(built, render_cfg, box, seed) for box in boxes]
     world = scene.world
     try:
         for ob in lamps:
             ob.hide_render = True
-        lit = [render_region(built, render_cfg, box, seed, linear=True) for box in boxes]
+        world_lit = [render_region(built, render_cfg, box, seed, linear=True) for box in boxes]
         for ob in lamps:
             ob.hide_render = False
         scene.world = None
-        lit = [a + render_region(built, render_cfg, box, seed, linear=True) for a, box in zip(lit, boxes)]
+        lamp_lit = [render_region(built, render_cfg, box, seed, linear=True) for box in boxes]
     finally:
         scene.world = world
         for ob in lamps:
             ob.hide_render = False
-    return [display_rgb(scene, a) for a in lit]
+    return world_lit, lamp_lit
+
+
+def check_light_sum(scene_id, ratio: float) -> None:
+    """LightSumError unless ``ratio`` (``light_sum_ratio``) is 1 within ``LIGHT_SUM_TOLERANCE``."""
+    if not abs(ratio - 1.0) <= LIGHT_SUM_TOLERANCE:
+        raise LightSumError(
+            f"scene {scene_id}: the world and the lamps rendered together give {ratio:.4f} of the light the two "
+            f"give rendered apart (mean linear light; allowed 1 +- {LIGHT_SUM_TOLERANCE:g}): Cycles' estimators "
+            f"disagree on this scene, so no reference rendered with both lights can be trusted")
+
+
+def light_sum_ratio(together: list, world_lit: list, lamp_lit: list) -> float:
+    """Mean linear light of the scene lit by everything over the mean of world-lit + lamp-lit:
+    1 where light adds up, as it must."""
+    both = float(np.mean([t.mean() for t in together]))
+    apart = float(np.mean([w.mean() + l.mean() for w, l in zip(world_lit, lamp_lit)]))
+    return both / apart
+
+
+def reference_regions(built, render_cfg, boxes, samples: int, light_samples: int,
+                      seeds=(REFERENCE_SEED, REFERENCE_SEED + 1)) -> dict:
+    """The converged reference of ``boxes`` and the two checks it is trusted on.
+
+    The reference is the whole scene (world and lamps together) at ``samples`` per pixel
+    (``reference_config``), rendered as two halves of ``samples`` / 2 under two seeds and
+    averaged: the same estimate as one render of ``samples``, and the halves' disagreement
+    measures what noise is left (the mean of two halves holds a quarter of their difference's
+    mean squared error: its PSNR is their agreement + 6.02 dB). The light sum renders the scene
+    lit by the world alone and by the lamps alone at ``light_samples`` each and compares mean
+    linear light with the reference's.
+
+    Returns:
+        {"linear": [crops], "display": [(h, w, 3) float 0-255 crops], "agreement_db": PSNR of
+        one half against the other (display-referred), "own_db": agreement + 6.02,
+        "light_sum": the ratio ``light_sum_ratio`` gives}.
+    """
+    scene = built.scene
+    halves = [[render_region(built, reference_config(render_cfg, samples // 2), box, seed, linear=True)
+               for box in boxes] for seed in seeds]
+    linear = [0.5 * (a + b) for a, b in zip(*halves)]
+    shown = [[display_float(scene, c) for c in half] for half in halves]
+    agreement = psnr(np.concatenate([c.reshape(-1, 3) for c in shown[0]]),
+                     np.concatenate([c.reshape(-1, 3) for c in shown[1]]))
+    world_lit, lamp_lit = lit_apart(built, reference_config(render_cfg, light_samples), boxes, seeds[0] + 2)
+    return {"linear": linear, "display": [display_float(scene, c) for c in linear], "agreement_db": agreement,
+            "own_db": agreement + 10 * np.log10(4.0), "light_sum": light_sum_ratio(linear, world_lit, lamp_lit)}
 
 
 def timed_render(built, render_cfg):
-    from pipeline.blender.passes import render_photoreal
+    """One candidate, full frame, exactly as ``render_photoreal`` renders it (``configure_photoreal``
+    and one render read back: the stored 8-bit RGB, and the same render's linear RGB).
+    Returns (rgb uint8, linear float32, wall s, CPU s)."""
+    from pipeline.blender.cycles import configure_photoreal
+    from pipeline.blender.render_result import render_to_arrays
 
     w, c = time.perf_counter(), time.process_time()
-    rgb, _, _ = render_photoreal(built, render_cfg)
-    return rgb, time.perf_counter() - w, time.process_time() - c
+    configure_photoreal(built.scene, render_cfg, seed=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        ch, rgb = render_to_arrays(built.scene, tmp, "candidate", png=True)
+    return rgb, linear_rgb(ch), time.perf_counter() - w, time.process_time() - c
 
 
 def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_samples: int,
-        ref_threshold: float, save_dir: str | None, only: int | None = None, tiles: int = 1) -> dict:
+        light_samples: int, save_dir: str | None, only: int | None = None, tiles: int = 1,
+        keep: str | None = None) -> dict:
+    """Per scene: build and drop, the reference and its checks, every candidate. Raises
+    LightSumError at the first scene whose light does not add up within ``LIGHT_SUM_TOLERANCE``."""
     import bpy
 
-    from pipeline.blender.cycles import photoreal_sampling
-    from pipeline.blender.device import denoiser_available
     from pipeline.blender.passes import render_amodal
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
@@ -301,21 +441,21 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
 
     libraries = load_libraries(cfg)
     jobs = plan_images(cfg.replace(output={"num_train": scenes, "num_val": 0}))
-    oidn = denoiser_available()
     results = {name: [] for name, _ in candidates}
-    overhead = []
+    overhead, references = [], []
     for n, job in enumerate(jobs):
         if only is not None and n != only:
             continue
         spec = sample_scene(cfg, libraries[job.split], job.image_id, job.split, job.seed)
-        old_physics = cfg.replace(physics=TODAY_PHYSICS).physics
+        old_physics = cfg.replace(physics=PREVIOUS_PHYSICS).physics
         t, ct = time.perf_counter(), time.process_time()
-        if old_physics != cfg.physics:  # time today's drop too, for today's s/image
-            built = build_scene(spec, bpy.context.scene)
+        if old_physics != cfg.physics:  # time the previous drop too, for the previous row's s/image
+            built = build_scene(spec, bpy.context.scene, sharp_edge_deg=cfg.render.sharp_edge_deg)
             simulate_drop(built, spec, old_physics)
             t_old, c_old = time.perf_counter() - t, time.process_time() - ct
             t, ct = time.perf_counter(), time.process_time()
-        built = build_scene(spec, bpy.context.scene)
+        built = build_scene(spec, bpy.context.scene, world_map_px=cfg.render.world_map_px,
+                            sharp_edge_deg=cfg.render.sharp_edge_deg)
         settle = simulate_drop(built, spec, cfg.physics)
         physics, c_physics = time.perf_counter() - t, time.process_time() - ct
         if old_physics == cfg.physics:
@@ -324,55 +464,54 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
         render_amodal(built, cfg.render)
         masks, c_masks = time.perf_counter() - t, time.process_time() - ct
         overhead.append(physics + masks)
-        today_overhead = t_old + masks
+        previous_overhead = t_old + masks
         # What an image costs on an idle machine of this many cores, from CPU seconds: the
         # render's threads use every core, the physics and the rest run on one.
         cores = os.cpu_count() or 1
-        idle_over, idle_today = c_physics + c_masks, c_old + c_masks
+        idle_over, idle_previous = c_physics + c_masks, c_old + c_masks
         W, H = cfg.camera.width_px, cfg.camera.height_px
         boxes = region_boxes(W, H, fraction, tiles)
         x0, y0, x1, y1 = boxes[0]
-        refs = {}
-        for denoised in sorted({rc.denoise and oidn for _, rc in candidates}):
-            ref_cfg = cfg.render.__class__(**{**cfg.render.__dict__, "samples": ref_samples,
-                                              "adaptive_threshold": ref_threshold, "adaptive_min_samples": 64,
-                                              "denoise": denoised, "clamp_indirect": 0.0, "caustics": True,
-                                              "light_tree": True, "max_bounces": max(cfg.render.max_bounces, 16),
-                                              "filter_glossy": 1.0, "path_guiding": False,
-                                              "world_map_px": max(cfg.render.world_map_px, 4096),
-                                              "sampling_pattern": "tabulated_sobol",  # its seed decorrelates it
-                                              "fallback_samples": ref_samples,
-                                              "fallback_adaptive_threshold": ref_threshold})
-            t = time.perf_counter()
-            refs[denoised] = reference_regions(built, ref_cfg, boxes)
-            print(f"  scene {job.image_id}: reference {'denoised' if denoised else 'undenoised'} "
-                  f"({ref_samples} samples, threshold {ref_threshold:g}, {len(boxes)} x {x1 - x0 + 1}x{y1 - y0 + 1} "
-                  f"px, world and lamps apart) {time.perf_counter() - t:.1f} s", flush=True)
+        t, ct = time.perf_counter(), time.process_time()
+        ref = reference_regions(built, cfg.render, boxes, ref_samples, light_samples)
+        references.append({"scene": job.image_id, "agreement_db": ref["agreement_db"], "own_db": ref["own_db"],
+                           "light_sum": ref["light_sum"]})
+        print(f"  scene {job.image_id}: reference ({ref_samples} samples, 2 seeds x {ref_samples // 2}, "
+              f"{len(boxes)} x {x1 - x0 + 1}x{y1 - y0 + 1} px) {time.perf_counter() - t:.1f} s "
+              f"({time.process_time() - ct:.1f} CPU s): halves agree at {ref['agreement_db']:.2f} dB (its own noise "
+              f"{ref['own_db']:.2f} dB); world + lamps together / apart = {ref['light_sum']:.4f}", flush=True)
+        check_light_sum(job.image_id, ref["light_sum"])
+        kept = {"reference": np.stack(ref["linear"]), "boxes": np.array(boxes)}
         order = candidates[n % len(candidates):] + candidates[:n % len(candidates)]
         for name, rc in order:
-            rgb, wall, cpu = timed_render(built, rc)
-            quality = tiles_psnr_ssim(rgb, refs[photoreal_sampling(rc).denoiser is not None], boxes, margin)
+            rgb, linear, wall, cpu = timed_render(built, rc)
+            quality = tiles_psnr_ssim(rgb, ref["display"], boxes, margin)
+            first = name == candidates[0][0]
             row = {"wall": wall, "cpu": cpu, "psnr": quality[0], "ssim": quality[1],
-                   "image": wall + (today_overhead if name == candidates[0][0] else overhead[-1]),
-                   "idle": cpu / cores + (idle_today if name == candidates[0][0] else idle_over)}
+                   "image": wall + (previous_overhead if first else overhead[-1]),
+                   "idle": cpu / cores + (idle_previous if first else idle_over)}
             results[name].append(row)
             print(f"  scene {job.image_id}: {name}: {wall:.2f} s ({cpu:.1f} CPU s), PSNR {row['psnr']:.2f} dB, "
                   f"SSIM {row['ssim']:.4f}", flush=True)
+            crops = [rgb[b[1]:b[3] + 1, b[0]:b[2] + 1] for b in boxes]
+            kept[name] = np.stack([linear[b[1]:b[3] + 1, b[0]:b[2] + 1] for b in boxes])
             if save_dir:
                 from PIL import Image
 
                 os.makedirs(save_dir, exist_ok=True)
-                crops = [rgb[b[1]:b[3] + 1, b[0]:b[2] + 1] for b in boxes]
                 Image.fromarray(_mosaic(crops, tiles)).save(
                     os.path.join(save_dir, f"{job.image_id}_{name.replace(' ', '_')}.png"))
         if save_dir:
             from PIL import Image
 
-            for d, ref in refs.items():
-                Image.fromarray(_mosaic(ref, tiles)).save(os.path.join(save_dir, f"{job.image_id}_reference_{int(d)}.png"))
+            shown = [np.clip(np.rint(c), 0, 255).astype(np.uint8) for c in ref["display"]]
+            Image.fromarray(_mosaic(shown, tiles)).save(os.path.join(save_dir, f"{job.image_id}_reference.png"))
+        if keep:
+            os.makedirs(keep, exist_ok=True)
+            np.savez_compressed(os.path.join(keep, f"scene_{job.image_id}.npz"), **kept)
         print(f"  scene {job.image_id}: {len(built.objects)} objects, physics {physics:.2f} s "
-              f"({settle.frames} frames; today's physics {t_old:.2f} s), masks {masks:.2f} s", flush=True)
-    return {"rows": results, "overhead": overhead}
+              f"({settle.frames} frames; the previous physics {t_old:.2f} s), masks {masks:.2f} s", flush=True)
+    return {"rows": results, "overhead": overhead, "references": references}
 
 
 def _mosaic(crops: list, tiles: int) -> np.ndarray:
@@ -458,14 +597,71 @@ def _parallel(argv: list, args) -> dict:
                 procs.remove(item)
                 i, path, proc = item
                 if proc.returncode != 0:
-                    raise SystemExit(f"error: scene {i + 1}'s process failed (exit {proc.returncode})")
+                    raise SystemExit(f"error: scene {i + 1}'s process failed (exit {proc.returncode}; its error "
+                                     f"is above)")
                 with open(path) as fh:
                     parts[i] = json.load(fh)
     rows = {}
     for i in sorted(parts):
         for name, r in parts[i]["rows"].items():
             rows.setdefault(name, []).extend(r)
-    return {"rows": rows, "overhead": [o for i in sorted(parts) for o in parts[i]["overhead"]]}
+    return {"rows": rows, "overhead": [o for i in sorted(parts) for o in parts[i]["overhead"]],
+            "references": [r for i in sorted(parts) for r in parts[i]["references"]]}
+
+
+def summary(rows: dict, candidates: list, references: list, overhead: list, scenes: int) -> bool:
+    """Print the table, the reference checks and the verdict; True when everything is met."""
+    med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
+    prev_name = candidates[0][0]
+    prev = med[prev_name]
+    change = paired_psnr_change(rows, prev_name)
+    print()
+    print("| setting | render s (wall) | render CPU s | s/image (wall) | s/image, idle machine (from CPU s) | "
+          "images/hour, idle | vs previous | PSNR dB | PSNR vs previous, dB: median (worst scene) | SSIM |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, _ in candidates:
+        m = med[name]
+        print(f"| {name} | {m['wall']:.2f} | {m['cpu']:.1f} | {m['image']:.2f} | {m['idle']:.2f} | "
+              f"{3600 / m['idle']:.0f} | {prev['idle'] / m['idle']:.2f}x (wall {prev['image'] / m['image']:.2f}x) | "
+              f"{m['psnr']:.2f} | {change[name][0]:+.2f} ({change[name][1]:+.2f}) | {m['ssim']:.4f} |")
+    print(f"(medians of {scenes} scenes; s/image = render + physics and masks, median "
+          f"{statistics.median(overhead):.2f} s with the preset's physics, the previous physics for the previous "
+          f"row; the machine may be shared: compare rows, and CPU s)")
+    print("per scene, PSNR dB (change against the previous default):")
+    for name, _ in candidates:
+        base = [r["psnr"] for r in rows[prev_name]]
+        print(f"  {name}: " + ", ".join(f"{r['psnr']:.2f} ({r['psnr'] - b:+.2f})" for r, b in zip(rows[name], base)))
+    # The reference's noise adds its mean squared error to every candidate's; the best
+    # candidate's PSNR is lowered most: by 10 log10(1 + MSE_ref / MSE_candidate).
+    bias = []
+    for i, ref in enumerate(references):
+        best = max(rows[name][i]["psnr"] for name, _ in candidates)
+        mse_best, mse_ref = 10 ** (-best / 10), 10 ** (-ref["own_db"] / 10)
+        bias.append(10 * np.log10(mse_best / max(mse_best - mse_ref, 1e-30)) if mse_best > mse_ref else float("inf"))
+    print("reference per scene: " + ", ".join(
+        f"scene {r['scene']}: halves agree {r['agreement_db']:.2f} dB, own noise {r['own_db']:.2f} dB, light sum "
+        f"{r['light_sum']:.4f}, lowers the best candidate by {b:.2f} dB" for r, b in zip(references, bias)))
+    converged = max(bias) <= REFERENCE_BIAS_DB
+    print(f"  {'met' if converged else 'MISSED'}: the reference's own noise lowers the best candidate's PSNR by "
+          f"at most {max(bias):.2f} dB on any scene (allowed {REFERENCE_BIAS_DB:g} dB); world + lamps together / "
+          f"apart {min(r['light_sum'] for r in references):.4f}-{max(r['light_sum'] for r in references):.4f} "
+          f"(allowed 1 +- {LIGHT_SUM_TOLERANCE:g})")
+    pre = med["preset"]
+    speed = prev["idle"] / pre["idle"]
+    gain, worst = change["preset"]
+    ok = speed >= TARGET_SPEEDUP and gain >= -TARGET_PSNR_DROP and worst >= -TARGET_WORST_DROP
+    print(f"  {'met' if ok else 'MISSED'}: the preset renders {speed:.2f}x the images per hour of the previous "
+          f"default on an idle machine, from CPU seconds ({prev['image'] / pre['image']:.2f}x by wall time here; "
+          f"target >= {TARGET_SPEEDUP:g}x), at a median PSNR change of {gain:+.2f} dB per scene (target >= "
+          f"-{TARGET_PSNR_DROP:g} dB) and {worst:+.2f} dB on its worst scene (target >= -{TARGET_WORST_DROP:g} dB)")
+    fb = "preset, no OIDN (fallback)"
+    if fb in med:
+        good = change[fb][0] >= -TARGET_PSNR_DROP
+        print(f"  {'met' if good else 'MISSED'}: without OpenImageDenoise the fallback reaches {med[fb]['psnr']:.2f} "
+              f"dB, {change[fb][0]:+.2f} dB per scene against the previous default ({prev['psnr']:.2f} dB), at "
+              f"{med[fb]['idle'] / prev['idle']:.2f}x its time per image")
+        ok &= good
+    return bool(ok and converged)
 
 
 def main(argv=None) -> int:
@@ -475,35 +671,46 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a preset value for every candidate (e.g. camera.width_px=320)")
     p.add_argument("--candidate", action="append", default=[], metavar="NAME:KEY=VALUE,...",
-                   help="another setting to measure: [render] fields changed from today's settings")
-    p.add_argument("--today-set", default="", metavar="KEY=VALUE,...",
-                   help="change today's row, e.g. denoise=false for what a build without OpenImageDenoise "
-                        "rendered before")
-    p.add_argument("--levers", action="store_true", help="also each lever alone, changed from today's settings")
+                   help="another setting to measure: [render] fields changed from the previous default")
+    p.add_argument("--previous-set", default="", metavar="KEY=VALUE,...",
+                   help="change the previous default's row, e.g. denoise=false for what a build without "
+                        "OpenImageDenoise rendered before")
+    p.add_argument("--levers", action="store_true", help="also each lever alone, changed from the previous default")
     p.add_argument("--no-fallback", action="store_true",
                    help="leave out the preset's no-OpenImageDenoise fallback (undenoised) candidate")
     p.add_argument("--tiles", type=int, default=3,
                    help="the reference renders TILES x TILES regions on a regular grid over the frame "
-                        "(default 3); 1: one centred region, what runs 1-6 of docs/scale.md measured on")
+                        "(default 3); 1: one centred region")
     p.add_argument("--region", type=float, default=None,
-                   help="side of each reference region as a fraction of the frame's (default 0.1 with "
+                   help="side of each reference region as a fraction of the frame's (default 0.06 with "
                         "tiles, 0.25 for one centred region)")
-    p.add_argument("--margin", type=int, default=6, help="pixels left out at the region's edges (default 6)")
-    p.add_argument("--reference-samples", type=int, default=2048)
-    p.add_argument("--reference-threshold", type=float, default=0.002)
+    p.add_argument("--margin", type=int, default=0, help="pixels left out at each region's edges (default 0)")
+    p.add_argument("--reference-samples", type=int, default=4096,
+                   help="samples per pixel of the reference, in two halves under two seeds (default 4096)")
+    p.add_argument("--light-samples", type=int, default=None,
+                   help="samples per pixel of each of the world-lit and lamp-lit renders of the light sum "
+                        "(default a quarter of the reference's)")
     p.add_argument("--physics", action="append", default=[], metavar="NAME:KEY=VALUE,...",
-                   help="only time the drop: today's [physics] and this variant of it (repeatable)")
+                   help="only time the drop: the previous [physics] and this variant of it (repeatable)")
     p.add_argument("--jobs", type=int, default=1,
                    help="scenes rendered at once, each in a process of its own (default 1); every scene still "
                         "renders all candidates in turn, and the CPU-second columns do not depend on it")
     p.add_argument("--only-scene", type=int, help=argparse.SUPPRESS)
     p.add_argument("--json", help=argparse.SUPPRESS)
-    p.add_argument("--save", metavar="DIR", help="write each candidate's region and the references as PNG")
+    p.add_argument("--save", metavar="DIR", help="write each candidate's regions and the reference's as PNG")
+    p.add_argument("--keep", metavar="DIR", help="write each scene's linear regions (reference and candidates) "
+                                                 "as DIR/scene_N.npz")
+    p.add_argument("--results", metavar="FILE", help="also write the measured rows as JSON (before the summary)")
+    p.add_argument("--summary-from", metavar="FILE", help="render nothing: print the summary of a --results file")
     if argv is None and "--" in sys.argv:  # inside Blender: our arguments follow "--"
         argv = sys.argv[sys.argv.index("--") + 1:]
     args = p.parse_args(argv)
     if args.region is None:
-        args.region = 0.25 if args.tiles == 1 else 0.1
+        args.region = 0.25 if args.tiles == 1 else 0.06
+    if args.light_samples is None:
+        args.light_samples = max(1, args.reference_samples // 4)
+    if args.reference_samples < 2:
+        p.error("--reference-samples: at least 2 (two halves)")
     try:
         check_tiles(args.region, args.tiles)
     except ValueError as exc:
@@ -525,20 +732,20 @@ def main(argv=None) -> int:
         except Exception as exc:
             raise SystemExit(f"error: {exc}")
 
-    today_name, today_values = "today (64 samples, OIDN)", dict(TODAY)
-    if args.today_set:
-        today_values.update(parse_candidate(f"today:{args.today_set}")[1])
-        today_name = f"today (64 samples, {args.today_set})"
-    candidates = [(today_name, make(today_values)), ("preset", base)]
+    prev_name, prev_values = "previous default (64 samples, OIDN)", dict(PREVIOUS)
+    if args.previous_set:
+        prev_values.update(parse_candidate(f"previous:{args.previous_set}")[1])
+        prev_name = f"previous default (64 samples, {args.previous_set})"
+    candidates = [(prev_name, make(prev_values)), ("preset", base)]
     if not args.no_fallback and base.denoise:
         candidates.append(("preset, no OIDN (fallback)", make({"denoise": False, "samples": base.fallback_samples,
                                                                 "adaptive_threshold":
                                                                     base.fallback_adaptive_threshold})))
     if args.levers:
-        candidates += [(name, make({**TODAY, **v})) for name, v in LEVERS]
+        candidates += [(name, make({**PREVIOUS, **v})) for name, v in LEVERS]
     for text in args.candidate:
         name, values = parse_candidate(text)
-        candidates.append((name, make({**TODAY, **values})))
+        candidates.append((name, make({**PREVIOUS, **values})))
     assert all(isinstance(rc, R) for _, rc in candidates)
     if args.physics:
         variants = [("preset", {})] + [parse_candidate(t) for t in args.physics]
@@ -549,54 +756,36 @@ def main(argv=None) -> int:
     print(f"Blender {bpy.app.version_string}, Python {platform.python_version()}, {os.cpu_count()} CPU cores "
           f"({platform.processor() or platform.machine()}); OpenImageDenoise {'yes' if oidn else 'NO'}", flush=True)
     print(f"{args.scenes} scenes of {args.preset}, {c.width_px}x{c.height_px}; reference: {args.reference_samples} "
-          f"samples, adaptive threshold {args.reference_threshold:g}, on "
+          f"samples, no adaptive stopping, denoiser, clamp or glossy filter, on "
           + (f"the centred {args.region:g} x {args.region:g} region" if args.tiles == 1 else
              f"{args.tiles} x {args.tiles} regions of {args.region:g} x {args.region:g} the frame on a grid over it")
-          + f", PSNR/SSIM without a {args.margin} px margin", flush=True)
-    if args.jobs > 1 and args.only_scene is None:
-        out = _parallel(argv if argv is not None else sys.argv[1:], args)
-    else:
-        out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
-                  args.reference_threshold, args.save, args.only_scene, args.tiles)
+          + f"; light sum at {args.light_samples} samples each", flush=True)
+    if args.summary_from:
+        with open(args.summary_from) as fh:
+            out = json.load(fh)
+        return 0 if summary(out["rows"], [(n, None) for n in out["candidates"]], out["references"], out["overhead"],
+                            len(out["references"])) else 1
+    try:
+        if args.jobs > 1 and args.only_scene is None:
+            out = _parallel(argv if argv is not None else sys.argv[1:], args)
+        else:
+            out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
+                      args.light_samples, args.save, args.only_scene, args.tiles, args.keep)
+    except LightSumError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 1
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh)
         return 0
-    rows = out["rows"]
-    med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
-    today = med[candidates[0][0]]
-    change = paired_psnr_change(rows, candidates[0][0])
-    print()
-    print("| setting | render s (wall) | render CPU s | s/image (wall) | s/image, idle machine (from CPU s) | "
-          "images/hour, idle | vs today | PSNR dB | PSNR vs today, dB: median (worst scene) | SSIM |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, rc in candidates:
-        m = med[name]
-        print(f"| {name} | {m['wall']:.2f} | {m['cpu']:.1f} | {m['image']:.2f} | {m['idle']:.2f} | "
-              f"{3600 / m['idle']:.0f} | {today['idle'] / m['idle']:.2f}x (wall {today['image'] / m['image']:.2f}x) | "
-              f"{m['psnr']:.2f} | {change[name][0]:+.2f} ({change[name][1]:+.2f}) | {m['ssim']:.4f} |")
-    print(f"(medians of {args.scenes} scenes; s/image = render + physics and masks, median "
-          f"{statistics.median(out['overhead']):.2f} s with the preset's physics, today's physics for today's "
-          f"row; the machine may be shared: compare rows, and CPU s)")
+    if args.results:
+        with open(args.results, "w") as fh:
+            json.dump({**out, "candidates": [name for name, _ in candidates], "argv": sys.argv}, fh)
+    ok = summary(out["rows"], candidates, out["references"], out["overhead"], args.scenes)
     print("settings:")
     for name, rc in candidates:
-        diff = {k: v for k, v in rc.__dict__.items() if TODAY.get(k, base.__dict__[k]) != v or k in ("samples",)}
+        diff = {k: v for k, v in rc.__dict__.items() if PREVIOUS.get(k, base.__dict__[k]) != v or k in ("samples",)}
         print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in diff.items()))
-    pre = med["preset"]
-    speed = today["idle"] / pre["idle"]
-    gain, worst = change["preset"]
-    ok = speed >= TARGET_SPEEDUP and gain >= -TARGET_PSNR_DROP
-    print(f"  {'met' if ok else 'MISSED'}: the preset renders {speed:.2f}x the images per hour of today's "
-          f"settings on an idle machine, from CPU seconds ({today['image'] / pre['image']:.2f}x by wall time "
-          f"here; target >= {TARGET_SPEEDUP:g}x), at a median PSNR change of {gain:+.2f} dB per scene "
-          f"(worst scene {worst:+.2f} dB; target >= -{TARGET_PSNR_DROP:g} dB)")
-    fb = "preset, no OIDN (fallback)"
-    if fb in med:
-        good = change[fb][0] >= -TARGET_PSNR_DROP
-        print(f"  {'met' if good else 'MISSED'}: without OpenImageDenoise the fallback reaches {med[fb]['psnr']:.2f} "
-              f"dB, {change[fb][0]:+.2f} dB per scene against today's row ({today['psnr']:.2f} dB), at "
-              f"{med[fb]['idle'] / today['idle']:.2f}x today's time per image")
-        ok &= good
     return 0 if ok else 1
 
 

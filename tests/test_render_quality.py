@@ -33,7 +33,7 @@ def test_the_psnr_target_is_judged_scene_by_scene_not_on_the_rows_medians():
     change = paired_psnr_change({"today": today, "worse": worse}, "today")
     assert change["today"] == (0.0, 0.0)
     assert change["worse"] == (pytest.approx(-1.0), pytest.approx(-4.0))
-    with pytest.raises(ValueError, match="'short' has 1 scenes, today's row 4"):
+    with pytest.raises(ValueError, match="'short' has 1 scenes, 'today' 4"):
         paired_psnr_change({"today": today, "short": worse[:1]}, "today")
 
 
@@ -114,34 +114,112 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
     assert not built.scene.render.use_border  # the border is put back
 
 
+def test_the_reference_renders_every_sample_undenoised_unclamped_and_unfiltered():
+    from benchmarks.render_quality import reference_config
+    from pipeline.core.config import SceneConfig
+
+    ref = reference_config(SceneConfig().render, 4096)
+    assert (ref.samples, ref.adaptive_threshold, ref.denoise, ref.clamp_indirect, ref.filter_glossy) == (
+        4096, 0.0, False, 0.0, 0.0)
+    assert ref.caustics and ref.max_bounces == SceneConfig().render.max_bounces
+
+
+def test_the_light_sum_check_passes_light_that_adds_up_and_stops_on_light_that_does_not():
+    from benchmarks.render_quality import LightSumError, check_light_sum, light_sum_ratio
+
+    rng = np.random.default_rng(2)
+    world = [rng.uniform(0, 1, (8, 8, 3)) for _ in range(3)]
+    lamps = [rng.uniform(0, 2, (8, 8, 3)) for _ in range(3)]
+    assert light_sum_ratio([w + l for w, l in zip(world, lamps)], world, lamps) == pytest.approx(1.0)
+    check_light_sum(1, 1.0099)
+    dim = light_sum_ratio([0.93 * (w + l) for w, l in zip(world, lamps)], world, lamps)
+    assert dim == pytest.approx(0.93)
+    with pytest.raises(LightSumError, match="scene 6: .* give 0.9300 of the light"):
+        check_light_sum(6, dim)
+    with pytest.raises(LightSumError):
+        check_light_sum(2, float("nan"))
+
+
+def test_the_verdict_needs_speed_the_median_and_the_worst_scene_and_a_converged_reference(capsys):
+    from benchmarks.render_quality import summary
+
+    def rows(idle, psnrs):
+        return [{"wall": idle, "cpu": 2 * idle, "psnr": p, "ssim": 0.99, "image": idle, "idle": idle} for p in psnrs]
+
+    refs = [{"scene": i + 1, "agreement_db": 60.0, "own_db": 66.0, "light_sum": 1.0} for i in range(3)]
+    previous = rows(40.0, (44.0, 45.0, 46.0))
+    cases = [((19.0, (44.2, 44.8, 46.0)), True),   # 2.1x, median -0.2, worst -0.2
+             ((21.0, (44.2, 44.8, 46.0)), False),  # 1.9x
+             ((19.0, (42.4, 44.8, 46.0)), False),  # median -0.2 but one scene -1.6 dB
+             ((19.0, (43.4, 44.4, 46.0)), False)]  # median -0.6
+    for (idle, psnrs), want in cases:
+        table = {"previous": previous, "preset": rows(idle, psnrs)}
+        assert summary(table, [("previous", None), ("preset", None)], refs, [1.0] * 3, 3) is want
+    noisy = [dict(r, own_db=47.0) for r in refs]  # the reference's noise would lower a 46 dB candidate by 2.5 dB
+    table = {"previous": previous, "preset": rows(19.0, (44.2, 44.8, 46.0))}
+    assert summary(table, [("previous", None), ("preset", None)], noisy, [1.0] * 3, 3) is False
+    assert "MISSED: the reference's own noise" in capsys.readouterr().out
+
+
+def test_a_16_bit_png_is_read_whole_through_every_row_filter(tmp_path):
+    """read_png16 undoes each PNG row filter (None, Sub, Up, Average, Paeth), which Pillow's
+    8-bit reading of a 16-bit file cannot be checked against: encode each by the specification."""
+    import struct
+    import zlib
+
+    from benchmarks.render_quality import read_png16
+
+    rng = np.random.default_rng(3)
+    h, w = 5, 4
+    image = rng.integers(0, 65536, (h, w, 3)).astype(">u2")
+    rows = image.reshape(h, -1).view(np.uint8).reshape(h, -1).astype(int)
+    bpp, out, prev = 6, b"", np.zeros(rows.shape[1], int)
+    for y, kind in zip(range(h), (0, 1, 2, 3, 4)):
+        row = rows[y]
+        left = np.r_[np.zeros(bpp, int), row[:-bpp]]
+        corner = np.r_[np.zeros(bpp, int), prev[:-bpp]]
+        paeth = np.empty_like(row)
+        for x in range(len(row)):
+            p = left[x] + prev[x] - corner[x]
+            pa, pb, pc = abs(p - left[x]), abs(p - prev[x]), abs(p - corner[x])
+            paeth[x] = left[x] if pa <= pb and pa <= pc else prev[x] if pb <= pc else corner[x]
+        pred = {0: 0, 1: left, 2: prev, 3: (left + prev) // 2, 4: paeth}[kind]
+        out += bytes([kind]) + ((row - pred) % 256).astype(np.uint8).tobytes()
+        prev = row
+
+    def chunk(tag, body):
+        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body))
+
+    path = tmp_path / "image.png"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(out)) + chunk(b"IEND", b""))
+    np.testing.assert_array_equal(read_png16(str(path)), image.astype(np.float64))
+
+
 @pytest.mark.blender
-def test_the_reference_sums_the_world_lit_and_the_lamp_lit_image_in_linear_light(bpy_module):
-    """The reference's light is the world's alone plus the lamps' alone, added in linear light
-    and then put through the view transform exactly as Blender writes a render's PNG; the
-    lamps and the world are back afterwards."""
-    from benchmarks.render_quality import centred_region, display_rgb, reference_regions, render_region
+def test_the_reference_regions_colour_managed_and_lit_apart_put_everything_back(bpy_module):
+    """A candidate's 8-bit image is the render's own PNG; the reference's float display values are
+    the same colour management without the 8-bit step; rendering lit by the world alone and by
+    the lamps alone leaves both lights in place, and the two add up to the light of both."""
+    from benchmarks.render_quality import (centred_region, display_float, display_rgb, light_sum_ratio, lit_apart,
+                                           reference_config, render_region, timed_render)
+    from pipeline.blender.passes import render_photoreal
 
     cfg, built = _quick_scene(bpy_module, 4, 64, 48)
     scene = built.scene
     scene.render.dither_intensity = 0.0  # compare colour management alone
-    box = centred_region(64, 48, 0.5)
-    linear = render_region(built, cfg.render, box, seed=0, linear=True)
-    assert linear.dtype == np.float32 and linear.max() > 1.0 / 255
-    np.testing.assert_array_equal(display_rgb(scene, linear), render_region(built, cfg.render, box, seed=0))
+    full, _, _ = render_photoreal(built, cfg.render)
+    rgb, linear, _, _ = timed_render(built, cfg.render)
+    np.testing.assert_array_equal(rgb, full)
+    np.testing.assert_array_equal(display_rgb(scene, linear), full)
+    assert np.abs(display_float(scene, linear) - full).max() <= 0.51  # the 8-bit step only
 
+    box = centred_region(64, 48, 0.5)
     lamps = [ob for ob in built.collection.all_objects if ob.type == "LIGHT"]
     world = scene.world
-    assert lamps and world is not None
-    for ob in lamps:
-        ob.hide_render = True
-    world_lit = render_region(built, cfg.render, box, seed=0, linear=True)
-    for ob in lamps:
-        ob.hide_render = False
-    scene.world = None
-    lamp_lit = render_region(built, cfg.render, box, seed=0, linear=True)
-    scene.world = world
-    assert world_lit.mean() > 1e-3 and lamp_lit.mean() > 1e-3  # both kinds of light reach the region
-
-    (ref,) = reference_regions(built, cfg.render, [box], seed=0)
-    np.testing.assert_array_equal(ref, display_rgb(scene, world_lit + lamp_lit))
-    assert scene.world is world and not any(ob.hide_render for ob in lamps)
+    ref_cfg = reference_config(cfg.render, 256)
+    together = [render_region(built, ref_cfg, box, seed=1, linear=True)]
+    world_lit, lamp_lit = lit_apart(built, ref_cfg, [box], seed=2)
+    assert scene.world is world and lamps and not any(ob.hide_render for ob in lamps)
+    assert world_lit[0].mean() > 1e-3 and lamp_lit[0].mean() > 1e-3  # both kinds of light reach the region
+    assert light_sum_ratio(together, world_lit, lamp_lit) == pytest.approx(1.0, abs=0.03)

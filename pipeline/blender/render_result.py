@@ -30,15 +30,15 @@ def save_exr(scene, path: str, half: bool = False) -> None:
     bpy.data.images["Render Result"].save_render(filepath=path, scene=scene)
 
 
-def save_png(scene, path: str, image=None) -> None:
+def save_png(scene, path: str, image=None, bits: int = 8) -> None:
     """The Render Result (or ``image``) as the 8-bit PNG the dataset stores, through the scene's
-    view transform."""
+    colour management (dithered, as the scene says); ``bits=16`` keeps finer steps, undithered."""
     s = scene.render.image_settings
     if hasattr(s, "media_type"):
         s.media_type = "IMAGE"
     s.file_format = "PNG"
     s.color_mode = "RGB"
-    s.color_depth = "8"
+    s.color_depth = str(bits)
     s.compression = 15
     (image or bpy.data.images["Render Result"]).save_render(filepath=path, scene=scene)
 
