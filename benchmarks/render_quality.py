@@ -609,6 +609,25 @@ def _parallel(argv: list, args) -> dict:
             "references": [r for i in sorted(parts) for r in parts[i]["references"]]}
 
 
+def rescore(out: dict, keep: str, scene, margin: int = 0) -> dict:
+    """``out`` (a --results file's content) with each candidate's PSNR and SSIM measured again
+    from the linear regions ``--keep`` saved, through ``scene``'s colour management: the same
+    renders, seen as another colour management stores them. The reference checks keep the
+    figures of the run."""
+    rows = {name: [dict(r) for r in out["rows"][name]] for name in out["rows"]}
+    for i, ref in enumerate(out["references"]):
+        kept = np.load(os.path.join(keep, f"scene_{ref['scene']}.npz"))
+        boxes = [tuple(int(v) for v in b) for b in kept["boxes"]]
+        shown_ref = [display_float(scene, c) for c in kept["reference"]]
+        for name in rows:
+            crops = [display_rgb(scene, c) for c in kept[name]]
+            frame = np.zeros((max(b[3] for b in boxes) + 1, max(b[2] for b in boxes) + 1, 3), np.uint8)
+            for (x0, y0, x1, y1), c in zip(boxes, crops):
+                frame[y0:y1 + 1, x0:x1 + 1] = c
+            rows[name][i]["psnr"], rows[name][i]["ssim"] = tiles_psnr_ssim(frame, shown_ref, boxes, margin)
+    return {**out, "rows": rows}
+
+
 def summary(rows: dict, candidates: list, references: list, overhead: list, scenes: int) -> bool:
     """Print the table, the reference checks and the verdict; True when everything is met."""
     med = {name: {k: statistics.median(r[k] for r in rows[name]) for k in rows[name][0]} for name in rows}
@@ -702,6 +721,9 @@ def main(argv=None) -> int:
                                                  "as DIR/scene_N.npz")
     p.add_argument("--results", metavar="FILE", help="also write the measured rows as JSON (before the summary)")
     p.add_argument("--summary-from", metavar="FILE", help="render nothing: print the summary of a --results file")
+    p.add_argument("--rescore", metavar="DIR", help="with --summary-from: measure PSNR and SSIM again from the "
+                                                   "linear regions --keep saved in DIR, through the preset's "
+                                                   "colour management")
     if argv is None and "--" in sys.argv:  # inside Blender: our arguments follow "--"
         argv = sys.argv[sys.argv.index("--") + 1:]
     args = p.parse_args(argv)
@@ -763,6 +785,11 @@ def main(argv=None) -> int:
     if args.summary_from:
         with open(args.summary_from) as fh:
             out = json.load(fh)
+        if args.rescore:
+            from pipeline.blender.colour import configure_colour
+
+            configure_colour(bpy.context.scene, cfg.render)
+            out = rescore(out, args.rescore, bpy.context.scene, args.margin)
         return 0 if summary(out["rows"], [(n, None) for n in out["candidates"]], out["references"], out["overhead"],
                             len(out["references"])) else 1
     try:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .colour import configure_colour
 from .device import denoiser_available, gpu_backend, pick_device
 from .scene import MADE_TAG
 
@@ -140,15 +141,16 @@ def use_sampling_pattern(scene, pattern: str) -> None:
 
 def configure_look(scene, render_cfg) -> None:
     """Everything but the sampling that the photoreal image depends on: the sampling pattern,
-    light paths (bounces, light tree, clamp, caustics, glossy filter, path guiding), the film
-    and pixel filter, the pipeline's world's importance map, and the passes it writes (depth,
-    Object Index). Device-independent, so Build Scene writes it too (an F12 render of the
+    light paths (bounces, light tree, clamps, caustics, glossy filter, path guiding), the film
+    and pixel filter, the pipeline's world's importance map, the passes it writes (depth,
+    Object Index) and the colour management (``colour.configure_colour``). Device-independent, so Build Scene writes it too (an F12 render of the
     built scene then renders as the pipeline does)."""
     scene.render.engine = "CYCLES"
     c = scene.cycles
     use_sampling_pattern(scene, render_cfg.sampling_pattern)
     c.use_light_tree = render_cfg.light_tree
     c.sample_clamp_indirect = render_cfg.clamp_indirect
+    c.sample_clamp_direct = 0.0
     c.caustics_reflective = c.caustics_refractive = render_cfg.caustics
     c.blur_glossy = render_cfg.filter_glossy
     if hasattr(c, "use_guiding"):  # 3.4+, CPU only (Cycles ignores it on a GPU)
@@ -163,6 +165,7 @@ def configure_look(scene, render_cfg) -> None:
     vl = scene.view_layers[0]
     vl.use_pass_z = True
     vl.use_pass_object_index = True
+    configure_colour(scene, render_cfg)
 
 
 def configure_photoreal(scene, render_cfg, sampling: Sampling | None = None, seed: int = 0) -> None:

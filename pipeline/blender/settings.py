@@ -77,7 +77,8 @@ def _restore_values(struct, values: dict) -> bool:
 
 
 def _structs(scene) -> dict:
-    return {"render": scene.render, "image_settings": scene.render.image_settings, "cycles": scene.cycles}
+    return {"render": scene.render, "image_settings": scene.render.image_settings, "cycles": scene.cycles,
+            "display_settings": scene.display_settings, "view_settings": scene.view_settings}
 
 
 def settings_snapshot(scene) -> dict:
@@ -115,7 +116,7 @@ def restore_settings(scene, snap: dict) -> None:
 
 class settings_preserved:
     """``with settings_preserved(scene): render_photoreal(...)`` leaves the scene's render, Cycles,
-    view-layer and Cycles-preference settings as they were before (for renders in a
+    colour-management, view-layer and Cycles-preference settings as they were before (for renders in a
     scene the artist owns; the batch command's throw-away scene does not need it)."""
 
     def __init__(self, scene):
