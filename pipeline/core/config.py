@@ -228,13 +228,15 @@ class RenderConfig:
     world_map_px: int = _f(2048, "width of the importance map Cycles samples the HDRI world by (its height is "
                                 "half): a larger map finds a small bright light in the HDRI, less noise per "
                                 "sample for a little sync time", 64, 16384)
-    view_transform: str = _f("agx", "how scene light becomes the stored sRGB image: standard (the sRGB curve, "
-                                    "bright light clips), agx or filmic (highlights roll off, colours desaturate), "
-                                    "khronos_pbr_neutral", choices=("standard", "agx", "filmic",
-                                                                    "khronos_pbr_neutral"))
+    view_transform: str = _f("standard", "how scene light becomes the stored sRGB image: standard (the sRGB curve: "
+                                         "true colours, bright light clips), agx or filmic (highlights roll off, "
+                                         "colours desaturate), khronos_pbr_neutral",
+                             choices=("standard", "agx", "filmic", "khronos_pbr_neutral"))
     look: str = _f("none", "the view transform's look: none, punchy (AgX), high_contrast or low_contrast",
                    choices=("none", "punchy", "high_contrast", "low_contrast"))
-    exposure: float = _f(0.0, "exposure before the view transform, stops (-1 halves the light)", -10.0, 10.0)
+    exposure: float = _f(-5.0, "exposure before the view transform, stops (-1 halves the light); -5 keeps the "
+                               "default lights' bins from clipping under standard (benchmarks/colour.py)",
+                         -10.0, 10.0)
     gamma: float = _f(1.0, "extra display gamma after the view transform; 1 = none", 0.1, 5.0)
     sharp_edge_deg: float = _f(30.0, "faces meeting at more than this angle show a sharp edge (a box's sides, a "
                                      "can's rim); across smaller angles a surface shades smooth; a mesh file's own "
