@@ -27,16 +27,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import runpy
 import statistics
 import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-if __name__ == "__main__":
-    from pipeline.render import _find_dependencies
-
-    _find_dependencies()  # inside a Blender program: the packages `make blender-deps` vendored
+if __name__ == "__main__":  # also run inside a Blender program, where the package is not installed
+    runpy.run_path(str(Path(__file__).resolve().parents[1] / "pipeline" / "render.py"))["find_dependencies"]()
 
 import numpy as np  # noqa: E402
 
