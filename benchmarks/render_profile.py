@@ -12,7 +12,7 @@ seconds per row; CPU seconds hold better on a shared machine.
     real-blender -b --python benchmarks/render_profile.py -- --samples 1,16,64
 
 It answers "is the time in the samples, or in something a setting could switch off?"
-(docs/scale.md, "Where the render time goes").
+(docs/history/render-speed.md, "Where the render time goes").
 """
 
 from __future__ import annotations
