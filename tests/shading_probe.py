@@ -53,6 +53,7 @@ def build(width: int = 160, height: int = 120):
 
     from pipeline.blender.scene import build_scene
     from pipeline.core.config import load_preset
+    from pipeline.core.materials import sample_material
     from pipeline.core.plan import plan_images
     from pipeline.core.sampling import sample_scene
     from pipeline.generate import load_libraries
@@ -70,9 +71,11 @@ def build(width: int = 160, height: int = 120):
     r_can = float(np.abs(can.mesh.vertices[:, :2]).max())
     half_box = float(-box.mesh.vertices[:, 2].min())
     lying = _quaternion([1, 0, 0], np.pi / 2)  # the can's axis along world y: its side faces the camera
-    objects = (dataclasses.replace(template, pass_index=1, asset=can, position=(-0.06, 0.0, r_can), quaternion=lying),
-               dataclasses.replace(template, pass_index=2, asset=box, position=(0.08, 0.02, half_box),
-                                   quaternion=_quaternion([0, 0, 1], np.radians(30))))
+    rng = np.random.default_rng(5)
+    objects = (dataclasses.replace(template, pass_index=1, asset=can, material=sample_material(can, rng),
+                                   position=(-0.06, 0.0, r_can), quaternion=lying),
+               dataclasses.replace(template, pass_index=2, asset=box, material=sample_material(box, rng),
+                                   position=(0.08, 0.02, half_box), quaternion=_quaternion([0, 0, 1], np.radians(30))))
     spec = dataclasses.replace(spec, objects=objects)
     built = build_scene(spec, bpy.context.scene, sharp_edge_deg=cfg.render.sharp_edge_deg)
     return cfg, built, 1, 2

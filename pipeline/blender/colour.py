@@ -2,7 +2,8 @@
 
 Set from the preset (``render.view_transform``, ``look``, ``exposure``, ``gamma``) and fixed
 where the preset has nothing to choose: the sRGB display (the PNGs are sRGB), no white
-balance (Blender 4.3+), no curves, no HDR view, Blender's standard dither. Nothing is
+balance (Blender 4.3+), no curves, no HDR view. (The 8-bit dither is the scene's
+``render.dither_intensity``, 1 in every Blender version and scene kind.) Nothing is
 inherited: a factory scene's view transform is AgX, which desaturates bright colours, a new
 scene's white balance differs from the factory one's, and 4.2 has no white balance at all.
 """
@@ -39,4 +40,3 @@ def configure_colour(scene, render_cfg) -> None:
         vs.use_white_balance = False
     if hasattr(vs, "use_hdr_view"):
         vs.use_hdr_view = False
-    scene.render.dither_intensity = 1.0
