@@ -6,10 +6,11 @@ Runs the same way inside Blender and with the ``bpy`` module::
     python pipeline/render.py --preset presets/quick.toml --out out/quick
 
 The installed package's ``amodal-render`` is the same command (``pipeline.cli.main``). This
-file is the one place in product code that edits ``sys.path`` (:func:`find_dependencies`): a
-Blender program runs it with its own Python, where the package is not installed, so it puts
-its own repository (and the packages ``make blender-deps`` vendored) on the path itself.
-Benchmarks that run inside Blender load this file for the same bootstrap.
+file edits ``sys.path`` (:func:`find_dependencies`), as only the add-on's Blender-side loaders
+(``blender_addon/_pipeline.py``, ``preview_job.py``) also do: a Blender program runs it with
+its own Python, where the package is not installed, so it puts its own repository (and the
+packages ``make blender-deps`` vendored) on the path itself. Benchmarks that run inside
+Blender load this file for the same bootstrap.
 """
 
 import os
