@@ -14,6 +14,7 @@ render failed.
 import importlib
 import os
 import sys
+from types import SimpleNamespace
 
 
 def _addon():
@@ -24,6 +25,19 @@ def _addon():
 
 runner = importlib.import_module(f"{_addon().__name__}._pipeline").pipeline("core.runner")  # exit codes
 BadInput = runner.BadInput
+
+
+def _as_the_camera_delivers(cfg, scene, rgb, depth, studio, pl):
+    """The batch command's camera effects ([sensor]) on the preview's RGB, drawn from the seed of the
+    image Build Scene built, so that the preview shows the pixels the dataset would hold."""
+    image_id = studio.built_image_id(scene)
+    job = next((j for j in pl.pipeline("core.plan").plan_images(cfg) if j.image_id == image_id), None)
+    if job is None:  # a scene built before image ids were recorded: no seed to draw from
+        return rgb
+    cam = scene.camera.data  # the camera as the artist left it
+    spec = SimpleNamespace(focal_mm=cam.lens, sensor_width_mm=cam.sensor_width, width=scene.render.resolution_x,
+                           height=scene.render.resolution_y)
+    return pl.pipeline("core.camera_effects").apply_camera_effects(rgb, depth, spec, cfg.sensor, job.seed)
 
 
 def main(argv) -> int:
@@ -57,7 +71,8 @@ def main(argv) -> int:
         raise BadInput(str(exc)) from None
     print("[0/2] Rendering the image", flush=True)
     with preview.only_built_rendered(scene, built), passes.settings_preserved(scene):
-        rgb, ids, _depth = passes.render_photoreal(built, cfg.render)
+        rgb, ids, depth = passes.render_photoreal(built, cfg.render)
+        rgb = _as_the_camera_delivers(cfg, scene, rgb, depth, studio, pl)
         print("[1/2] Rendering the masks", flush=True)
         keys, amodal = passes.render_amodal(built, cfg.render)
     tmp = out + ".part.npz"
