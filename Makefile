@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out/default
 BLENDER ?= blender
 
-.PHONY: demo test test-fast setup blender-deps extension bench-render bench-quality bench-inference clean
+.PHONY: demo test test-fast setup blender-deps extension pictures bench-render bench-quality bench-inference clean
 
 # The project itself installs editable (pyproject.toml: the amodal-* commands); its
 # dependencies are requirements.txt's, installed just before, and setuptools builds it in place.
@@ -38,6 +38,18 @@ blender-deps: setup
 # and validated with Blender's own extension tool: dist/amodal_studio-<version>-<platform>.zip
 extension: setup
 	$(BIN)/python -m blender_addon.build
+
+# Every picture in README.md and docs/, from the default preset at full resolution, and the
+# caption text that states their facts (docs/scripts/dataset_pictures.py). Renders into
+# $(PICTURES) from scratch: a few minutes on 2 cores.
+PICTURES ?= out/pictures
+pictures: setup
+	rm -rf $(PICTURES)
+	$(BIN)/python pipeline/render.py --preset presets/default.toml --out $(PICTURES)/default
+	$(BIN)/python -m pipeline.check $(PICTURES)/default --sheet-columns 2
+	$(BIN)/python docs/scripts/dataset_pictures.py $(PICTURES)/default
+	$(BIN)/python benchmarks/user_objects.py $(PICTURES)/objects --render
+	cp $(PICTURES)/objects/render/images/train/000001.png docs/user_objects.png
 
 bench-render: setup
 	$(BIN)/python benchmarks/render_cost.py

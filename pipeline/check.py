@@ -1,6 +1,6 @@
 """Check an exported dataset and draw pictures of it.
 
-    python -m pipeline.check DIR [--pictures OUTDIR] [--no-pictures] [--reproject-images N]
+    python -m pipeline.check DIR [--pictures OUTDIR] [--no-pictures] [--sheet-columns N] [--reproject-images N]
 
 Prints the images and instances per split and the occlusion-rate distribution in the
 paper's bins, writes overlays, a contact sheet and a histogram (default ``DIR/check/``),
@@ -29,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reproject-images", type=int, default=REPROJECT_IMAGES, metavar="N",
                    help=f"draw each exported mesh with K and its pose over its amodal mask in up to N images "
                         f"spread over the dataset (default {REPROJECT_IMAGES}; 0 skips the reprojection check)")
+    p.add_argument("--sheet-columns", type=int, default=4, metavar="N",
+                   help="overlays per row of the contact sheet (default 4)")
     p.add_argument("--target", metavar="LOW,MEDIUM,HIGH",
                    help="print the occlusion distribution's difference to this one, in percent "
                         "(e.g. the paper's ViTA-SimData: 43.50,33.69,22.81)")
@@ -103,6 +105,8 @@ def _check(argv) -> int:
             raise BadInput(str(exc)) from None
     if args.reproject_images < 0:
         raise BadInput(f"--reproject-images {args.reproject_images}: expected 0 (skip) or a number of images")
+    if args.sheet_columns < 1:
+        raise BadInput(f"--sheet-columns {args.sheet_columns}: expected at least 1")
     if not os.path.isdir(root):
         raise MissingInput(f"dataset folder not found: {root}")
     if not os.access(root, os.R_OK | os.X_OK):
@@ -117,7 +121,7 @@ def _check(argv) -> int:
 
         out = args.pictures or os.path.join(root, "check")
         try:
-            pics = write_pictures(load_dataset(root), out)
+            pics = write_pictures(load_dataset(root), out, sheet_columns=args.sheet_columns)
         except OSError as exc:  # an unwritable pictures folder (a read-only dataset): bad input, not a bad dataset
             pictures_failed = (f"error: cannot write the pictures to {out} ({exc.strerror or exc}); pass "
                                f"--pictures OUTDIR to write them elsewhere, or --no-pictures")

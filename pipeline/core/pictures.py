@@ -15,7 +15,9 @@ from .occlusion import OCCLUSION_BINS
 from .dataset import DatasetView
 from .rle import decode_checked
 
-__all__ = ["LAYERS", "instance_colour", "overlay_pixels", "overlay_image", "outline", "contact_sheet", "tile_grid", "save_picture", "occlusion_histogram",
+__all__ = ["LAYERS", "instance_colour", "overlay_pixels", "overlay_image", "outline", "font", "label_size",
+           "label_point", "draw_labels", "text_height", "text_left_middle", "contact_sheet", "tile_grid",
+           "save_picture", "occlusion_histogram",
            "write_pictures"]
 
 OCCLUDED_HATCH_PERIOD = 4  # px of the drawn picture between hatch lines
@@ -39,14 +41,71 @@ def outline(mask: np.ndarray) -> np.ndarray:
     return mask & ~inner
 
 
-def _text(draw: ImageDraw.ImageDraw, xy, text: str, fill=(255, 255, 255)) -> None:
-    """Text with a one-pixel black halo, centred on ``xy``, in Pillow's default font."""
-    font = ImageFont.load_default()
-    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=font)
-    x, y = xy[0] - (x1 + x0) / 2, xy[1] - (y1 + y0) / 2
-    for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, 1), (-1, 1), (1, -1)):
-        draw.text((x + dx, y + dy), text, fill=(0, 0, 0), font=font)
-    draw.text((x, y), text, fill=fill, font=font)
+def font(size: int) -> ImageFont.ImageFont:
+    """Pillow's own scalable font (Aileron, Pillow 10.1+ with FreeType) at ``size`` px, else its
+    fixed bitmap font: nothing is read from the system, so pictures look the same everywhere."""
+    try:
+        return ImageFont.load_default(size=size)
+    except (TypeError, ImportError, OSError):  # an older Pillow, or one built without FreeType
+        return ImageFont.load_default()
+
+
+def label_size(width: int) -> int:
+    """Label font size, px, for a picture ``width`` px wide: 10 px up to 500 px, 13 px at 640."""
+    return int(min(16, max(10, round(width / 50))))
+
+
+def text_height(draw: ImageDraw.ImageDraw, fnt) -> int:
+    """Height, px, of a line of digits and capitals in ``fnt``."""
+    x0, y0, x1, y1 = draw.textbbox((0, 0), "0123456789Ag", font=fnt)
+    return y1 - y0
+
+
+def text_left_middle(draw: ImageDraw.ImageDraw, xy, text: str, fnt, fill) -> None:
+    """``text`` starting at x = xy[0], centred vertically on y = xy[1] (any Pillow font)."""
+    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=fnt)
+    draw.text((xy[0] - x0, round(xy[1] - (y1 + y0) / 2)), text, fill=fill, font=fnt)
+
+
+def _label_box(draw: ImageDraw.ImageDraw, xy, text: str, fnt) -> tuple:
+    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=fnt)
+    w, h = x1 - x0 + 6, y1 - y0 + 4
+    x, y = round(xy[0] - w / 2), round(xy[1] - h / 2)
+    return x, y, x + w, y + h, x0, y0
+
+
+def _overlaps(a, b) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def draw_labels(draw: ImageDraw.ImageDraw, labels: list, fnt, bounds: tuple) -> None:
+    """White text on a small dark box, edged in the instance's colour, per ``(text, (x, y), colour)``:
+    centred on (x, y) or, where that box would cover one drawn before, on the nearest free
+    spot one or two box heights away, inside ``bounds`` (x0, y0, x1, y1)."""
+    placed = []
+    for text, (x, y), colour in labels:
+        box = _label_box(draw, (x, y), text, fnt)
+        h = box[3] - box[1]
+        for dx, dy in ((0, 0), (0, -h), (0, h), (-h, 0), (h, 0), (0, -2 * h), (0, 2 * h)):
+            cand = (box[0] + dx, box[1] + dy, box[2] + dx, box[3] + dy)
+            inside = cand[0] >= bounds[0] and cand[1] >= bounds[1] and cand[2] <= bounds[2] and cand[3] <= bounds[3]
+            if inside and not any(_overlaps(cand, q) for q in placed):
+                break
+        else:
+            cand = box[:4]
+        placed.append(cand)
+        draw.rectangle([cand[0], cand[1], cand[2] - 1, cand[3] - 1], fill=(20, 20, 20), outline=colour)
+        draw.text((cand[0] + 3 - box[4], cand[1] + 2 - box[5]), text, fill=(255, 255, 255), font=fnt)
+
+
+def label_point(mask: np.ndarray) -> tuple[float, float] | None:
+    """(x, y) pixel centre for a mask's label: its pixel nearest to its centroid, so the label
+    sits on the object even where the mask is concave or in pieces; None for an empty mask."""
+    ys, xs = np.nonzero(mask)
+    if not len(xs):
+        return None
+    i = int(np.argmin((xs - xs.mean()) ** 2 + (ys - ys.mean()) ** 2))
+    return xs[i] + 0.5, ys[i] + 0.5
 
 
 LAYERS = ("visible", "occluded", "amodal")
@@ -111,8 +170,8 @@ def overlay_pixels(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.nd
 
 
 def overlay_image(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.ndarray]],
-                  min_width: int = 384, title: str = "", layers=LAYERS) -> Image.Image:
-    """One image with its masks drawn over it (see ``overlay_pixels``), ids written at the visible centres.
+                  min_width: int = 384, title: str = "", layers=LAYERS, width: int | None = None) -> Image.Image:
+    """One image with its masks drawn over it (see ``overlay_pixels``), ids written at the visible parts.
 
     Args:
         rgb: (H, W, 3) uint8 photo.
@@ -120,34 +179,43 @@ def overlay_image(rgb: np.ndarray, instances: list[tuple[int, np.ndarray, np.nda
         min_width: the picture is enlarged by a whole factor until it is at least this wide, px.
         title: caption written in a bar above the picture.
         layers: which of ``LAYERS`` to draw.
+        width: resize the painted picture to this width (a contact sheet's thumbnail) before the
+            ids and title are written, so they stay legible at any size; None keeps it.
 
     Returns:
-        RGB image of size (W * s, H * s + bar).
+        RGB image of size (W * s, H * s + bar), or (width, H * width / W + bar).
     """
     h, w = rgb.shape[:2]
     s = max(1, -(-min_width // w))
-    out = overlay_pixels(rgb, instances, s, layers)
-    labels = []
-    for ann_id, amodal, visible in instances:
-        ys, xs = np.nonzero(visible if visible.any() else amodal)
-        if len(xs):
-            labels.append((str(ann_id), ((xs.mean() + 0.5) * s, (ys.mean() + 0.5) * s)))
-    bar = 14 if title else 0
-    img = Image.new("RGB", (w * s, h * s + bar), (32, 32, 32))
-    img.paste(Image.fromarray(out), (0, bar))
+    painted = Image.fromarray(overlay_pixels(rgb, instances, s, layers))
+    f = float(s)
+    if width is not None and width != painted.width:
+        painted = painted.resize((width, max(1, round(h * s * width / painted.width))), Image.LANCZOS)
+        f = width / w
+    fnt = font(label_size(painted.width))
+    img0 = Image.new("RGB", (1, 1))
+    bar = text_height(ImageDraw.Draw(img0), fnt) + 8 if title else 0
+    img = Image.new("RGB", (painted.width, painted.height + bar), (32, 32, 32))
+    img.paste(painted, (0, bar))
     draw = ImageDraw.Draw(img)
     if title:
-        draw.text((3, 1), title, fill=(230, 230, 230), font=ImageFont.load_default())
-    for text, (x, y) in labels:
-        _text(draw, (x, y + bar), text)
+        text_left_middle(draw, (4, bar / 2), title, fnt, (235, 235, 235))
+    labels = []
+    for k, (ann_id, amodal, visible) in enumerate(instances):
+        point = label_point(visible) or label_point(amodal)
+        if point is not None:
+            labels.append((str(ann_id), (point[0] * f, point[1] * f + bar), instance_colour(k)))
+    draw_labels(draw, labels, fnt, (0, bar, img.width, img.height))
     return img
 
 
-def contact_sheet(images: list[Image.Image], columns: int = 4, thumb_width: int = 256) -> Image.Image:
-    """Thumbnails of ``images`` in a grid, ``columns`` wide, each scaled to ``thumb_width`` px."""
+def contact_sheet(images: list[Image.Image], columns: int = 4, thumb_width: int = 384) -> Image.Image:
+    """``images`` in a grid, ``columns`` wide, each scaled to ``thumb_width`` px (pass thumbnails
+    drawn at that width, ``overlay_image(..., width=thumb_width)``, for legible labels)."""
     if not images:
         raise ValueError("contact_sheet needs at least one image")
-    thumbs = [im.resize((thumb_width, max(1, round(im.height * thumb_width / im.width))), Image.LANCZOS)
+    thumbs = [im if im.width == thumb_width else
+              im.resize((thumb_width, max(1, round(im.height * thumb_width / im.width))), Image.LANCZOS)
               for im in images]
     cols = min(columns, len(thumbs))
     rows = -(-len(thumbs) // cols)
@@ -175,30 +243,50 @@ def save_picture(image: Image.Image, path: str) -> None:
     image.save(path, optimize=True)
 
 
+def _nice_ceiling(n: int) -> int:
+    """The smallest of 1, 2, 5 x 10^k at least ``n`` (the histogram's y-axis top)."""
+    k = 1
+    while True:
+        for m in (1, 2, 5):
+            if m * k >= n:
+                return m * k
+        k *= 10
+
+
 def occlusion_histogram(rates: list[float], width: int = 640, height: int = 360, step: float = 0.05) -> Image.Image:
     """Histogram of occlusion rates (fractions in [0, 1]) with the paper's low/medium/high bins shaded.
 
-    Each bin's band is labelled with its instance count and share; bars are ``step`` wide.
+    A legend row above the plot gives each bin's instance count and share; bars are ``step``
+    wide, and the y axis runs to a round number above the tallest bar, so no bar reaches
+    the legend.
     """
-    left, right, top, bottom = 48, 16, 40, 36
     img = Image.new("RGB", (width, height), (255, 255, 255))
     d = ImageDraw.Draw(img)
-    font = ImageFont.load_default()
+    fnt = font(11)
+    th = text_height(d, fnt)
+    ymax_label = "0000"
+    left = 10 + d.textbbox((0, 0), ymax_label, font=fnt)[2]
+    right, top = 16, 6 + th + 8 + th + 10  # title, legend, gap
+    bottom = 8 + th + 6 + th + 6  # ticks, tick labels, axis title
     pw, ph = width - left - right, height - top - bottom
     nbars = int(round(1 / step))
     r = np.clip(np.asarray(rates, float), 0.0, 1.0)
     hist = np.bincount(np.minimum((r / step).astype(int), nbars - 1), minlength=nbars) if len(r) else np.zeros(nbars, int)
-    ymax = max(1, int(hist.max()))
+    ymax = _nice_ceiling(max(1, int(hist.max()) + 1))
 
     def x_at(f):
         return left + f * pw
 
+    text_left_middle(d, (left, 6 + th / 2), "Occlusion-rate distribution", fnt, (0, 0, 0))
     total = max(1, len(r))
+    legend_y, x = 6 + th + 8 + th / 2, left
     for name, lo, hi in OCCLUSION_BINS:
         n = int(((r >= lo) & ((r < hi) | (hi == OCCLUSION_BINS[-1][2]))).sum())
         d.rectangle([x_at(lo), top, x_at(hi), top + ph], fill=BIN_COLOURS[name])
         label = f"{name} {int(lo * 100)}-{int(hi * 100)} %: {n} ({100 * n / total:.1f} %)"
-        d.text((x_at(lo) + 3, top - 14), label, fill=(0, 0, 0), font=font)
+        d.rectangle([x, legend_y - th / 2, x + th, legend_y + th / 2], fill=BIN_COLOURS[name], outline=(120, 120, 120))
+        text_left_middle(d, (x + th + 5, legend_y), label, fnt, (0, 0, 0))
+        x += th + 5 + d.textbbox((0, 0), label, font=fnt)[2] + 18
     for i, n in enumerate(hist):
         if n:
             y = top + ph - n / ymax * ph
@@ -209,17 +297,20 @@ def occlusion_histogram(rates: list[float], width: int = 640, height: int = 360,
     d.line([left, top, left, top + ph], fill=(0, 0, 0))
     for t in range(0, 101, 10):
         d.line([x_at(t / 100), top + ph, x_at(t / 100), top + ph + 4], fill=(0, 0, 0))
-        d.text((x_at(t / 100) - 8, top + ph + 6), f"{t}", fill=(0, 0, 0), font=font)
-    for t in sorted({0, ymax // 2, ymax}):
+        tw = d.textbbox((0, 0), f"{t}", font=fnt)[2]
+        text_left_middle(d, (x_at(t / 100) - tw / 2, top + ph + 8 + th / 2), f"{t}", fnt, (0, 0, 0))
+    for t in (0, ymax // 2, ymax):
         y = top + ph - t / ymax * ph
-        d.text((4, y - 6), f"{t}", fill=(0, 0, 0), font=font)
-    d.text((left, height - 14), f"occlusion rate, % of the amodal area ({len(r)} instances)",
-           fill=(0, 0, 0), font=font)
-    d.text((left, 4), "Occlusion-rate distribution", fill=(0, 0, 0), font=font)
+        d.line([left - 4, y, left, y], fill=(0, 0, 0))
+        tw = d.textbbox((0, 0), f"{t}", font=fnt)[2]
+        text_left_middle(d, (left - 6 - tw, y), f"{t}", fnt, (0, 0, 0))
+    text_left_middle(d, (left, height - 6 - th / 2), f"occlusion rate, % of the amodal area ({len(r)} instances)",
+                     fnt, (0, 0, 0))
     return img
 
 
-def write_pictures(view: DatasetView, out_dir: str, sheet_max: int = 48, sheet_columns: int = 4) -> dict:
+def write_pictures(view: DatasetView, out_dir: str, sheet_max: int = 48, sheet_columns: int = 4,
+                   thumb_width: int = 384) -> dict:
     """Write ``overlays/<split>_<id>.png`` per image, ``contact_sheet.png`` and ``occlusion_histogram.png``.
 
     Images whose photo cannot be read are skipped (the file check reports them); masks that
@@ -245,16 +336,16 @@ def write_pictures(view: DatasetView, out_dir: str, sheet_max: int = 48, sheet_c
                 visible, _ = decode_checked(a.get("visible_mask"), rgb.shape[0], rgb.shape[1])
                 if amodal is not None and visible is not None:
                     instances.append((a.get("id"), amodal, visible))
-            pic = overlay_image(rgb, instances, title=f"{split} {im.get('id')}: {len(anns)} objects")
+            title = f"{split} {im.get('id')}: {len(anns)} objects"
             path = os.path.join(out_dir, "overlays", f"{split}_{int(im.get('id', 0)):06d}.png")
-            pic.save(path)
+            overlay_image(rgb, instances, title=title).save(path)
             overlays.append(path)
             if len(thumbs) < sheet_max:
-                thumbs.append(pic)
+                thumbs.append(overlay_image(rgb, instances, title=title, width=thumb_width))
     sheet = None
     if thumbs:
         sheet = os.path.join(out_dir, "contact_sheet.png")
-        contact_sheet(thumbs, columns=sheet_columns).save(sheet, optimize=True)
+        contact_sheet(thumbs, columns=sheet_columns, thumb_width=thumb_width).save(sheet, optimize=True)
     hist = os.path.join(out_dir, "occlusion_histogram.png")
     occlusion_histogram(rates).save(hist)
     return {"overlays": overlays, "contact_sheet": sheet, "histogram": hist}

@@ -1,0 +1,331 @@
+"""Every command in README.md and docs/*.md runs as written, in order, in a fresh copy of the repository.
+
+The commands are the lines of the pages' ```bash and ```sh blocks (a trailing backslash joins
+lines; comment lines and ``NAME=value`` lines, kept for the lines after them, are not
+commands). One copy of the working tree's files (tracked and untracked, nothing git ignores:
+no ``out/``, ``.blender-deps/`` or ``build/``) serves all pages, README first, so the docs may
+use what the README made (``out/quick``). Its ``.venv`` is this checkout's, as after ``make
+setup``; ``python`` and ``pytest`` are that environment's (an activated venv) and ``blender`` is
+the real Blender program (``shared/tools/real-blender``).
+
+Short commands run for real and must exit 0. The commands in :data:`NOT_RUN` (a long render,
+training, a GPU, a cluster, data from elsewhere, or the output of one of those) are only
+parse-checked, never counted as run: a Python command's own argument parser must accept its
+arguments (the command is started and stopped right after ``parse_args``, before any work), a
+``make`` target must expand with ``make -n`` and its Python lines parse, a pytest command must
+collect, ``blender --command`` must know its subcommand. A command this file does not know and
+that takes longer than ``SHORT_S`` fails: list it in :data:`NOT_RUN` with its reason.
+
+Cost: the short commands render the quick preset twice (bpy module and Blender program), vendor
+the Blender program's packages, check, convert and make the toy set: about 2-4 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shlex
+import shutil
+import stat
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from support import ROOT
+
+PAGES = ("README.md", "docs/addon.md", "docs/dataset.md", "docs/objects.md", "docs/scale.md", "docs/train.md")
+SHORT_S = 300  # a command not in NOT_RUN must finish within this, s
+
+_TOY_FIT = "it trains 300 steps (minutes on 2 cores)"
+_NEEDS_FIT = "it reads runs/toy/last.pt, which the toy training writes (not run: " + _TOY_FIT + ")"
+_GPU_SET = "the paper's set-up: 583 images at 640x480 and a ViT-B on a GPU (hours)"
+
+# {command as the page writes it, whitespace collapsed and comment dropped: why it is not run}
+NOT_RUN = {
+    "make demo": "it renders 4 images at 640x480 (minutes)",
+    "make test": "it is the whole test suite, which CI runs itself",
+    "make pictures": "it renders the default preset and the user-objects image at full size (minutes)",
+    ".venv/bin/python benchmarks/user_objects.py out/objects --render": "it renders a 640x480 image at 32 samples",
+    ".venv/bin/python pipeline/render.py --preset presets/vita_simdata.toml --out out/shards/$SLURM_ARRAY_TASK_ID "
+    "--shard $SLURM_ARRAY_TASK_ID/16": "a SLURM array task (583 images over 16 tasks)",
+    ".venv/bin/python -m pipeline.merge out/vita_simdata out/shards/*": "it merges the SLURM tasks' shards",
+    ".venv/bin/python -m train.fit --config train/configs/toy.toml": _TOY_FIT,
+    "python -m train.fit --config train/configs/toy.toml": _TOY_FIT,
+    ".venv/bin/python -m train.evaluate --checkpoint runs/toy/last.pt --data data/toy --out runs/toy/eval.json":
+        _NEEDS_FIT,
+    "python -m train.evaluate --checkpoint runs/toy/last.pt --data data/toy --out runs/toy/eval.json": _NEEDS_FIT,
+    ".venv/bin/python -m train.predict --checkpoint runs/toy/last.pt --data data/toy --split val --out "
+    "runs/toy/val.json": _NEEDS_FIT,
+    "python -m train.predict --checkpoint runs/toy/last.pt --data data/toy --split val --out "
+    "runs/toy/val_results.json": _NEEDS_FIT,
+    "python -m train.export --checkpoint runs/toy/last.pt --out runs/toy/model.onnx": _NEEDS_FIT,
+    ".venv/bin/python -m train.fit --config train/configs/synthetic.toml --init-from runs/cocoa_dual/last.pt":
+        "it needs a COCOA-trained model and an exported dataset",
+    "python -m train.fit --config train/configs/synthetic.toml --init-from runs/cocoa_dual/last.pt":
+        "it needs a COCOA-trained model and an exported dataset",
+    ".venv/bin/python -m train.experiment --preset presets/experiment_cpu.toml --train-config "
+    "train/configs/experiment_cpu.toml --out runs/exp_cpu --render-jobs 2": "the CPU tier end to end (about 35 minutes)",
+    "python -m train.experiment --preset presets/experiment_cpu.toml --train-config train/configs/experiment_cpu.toml "
+    "--out runs/exp_cpu --render-jobs 2": "the CPU tier end to end (about 35 minutes)",
+    ".venv/bin/python -m train.experiment --preset presets/vita_simdata.toml --train-config "
+    "train/configs/experiment_gpu.toml --out runs/exp_gpu": _GPU_SET,
+    "python -m train.experiment --preset presets/vita_simdata.toml --train-config train/configs/experiment_gpu.toml "
+    "--out runs/exp_gpu --set-train model.pretrained=weights/mae_pretrain_vit_base.pth": _GPU_SET + ", MAE weights",
+    "python -m train.experiment --dataset out/dataset --train-config train/configs/experiment_cpu.toml --out runs/exp_b":
+        "it trains on an export you already have (out/dataset)",
+    "python -m train.fit --config train/configs/cocoa.toml": "it needs COCOA and the MAE weights",
+    "python -m train.fit --config train/configs/synthetic.toml --set optim.batch_size=16 --set train.out_dir=runs/b16":
+        "it trains on an exported dataset for hours",
+    "python -m train.fit --config train/configs/synthetic.toml --resume auto": "it continues such a training run",
+    "torchrun --nproc_per_node 4 -m train.fit --config train/configs/synthetic.toml": "four GPUs",
+    "python -m train.evaluate --checkpoint runs/synthetic_dual/last.pt --data out/dataset --split val --out eval.json":
+        "it needs a trained synthetic model",
+    "python -m train.evaluate --checkpoint runs/kins_dual/last.pt --ann data/KINS/update_test_2020.json --images "
+    "data/KINS/testing/image_2 --protocol c2f": "it needs KINS and a KINS-trained model",
+    "python -m train.predict --checkpoint runs/synthetic_dual/last.pt --ann out/dataset/annotations/val.json "
+    "--images out/dataset --detections detector_results.json --out amodal_results.json":
+        "it needs a trained model and a detector's results",
+    "python -m train.export --checkpoint runs/synthetic_dual/last.pt --out model.onnx --int8 model.int8.onnx":
+        "it needs a trained synthetic model",
+    "python -m pytest tests/train -q": "the trainer's tests (minutes)",
+    ".venv/bin/python -m blender_addon.build": "it builds and validates four extension zips (minutes; fetches wheels)",
+    "blender --command extension install-file -r user_default -e dist/amodal_studio-0.1.0-linux_x64.zip":
+        "it installs the zip the build writes into Blender's user settings",
+    ".venv/bin/python pipeline/render.py --preset presets/vita_simdata.toml --out out/vita30 --num 30 --set "
+    "render.samples=1 --set render.denoise=false --set render.max_bounces=0 --set lighting.hdris=[] --set "
+    "camera.width_px=320 --set camera.height_px=240": "30 images of 15-20 objects (minutes)",
+    ".venv/bin/python pipeline/render.py --preset presets/vita_simdata.toml --out out/vita60 --num 60 --set "
+    "render.samples=1 --set render.denoise=false --set render.max_bounces=0 --set lighting.hdris=[]":
+        "60 images at 640x480 (minutes)",
+    ".venv/bin/python -m pipeline.check out/vita60 --no-pictures --target 43.50,33.69,22.81":
+        "it checks the 60-image render above",
+    "python benchmarks/render_cost.py": "a benchmark: 3 default scenes rendered several ways",
+    "python benchmarks/render_cost.py --scenes 1 --memory-scenes 10": "a benchmark: 11 default scenes",
+    **{f"python pipeline/render.py --preset presets/default.toml --num 583 --out out/s/{k} --shard {k}/4":
+       "146 images at 640x480" for k in range(1, 5)},
+    "python -m pipeline.merge out/dataset out/s/1 out/s/2 out/s/3 out/s/4": "it merges the four shards above",
+    "pip install -r requirements-farm.txt": "it would install into the shared environment (make setup installs it)",
+    "python -m pipeline.farm --preset presets/default.toml --num 583 --out out/farm --shards 8":
+        "583 images at 640x480 on Ray",
+    "python -m pipeline.farm --preset presets/default.toml --num 583 --out out/farm --shards 8 --address auto "
+    "--cpus-per-shard 4 --gpus-per-shard 1 --retries 3": "an existing Ray cluster with GPUs",
+    "python -m pipeline.farm --preset presets/default.toml --num 50000 --out /shared/amodal/big --shards 64 "
+    "--address HEAD:6379 --cpus-per-shard 16 --shard-timeout 86400": "a 64-shard run on a multi-node cluster",
+    ".venv/bin/python pipeline/render.py --preset presets/default.toml --num 50000 --out "
+    "out/shards/$SLURM_ARRAY_TASK_ID --shard $SLURM_ARRAY_TASK_ID/$N": "a SLURM array task of a 50,000-image set",
+    ".venv/bin/python -m pipeline.merge out/dataset out/shards/*": "it merges the SLURM tasks' shards",
+}
+
+_FENCE = re.compile(r"^```(\w*)\s*$")
+_ASSIGNMENT = re.compile(r"^[A-Za-z_]\w*=\S*$")
+
+# Runs a Python command until its argument parser has parsed the command line, then stops it:
+# the parse-check of a command that is not run. argv[1:] is a JSON list of ["-m" or "script",
+# target, args...]; one line of JSON per check comes back.
+_PARSE_ONLY = textwrap.dedent("""
+    import argparse, json, os, runpy, sys
+    class Parsed(BaseException):
+        pass
+    original, depth = argparse.ArgumentParser.parse_known_args, [0]
+    def parse_known_args(self, args=None, namespace=None):
+        depth[0] += 1
+        try:
+            result = original(self, args, namespace)
+        finally:
+            depth[0] -= 1
+        if depth[0] == 0:
+            raise Parsed
+        return result
+    argparse.ArgumentParser.parse_known_args = parse_known_args
+    for kind, target, *args in json.loads(sys.argv[1]):
+        sys.argv, path = [target, *args], list(sys.path)
+        try:
+            if kind == "-m":
+                runpy.run_module(target, run_name="__main__", alter_sys=True)
+            else:
+                sys.path.insert(0, os.path.dirname(os.path.abspath(target)))
+                runpy.run_path(target, run_name="__main__")
+            outcome = "it ended without parsing arguments"
+        except Parsed:
+            outcome = "parsed"
+        except SystemExit as exc:
+            outcome = f"it exited {exc.code} while parsing its arguments"
+        sys.path[:] = path
+        print(json.dumps([target, outcome]), flush=True)
+""")
+
+
+def page_commands(path: str) -> list[tuple[str, str]]:
+    """(prelude, command) per command line of the page's ```bash / ```sh blocks, in order; the
+    prelude holds the block's ``NAME=value`` lines before it."""
+    with open(path, encoding="utf-8") as fh:
+        lines = fh.read().splitlines()
+    out, block = [], None
+    for line in lines:
+        fence = _FENCE.match(line.strip())
+        if block is None:
+            if fence and fence.group(1) in ("bash", "sh"):
+                block, pending, prelude = [], "", []
+            continue
+        if line.strip() == "```":
+            block = None
+            continue
+        if line.rstrip().endswith("\\"):
+            pending += line.rstrip()[:-1] + " "
+            continue
+        command, pending = (pending + line).strip(), ""
+        if not command or command.startswith("#"):
+            continue
+        if _ASSIGNMENT.match(command):
+            prelude.append(command)
+            continue
+        out.append(("\n".join(prelude), command))
+    return out
+
+
+def normalised(command: str) -> str:
+    return " ".join(shlex.split(command, comments=True))
+
+
+@pytest.fixture(scope="module")
+def fresh_copy(tmp_path_factory, real_blender):
+    """The working tree's files in a new folder, with this checkout's installed .venv, and a
+    ``blender`` on PATH that is the real Blender program."""
+    venv = os.path.realpath(os.path.join(ROOT, ".venv"))
+    stamp = os.path.join(venv, ".installed")
+    if not os.path.exists(stamp):
+        pytest.skip(f"{venv} is not set up by make setup ({stamp} missing); run make setup first")
+    copy = tmp_path_factory.mktemp("fresh") / "amodal-studio"
+    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, check=True).stdout.decode().split("\0")
+    for rel in filter(None, files):
+        src = os.path.join(ROOT, rel)
+        if os.path.isfile(src) and not os.path.islink(src):
+            os.makedirs(os.path.dirname(copy / rel), exist_ok=True)
+            shutil.copy2(src, copy / rel)
+    os.symlink(venv, copy / ".venv")
+    # As after make setup: the requirements are older than the venv's stamp, so make does not
+    # reinstall into the shared environment.
+    old = os.stat(stamp).st_mtime - 60
+    for name in ("requirements.txt", "requirements-farm.txt"):
+        os.utime(copy / name, (old, old))
+    bindir = tmp_path_factory.mktemp("bin")
+    wrapper = bindir / "blender"
+    wrapper.write_text(f"#!/bin/sh\nexec {shlex.quote(real_blender[0])} \"$@\"\n")
+    wrapper.chmod(wrapper.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+    env = dict(os.environ, VIRTUAL_ENV=str(copy / ".venv"),
+               PATH=os.pathsep.join([str(copy / ".venv" / "bin"), str(bindir), os.environ.get("PATH", "")]))
+    env.pop("PYTHONPATH", None)
+    return copy, env
+
+
+def expanded(copy, env, prelude: str, command: str) -> list[str]:
+    """The command's words as bash expands them (variables, globs), without running it."""
+    script = f"{prelude}\nset -- {command}\nprintf '%s\\0' \"$@\""
+    out = subprocess.run(["bash", "-c", script], cwd=copy, env=env, capture_output=True, check=True).stdout
+    return out.decode().split("\0")[:-1]
+
+
+def python_target(argv: list[str]) -> list[str] | None:
+    """["-m", module, args...] or ["script", path, args...] of a Python command, or None."""
+    if os.path.basename(argv[0]).startswith("python") and len(argv) > 1:
+        return ["-m", argv[2], *argv[3:]] if argv[1] == "-m" else ["script", argv[1], *argv[2:]]
+    return None
+
+
+def parse_checks(copy, env, argv: list[str]) -> tuple[list, list[str]]:
+    """(Python parse-checks to run, problems found here) for a command that is not run."""
+    if argv[0] == "torchrun":
+        return [["-m", *argv[argv.index("-m") + 1:]]], []
+    if argv[0] == "blender" and "--python" in argv:  # the same script, run by the bpy module
+        i = argv.index("--python")
+        rest = argv[argv.index("--") + 1:] if "--" in argv else []
+        return [["script", argv[i + 1], *rest]], []
+    if argv[0] == "blender" and "--command" in argv:
+        i = argv.index("--command")
+        proc = subprocess.run([*argv[:i + 3], "--help"], cwd=copy, env=env, capture_output=True, text=True,
+                              timeout=300)
+        return [], [] if proc.returncode == 0 else [f"{shlex.join(argv[:i + 3])} --help: exit {proc.returncode}"]
+    if argv[0] == "pip":
+        proc = subprocess.run([*argv[:2], "--dry-run", *argv[2:]], cwd=copy, env=env, capture_output=True,
+                              text=True, timeout=300)
+        return [], [] if proc.returncode == 0 else [f"pip --dry-run: {proc.stderr[-500:]}"]
+    if argv[0] == "make":
+        proc = subprocess.run(["make", "-n", *argv[1:]], cwd=copy, env=env, capture_output=True, text=True,
+                              timeout=60)
+        if proc.returncode != 0:
+            return [], [f"make -n: {proc.stderr[-500:]}"]
+        checks = []
+        for line in proc.stdout.splitlines():
+            words = shlex.split(line)
+            target = python_target(words) if words else None
+            if target and target[:2] != ["-m", "pytest"]:
+                checks.append(target)
+        return checks, []
+    target = python_target(argv)
+    if argv[0] == "pytest" or target and target[:2] == ["-m", "pytest"]:
+        args = argv[1:] if argv[0] == "pytest" else argv[3:]
+        proc = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", *args], cwd=copy, env=env,
+                              capture_output=True, text=True, timeout=300)
+        return [], [] if proc.returncode == 0 else [f"pytest --collect-only: {proc.stdout[-800:]}"]
+    if target:
+        return [target], []
+    return [], ["no parse-check for this kind of command"]
+
+
+def run_page(page: str, copy, env) -> None:
+    path = copy / page
+    assert path.exists(), f"{page} is missing"
+    ran, checked, failures, checks = [], [], [], []
+    for prelude, command in page_commands(path):
+        key = normalised(command)
+        if key in NOT_RUN:
+            argv = expanded(copy, env, prelude, command)
+            todo, problems = parse_checks(copy, env, argv)
+            checks += [(command, t) for t in todo]
+            failures += [f"{page}: `{command}` (not run: {NOT_RUN[key]}): {p}" for p in problems]
+            checked.append(command)
+            continue
+        start = time.monotonic()
+        try:
+            proc = subprocess.run(["bash", "-c", f"{prelude}\n{command}"], cwd=copy, env=env, capture_output=True,
+                                  text=True, timeout=SHORT_S)
+        except subprocess.TimeoutExpired:
+            failures.append(f"{page}: `{command}` ran over {SHORT_S} s: shorten it, or list it in NOT_RUN with why")
+            continue
+        took = time.monotonic() - start
+        if proc.returncode != 0:
+            failures.append(f"{page}: `{command}` exited {proc.returncode} after {took:.0f} s:\n"
+                            f"{proc.stdout[-1500:]}\n{proc.stderr[-1500:]}")
+        ran.append(f"{took:6.1f} s  {command}")
+    if checks:
+        proc = subprocess.run([sys.executable, "-c", _PARSE_ONLY, json.dumps([t for _, t in checks])], cwd=copy,
+                              env=env, capture_output=True, text=True, timeout=600)
+        results = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("[")]
+        for (command, target), result in zip(checks, results + [None] * len(checks)):
+            if result is None or result[1] != "parsed":
+                why = result[1] if result else f"the parse-check stopped: {proc.stderr[-1500:]}"
+                failures.append(f"{page}: `{command}` (not run: {NOT_RUN[normalised(command)]}): "
+                                f"{shlex.join(target[1:])}: {why}")
+    print(f"\n{page}: ran {len(ran)}, parse-checked {len(checked)} (not run)")
+    print("\n".join(ran))
+    assert not failures, "\n\n".join(failures)
+
+
+def test_every_not_run_entry_is_a_documented_command():
+    documented = {normalised(c) for page in PAGES for _, c in page_commands(os.path.join(ROOT, page))}
+    stale = sorted(set(NOT_RUN) - documented)
+    assert not stale, f"NOT_RUN lists commands no page has any more: {stale}"
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+@pytest.mark.real_blender
+@pytest.mark.parametrize("page", PAGES)
+def test_page_commands_run_as_written(page, fresh_copy):
+    copy, env = fresh_copy
+    run_page(page, copy, env)
