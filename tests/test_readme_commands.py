@@ -130,17 +130,20 @@ _PARSE_ONLY = textwrap.dedent("""
     import argparse, json, os, runpy, sys
     class Parsed(BaseException):
         pass
-    original, depth = argparse.ArgumentParser.parse_known_args, [0]
-    def parse_known_args(self, args=None, namespace=None):
-        depth[0] += 1
-        try:
-            result = original(self, args, namespace)
-        finally:
-            depth[0] -= 1
-        if depth[0] == 0:
-            raise Parsed
-        return result
-    argparse.ArgumentParser.parse_known_args = parse_known_args
+    depth = [0]
+    def stop_after(original):
+        def parse(self, args=None, namespace=None):
+            depth[0] += 1
+            try:
+                result = original(self, args, namespace)
+            finally:
+                depth[0] -= 1
+            if depth[0] == 0:  # the command's own call, not parse_args' inner one
+                raise Parsed
+            return result
+        return parse
+    for name in ("parse_args", "parse_known_args"):
+        setattr(argparse.ArgumentParser, name, stop_after(getattr(argparse.ArgumentParser, name)))
     for kind, target, *args in json.loads(sys.argv[1]):
         sys.argv, path = [target, *args], list(sys.path)
         try:
@@ -329,3 +332,14 @@ def test_every_not_run_entry_is_a_documented_command():
 def test_page_commands_run_as_written(page, fresh_copy):
     copy, env = fresh_copy
     run_page(page, copy, env)
+
+
+def test_the_parse_check_passes_good_arguments_and_fails_a_flag_the_command_lacks():
+    checks = [["-m", "pipeline.check", "out/quick", "--no-pictures"], ["-m", "pipeline.check", "out/quick", "--nope"],
+              ["script", "pipeline/render.py", "--preset", "presets/quick.toml", "--out", "out/x", "--num", "two"]]
+    proc = subprocess.run([sys.executable, "-c", _PARSE_ONLY, json.dumps(checks)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    outcomes = [json.loads(line)[1] for line in proc.stdout.splitlines() if line.startswith("[")]
+    assert outcomes == ["parsed", "it exited 2 while parsing its arguments",
+                        "it exited 2 while parsing its arguments"], proc.stdout + proc.stderr
+    assert not os.path.exists(os.path.join(ROOT, "out", "x"))
