@@ -78,10 +78,11 @@ def _overlaps(a, b) -> bool:
     return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
-def draw_labels(draw: ImageDraw.ImageDraw, labels: list, fnt, bounds: tuple) -> None:
+def draw_labels(draw: ImageDraw.ImageDraw, labels: list, fnt, bounds: tuple) -> list[tuple]:
     """White text on a small dark box, edged in the instance's colour, per ``(text, (x, y), colour)``:
     centred on (x, y) or, where that box would cover one drawn before, on the nearest free
-    spot one or two box heights away, inside ``bounds`` (x0, y0, x1, y1)."""
+    spot one or two box heights away, inside ``bounds`` (x0, y0, x1, y1). Returns the boxes
+    drawn, (x0, y0, x1, y1) exclusive."""
     placed = []
     for text, (x, y), colour in labels:
         box = _label_box(draw, (x, y), text, fnt)
@@ -96,6 +97,7 @@ def draw_labels(draw: ImageDraw.ImageDraw, labels: list, fnt, bounds: tuple) -> 
         placed.append(cand)
         draw.rectangle([cand[0], cand[1], cand[2] - 1, cand[3] - 1], fill=(20, 20, 20), outline=colour)
         draw.text((cand[0] + 3 - box[4], cand[1] + 2 - box[5]), text, fill=(255, 255, 255), font=fnt)
+    return placed
 
 
 def label_point(mask: np.ndarray) -> tuple[float, float] | None:
