@@ -66,8 +66,8 @@ def _ids(ids: list) -> str:
 
 def _sampling(cfg: dict) -> str:
     r = cfg["render"]
-    adaptive = f"adaptive, threshold {r['adaptive_threshold']:g}, " if r.get("adaptive_threshold", 0) > 0 else ""
-    return f"Cycles, {adaptive}at most {r['samples']} samples, {'denoised' if r['denoise'] else 'undenoised'}"
+    adaptive = f" (adaptive, threshold {r['adaptive_threshold']:g})" if r.get("adaptive_threshold", 0) > 0 else ""
+    return f"Cycles, at most {r['samples']} samples{adaptive}, {'denoised' if r['denoise'] else 'undenoised'}"
 
 
 def _paragraph(text: str) -> str:
