@@ -40,16 +40,19 @@ extension: setup
 	$(BIN)/python -m blender_addon.build
 
 # Every picture in README.md and docs/, from the default preset at full resolution, and the
-# caption text that states their facts (docs/scripts/dataset_pictures.py). Renders into
-# $(PICTURES) from scratch: a few minutes on 2 cores.
+# caption text that states their facts (docs/scripts/dataset_pictures.py); the add-on's two
+# screenshots come from the real Blender GUI (tests/addon/picture.py). Renders into
+# $(PICTURES) from scratch: tens of minutes on 2 cores.
 PICTURES ?= out/pictures
 pictures: setup
 	rm -rf $(PICTURES)
-	$(BIN)/python pipeline/render.py --preset presets/default.toml --out $(PICTURES)/default
-	$(BIN)/python -m pipeline.check $(PICTURES)/default --sheet-columns 2
-	$(BIN)/python docs/scripts/dataset_pictures.py $(PICTURES)/default
+	$(BIN)/python pipeline/render.py --preset presets/default.toml --out $(PICTURES)/dataset
+	$(BIN)/python -m pipeline.check $(PICTURES)/dataset --sheet-columns 2
+	$(BIN)/python docs/scripts/dataset_pictures.py $(PICTURES)/dataset
 	$(BIN)/python benchmarks/user_objects.py $(PICTURES)/objects --render
 	cp $(PICTURES)/objects/render/images/train/000001.png docs/user_objects.png
+	$(BIN)/python tests/addon/picture.py browser docs/browser.png --dataset $(PICTURES)/dataset
+	$(BIN)/python tests/addon/picture.py scene docs/scene.png --preset presets/quick.toml
 
 bench-render: setup
 	$(BIN)/python benchmarks/render_cost.py

@@ -20,11 +20,6 @@ from support import ROOT
 DOCS = os.path.join(ROOT, "docs")
 PAGES = [os.path.join(ROOT, "README.md")] + sorted(
     os.path.join(DOCS, f) for f in os.listdir(DOCS) if f.endswith(".md"))
-# Pictures shown that make pictures does not make yet, and why (each is a known gap, reported as such).
-NOT_MADE_YET = {
-    "scene.png": "the add-on's screenshot script (issue 26 item 8) has not landed; tests/addon/gui_session.py took it",
-    "browser.png": "the add-on's screenshot script (issue 26 item 8) has not landed; tests/addon/gui_session.py took it",
-}
 MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|tmp|root|home|opt|var/folders)/")
 
 
@@ -79,9 +74,8 @@ def test_every_picture_shown_is_made_by_make_pictures():
         for target in re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", _text(page)):
             shown[os.path.basename(target)] = page
     assert shown, "no pictures found"
-    missing = sorted(set(shown) - made - set(NOT_MADE_YET))
+    missing = sorted(set(shown) - made)
     assert not missing, f"pictures no step of make pictures makes: {missing}"
-    assert not set(NOT_MADE_YET) & made, f"make pictures makes them now: drop them from NOT_MADE_YET"
     for name in shown:
         assert os.path.exists(os.path.join(DOCS, name)), f"docs/{name} is shown but missing"
 

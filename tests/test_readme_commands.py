@@ -108,6 +108,12 @@ NOT_RUN = {
     **{f"python pipeline/render.py --preset presets/default.toml --num 583 --out out/s/{k} --shard {k}/4":
        "146 images at 640x480" for k in range(1, 5)},
     "python -m pipeline.merge out/dataset out/s/1 out/s/2 out/s/3 out/s/4": "it merges the four shards above",
+    ".venv/bin/python tests/addon/picture.py browser docs/browser.png --dataset out/pictures/dataset":
+        "a session of the real Blender GUI (minutes) on make pictures' dataset",
+    ".venv/bin/python tests/addon/picture.py scene docs/scene.png --preset presets/quick.toml":
+        "a session of the real Blender GUI (minutes)",
+    "python -m train.fit --config train/configs/synthetic.toml --resume auto --set optim.lr=1e-6 --allow-change "
+    "optim.lr": "it continues a synthetic training run",
     "pip install -r requirements-farm.txt": "it would install into the shared environment (make setup installs it)",
     "python -m pipeline.farm --preset presets/default.toml --num 583 --out out/farm --shards 8":
         "583 images at 640x480 on Ray",
