@@ -51,6 +51,8 @@ pictures: setup
 	$(BIN)/python docs/scripts/dataset_pictures.py $(PICTURES)/dataset
 	$(BIN)/python benchmarks/user_objects.py $(PICTURES)/objects --render
 	cp $(PICTURES)/objects/render/images/train/000001.png docs/user_objects.png
+	$(BIN)/python benchmarks/family_sheets.py --out docs/families.png
+	$(BIN)/python benchmarks/camera_effects_picture.py --out docs/camera_effects.png
 	$(BIN)/python tests/addon/picture.py browser docs/browser.png --dataset $(PICTURES)/dataset
 	$(BIN)/python tests/addon/picture.py scene docs/scene.png --preset presets/quick.toml
 

@@ -37,7 +37,7 @@ import pytest
 
 from support import ROOT
 
-PAGES = ("README.md", "docs/addon.md", "docs/dataset.md", "docs/objects.md", "docs/scale.md", "docs/train.md")
+PAGES = ("README.md", *sorted(f"docs/{f}" for f in os.listdir(os.path.join(ROOT, "docs")) if f.endswith(".md")))
 SHORT_S = 300  # a command not in NOT_RUN must finish within this, s
 
 _TOY_FIT = "it trains 300 steps (minutes on 2 cores)"
@@ -219,11 +219,17 @@ def fresh_copy(tmp_path_factory, real_blender):
             os.makedirs(os.path.dirname(copy / rel), exist_ok=True)
             shutil.copy2(src, copy / rel)
     os.symlink(venv, copy / ".venv")
-    # As after make setup: the requirements are older than the venv's stamp, so make does not
-    # reinstall into the shared environment.
+    # As after make setup: what the venv's stamp depends on is older than the stamp, so make
+    # does not reinstall into this checkout's environment (which the copy's .venv links to).
+    with open(copy / "Makefile", encoding="utf-8") as fh:
+        rule = re.search(r"^\$\(VENV\)/\.installed:(.*)$", fh.read(), re.M)
     old = os.stat(stamp).st_mtime - 60
-    for name in ("requirements.txt", "requirements-farm.txt"):
-        os.utime(copy / name, (old, old))
+    for name in rule.group(1).split() if rule else ():
+        if (copy / name).exists():
+            os.utime(copy / name, (old, old))
+    if subprocess.run(["make", "-q", ".venv/.installed"], cwd=copy, capture_output=True).returncode != 0:
+        pytest.fail("make would set up the copy's .venv again, which is this checkout's: the Makefile's stamp rule "
+                    "changed; teach fresh_copy its prerequisites", pytrace=False)
     bindir = tmp_path_factory.mktemp("bin")
     wrapper = bindir / "blender"
     wrapper.write_text(f"#!/bin/sh\nexec {shlex.quote(real_blender[0])} \"$@\"\n")
