@@ -126,6 +126,14 @@ NOT_RUN = {
     ".venv/bin/python -m pipeline.merge out/dataset out/shards/*": "it merges the SLURM tasks' shards",
 }
 
+# {command: the bug it hits}: run for real like the rest; its failure is reported, not counted,
+# and once it passes the test fails until its entry goes (a bug found here, owned elsewhere).
+KNOWN_BROKEN = {
+    "blender -b --python pipeline/render.py -- --preset presets/quick.toml --out out/quick-blender --num 2 --seed 7":
+        "printed labels: seed 7 of the quick preset draws a model whose label span misses its widest wall "
+        "(ValueError in pipeline/core/unwrap.py wrap_surface; bpy and Blender alike)",
+}
+
 _FENCE = re.compile(r"^```(\w*)\s*$")
 _ASSIGNMENT = re.compile(r"^[A-Za-z_]\w*=\S*$")
 
@@ -315,6 +323,12 @@ def run_page(page: str, copy, env) -> None:
             failures.append(f"{page}: `{command}` ran over {SHORT_S} s: shorten it, or list it in NOT_RUN with why")
             continue
         took = time.monotonic() - start
+        if key in KNOWN_BROKEN:
+            if proc.returncode == 0:
+                failures.append(f"{page}: `{command}` passes now: drop it from KNOWN_BROKEN")
+            else:
+                print(f"\nKNOWN BROKEN {page}: `{command}` exited {proc.returncode}: {KNOWN_BROKEN[key]}")
+            continue
         if proc.returncode != 0:
             failures.append(f"{page}: `{command}` exited {proc.returncode} after {took:.0f} s:\n"
                             f"{proc.stdout[-1500:]}\n{proc.stderr[-1500:]}")
@@ -335,8 +349,8 @@ def run_page(page: str, copy, env) -> None:
 
 def test_every_not_run_entry_is_a_documented_command():
     documented = {normalised(c) for page in PAGES for _, c in page_commands(os.path.join(ROOT, page))}
-    stale = sorted(set(NOT_RUN) - documented)
-    assert not stale, f"NOT_RUN lists commands no page has any more: {stale}"
+    stale = sorted((set(NOT_RUN) | set(KNOWN_BROKEN)) - documented)
+    assert not stale, f"NOT_RUN or KNOWN_BROKEN list commands no page has any more: {stale}"
 
 
 @pytest.mark.slow

@@ -67,7 +67,9 @@ def _ids(ids: list) -> str:
 def _sampling(cfg: dict) -> str:
     r = cfg["render"]
     adaptive = f" (adaptive, threshold {r['adaptive_threshold']:g})" if r.get("adaptive_threshold", 0) > 0 else ""
-    return f"Cycles, at most {r['samples']} samples{adaptive}, {'denoised' if r['denoise'] else 'undenoised'}"
+    sensor = cfg.get("sensor", {})
+    camera = ", through the default camera's effects (docs/camera.md)" if sensor.get("enabled") else ""
+    return f"Cycles, at most {r['samples']} samples{adaptive}, {'denoised' if r['denoise'] else 'undenoised'}{camera}"
 
 
 def _paragraph(text: str) -> str:
