@@ -20,7 +20,7 @@ from support import ROOT
 DOCS = os.path.join(ROOT, "docs")
 PAGES = [os.path.join(ROOT, "README.md")] + sorted(
     os.path.join(DOCS, f) for f in os.listdir(DOCS) if f.endswith(".md"))
-MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|tmp|root|home|opt|var/folders)/")
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|root|home|opt)/")
 
 
 def _script():

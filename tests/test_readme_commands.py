@@ -114,6 +114,14 @@ NOT_RUN = {
         "a session of the real Blender GUI (minutes)",
     "python -m train.fit --config train/configs/synthetic.toml --resume auto --set optim.lr=1e-6 --allow-change "
     "optim.lr": "it continues a synthetic training run",
+    "bash benchmarks/gpu_check.sh --out gpu_report": "every GPU measurement, on a CUDA machine",
+    "bash benchmarks/gpu_check.sh --dry-run --out /tmp/gc": "the GPU check's every step on the CPU (minutes)",
+    "python -m train.predict --checkpoint model.onnx --ann frames.json --images frames --visible "
+    "segmenter_results.json --score-threshold 0.5 --out amodal_results.json":
+        "it needs an exported model, a robot's frames and a segmenter's results",
+    "python -m train.predict --checkpoint model.onnx --ann frames.json --images frames --yolo "
+    "runs/segment/predict/labels --score-threshold 0.5 --out amodal_results.json":
+        "it needs an exported model, a robot's frames and a YOLO run's labels",
     "pip install -r requirements-farm.txt": "it would install into the shared environment (make setup installs it)",
     "python -m pipeline.farm --preset presets/default.toml --num 583 --out out/farm --shards 8":
         "583 images at 640x480 on Ray",
@@ -279,6 +287,9 @@ def parse_checks(copy, env, argv: list[str]) -> tuple[list, list[str]]:
         proc = subprocess.run([*argv[:2], "--dry-run", *argv[2:]], cwd=copy, env=env, capture_output=True,
                               text=True, timeout=300)
         return [], [] if proc.returncode == 0 else [f"pip --dry-run: {proc.stderr[-500:]}"]
+    if argv[0] == "bash" and len(argv) > 1:  # a shell script: its syntax
+        proc = subprocess.run(["bash", "-n", argv[1]], cwd=copy, env=env, capture_output=True, text=True, timeout=60)
+        return [], [] if proc.returncode == 0 else [f"bash -n {argv[1]}: {proc.stderr[-500:]}"]
     if argv[0] == "make":
         proc = subprocess.run(["make", "-n", *argv[1:]], cwd=copy, env=env, capture_output=True, text=True,
                               timeout=60)

@@ -35,7 +35,8 @@ sys.path.insert(0, ROOT)
 from PIL import Image  # noqa: E402
 from PIL import ImageDraw  # noqa: E402
 
-from pipeline.core.checks import OCCLUSION_BINS, load_dataset, occlusion_bin  # noqa: E402
+from pipeline.core.checks import load_dataset  # noqa: E402
+from pipeline.core.occlusion import OCCLUSION_BINS, dataset_bin  # noqa: E402
 from pipeline.core.pictures import font, label_size, text_height, text_left_middle  # noqa: E402
 
 MAX_RATE = 0.85  # the example instance must still show this much of itself: 15 %
@@ -192,7 +193,7 @@ def main(argv=None) -> int:
         cfg = tomllib.load(fh)
     split, im, ann = pick_example(view)
     rates = [a["occlude_rate"] for s in view.splits for _, anns in view.image_annotations(s) for a in anns]
-    bins = {n: 100 * sum(occlusion_bin(r) == n for r in rates) / max(1, len(rates)) for n, _, _ in OCCLUSION_BINS}
+    bins = {n: 100 * sum(dataset_bin(r) == n for r in rates) / max(1, len(rates)) for n, _, _ in OCCLUSION_BINS}
     os.makedirs(args.docs, exist_ok=True)
     example_picture(args.dataset, check_dir, split, im).save(os.path.join(args.docs, "example.png"), optimize=True)
     for name in ("contact_sheet.png", "occlusion_histogram.png"):
