@@ -86,9 +86,6 @@ NOT_RUN = {
         "it needs a trained synthetic model",
     "python -m train.evaluate --checkpoint runs/kins_dual/last.pt --ann data/KINS/update_test_2020.json --images "
     "data/KINS/testing/image_2 --protocol c2f": "it needs KINS and a KINS-trained model",
-    "python -m train.predict --checkpoint runs/synthetic_dual/last.pt --ann out/dataset/annotations/val.json "
-    "--images out/dataset --detections detector_results.json --out amodal_results.json":
-        "it needs a trained model and a detector's results",
     "python -m train.export --checkpoint runs/synthetic_dual/last.pt --out model.onnx --int8 model.int8.onnx":
         "it needs a trained synthetic model",
     "python -m pytest tests/train -q": "the trainer's tests (minutes)",
