@@ -74,6 +74,7 @@ def test_a_tinted_darker_chart_is_corrected_by_gains_fitted_on_its_neutrals_and_
 
 
 @pytest.mark.blender
+@pytest.mark.slow
 def test_the_colour_benchmark_runs_small_and_prints_its_figures(bpy_module, capsys):
     from benchmarks.colour import main
 
