@@ -7,8 +7,15 @@ answers "could any fill level reach a target distribution if objects just overla
 random?", which the physics runs cannot (settling objects slide into gaps rather than
 overlap). Pure numpy; a few seconds per row.
 
+``--mix`` draws each rectangle from a weighted mix of the procedural families' lying-down
+top-view outlines (``OUTLINES``: each family's generator ranges from pipeline/core/assets.py,
+a can or bottle as the rectangle of its side view), to rank candidate mixes for
+``presets/vita_simdata.toml`` before measuring them with the physics
+(benchmarks/occlusion_mix.py).
+
     python benchmarks/occlusion_model.py                      # compact and long objects, 5 fill levels
     python benchmarks/occlusion_model.py --length 150,300 --aspect 0.15,0.35 --count 17
+    python benchmarks/occlusion_model.py --mix slim_box:2,can,bottle,carton --bin 430,580 --scales 0.8,0.9,1.0
 """
 
 from __future__ import annotations
@@ -22,18 +29,47 @@ from pipeline.core.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bi
 PAPER = tuple(PAPER_BIN_SHARES[name] for name, _, _ in OCCLUSION_BINS)
 
 
+def _ratio(length, aspect):
+    """An outline drawn as a length (mm) and a width as a share of it."""
+    return lambda rng: (lambda ln: (ln, rng.uniform(*aspect) * ln))(rng.uniform(*length))
+
+
+def _sides(length, width):
+    """An outline drawn as a length and a width, both in mm (a revolved body: height, diameter)."""
+    return lambda rng: (rng.uniform(*length), rng.uniform(*width))
+
+
+# Each family's top-view outline lying down, (length, width) mm, from its generator's ranges.
+OUTLINES = {
+    "can": _sides((70, 160), (52, 84)), "bottle": _sides((120, 180), (50, 80)),
+    "box": _ratio((60, 160), (0.4, 0.9)), "jar": _sides((70, 130), (70, 110)),
+    "mug": _sides((80, 105), (70, 94)), "cup": _sides((70, 110), (64, 90)),
+    "tube": _sides((100, 180), (30, 60)), "pouch": _sides((100, 180), (70, 130)),
+    "carton": _ratio((160, 300), (0.2, 0.45)), "tall_bottle": _sides((220, 320), (60, 84)),
+    "canister": _sides((180, 260), (70, 84)), "slim_box": _ratio((200, 330), (0.12, 0.22)),
+}
+
+
 def occlusion_rates(count: int, length_mm: tuple, aspect: tuple, bin_mm: tuple, trials: int,
                     rng: np.random.Generator, px_mm: float = 2.0) -> np.ndarray:
-    """Occlusion rates of every rectangle over ``trials`` random bins."""
+    """Occlusion rates of every rectangle over ``trials`` random bins (one shape range)."""
+    return mix_rates(count, [_ratio(length_mm, aspect)], [1.0], bin_mm, trials, rng, px_mm)
+
+
+def mix_rates(count: int, outlines: list, weights: list, bin_mm: tuple, trials: int,
+              rng: np.random.Generator, px_mm: float = 2.0) -> np.ndarray:
+    """Occlusion rates of every rectangle over ``trials`` random bins, each rectangle's outline
+    (a callable ``rng -> (length, width)``, mm) drawn from ``outlines`` with ``weights``."""
     h, w = bin_mm
+    p = np.asarray(weights, float) / np.sum(weights)
     yy, xx = np.mgrid[0:h:px_mm, 0:w:px_mm]
     rates = []
     for _ in range(trials):
         cover = np.zeros(xx.shape, bool)
         masks = []
         for _ in range(count):
-            ln = rng.uniform(*length_mm)
-            wd = rng.uniform(*aspect) * ln
+            # one outline draws nothing extra, so the single-shape rows stay as they were measured
+            ln, wd = outlines[int(rng.choice(len(outlines), p=p)) if len(outlines) > 1 else 0](rng)
             # centres keep two thirds of the length inside the bin (the middle, for one larger than it)
             cx = rng.uniform(min(ln / 3, w / 2), max(w - ln / 3, w / 2))
             cy = rng.uniform(min(ln / 3, h / 2), max(h - ln / 3, h / 2))
@@ -55,6 +91,23 @@ def shares(rates: np.ndarray) -> tuple:
     return tuple(100.0 * counts[name] / n if n else float("nan") for name, _, _ in OCCLUSION_BINS)
 
 
+def parse_mix(text: str) -> tuple[list, list]:
+    """``"slim_box:2,can,bottle"`` -> (family names, weights); a family without a weight weighs 1."""
+    names, weights = [], []
+    for part in text.split(","):
+        name, _, weight = part.strip().partition(":")
+        if name not in OUTLINES:
+            raise argparse.ArgumentTypeError(f"--mix: unknown family {name!r} (one of {', '.join(OUTLINES)})")
+        try:
+            weights.append(float(weight) if weight else 1.0)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--mix: weight of {name!r} is not a number: {weight!r}") from None
+        if weights[-1] <= 0:
+            raise argparse.ArgumentTypeError(f"--mix: weight of {name!r} must be positive")
+        names.append(name)
+    return names, weights
+
+
 def _pair(text: str) -> tuple:
     a, b = (float(x) for x in text.split(","))
     return a, b
@@ -67,6 +120,8 @@ def main(argv=None) -> int:
                    help="object length range, mm (repeatable; default 60,160 and 150,300)")
     p.add_argument("--aspect", type=_pair, action="append", metavar="MIN,MAX",
                    help="width / length range, one per --length (default 0.4,0.9 and 0.15,0.35)")
+    p.add_argument("--mix", type=parse_mix, action="append", metavar="FAMILY[:WEIGHT],...",
+                   help="a weighted mix of the families' outlines instead of --length / --aspect (repeatable)")
     p.add_argument("--bin", type=_pair, default=(270.0, 360.0), metavar="H,W", help="base bin size, mm")
     p.add_argument("--scales", default="1.0,1.4,1.8,2.2,2.6", help="bin scale factors (fill levels) to try")
     p.add_argument("--trials", type=int, default=25, help="random bins per row (default 25)")
@@ -79,14 +134,21 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(a.seed)
     print(f"{a.count} objects per bin, {a.trials} bins per row; paper (ViTA-SimData): "
           f"{PAPER[0]:.2f} / {PAPER[1]:.2f} / {PAPER[2]:.2f} % low / medium / high")
-    print("| length mm | width / length | bin mm | low % | medium % | high % | largest gap |")
-    print("|---|---|---|---|---|---|---|")
-    for ln, asp in zip(lengths, aspects):
+    if a.mix:
+        groups = [(", ".join(f"{n}:{w:g}" for n, w in zip(*m)), [OUTLINES[n] for n in m[0]], m[1]) for m in a.mix]
+        print("| mix | bin mm | low % | medium % | high % | largest gap |")
+        print("|---|---|---|---|---|---|")
+    else:
+        groups = [(f"{ln[0]:.0f}-{ln[1]:.0f} | {asp[0]:.2f}-{asp[1]:.2f}", [_ratio(ln, asp)], [1.0])
+                  for ln, asp in zip(lengths, aspects)]
+        print("| length mm | width / length | bin mm | low % | medium % | high % | largest gap |")
+        print("|---|---|---|---|---|---|---|")
+    for label, outlines, weights in groups:
         for s in (float(x) for x in a.scales.split(",")):
             box = (a.bin[0] * s, a.bin[1] * s)
-            got = shares(occlusion_rates(a.count, ln, asp, box, a.trials, rng))
+            got = shares(mix_rates(a.count, outlines, weights, box, a.trials, rng))
             gap = max(abs(g - t) for g, t in zip(got, PAPER))
-            print(f"| {ln[0]:.0f}-{ln[1]:.0f} | {asp[0]:.2f}-{asp[1]:.2f} | {box[1]:.0f} x {box[0]:.0f} | "
+            print(f"| {label} | {box[1]:.0f} x {box[0]:.0f} | "
                   f"{got[0]:.1f} | {got[1]:.1f} | {got[2]:.1f} | {gap:.1f} |", flush=True)
     return 0
 

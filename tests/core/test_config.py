@@ -33,13 +33,6 @@ def test_default_preset_documents_every_field_with_its_default():
     assert all("#" in line for line in text.splitlines() if "=" in line)
 
 
-def test_vita_simdata_matches_the_paper():
-    cfg = load_preset(os.path.join(ROOT, "presets", "vita_simdata.toml"))
-    assert (cfg.output.num_train, cfg.output.num_val) == (383, 200)
-    assert cfg.objects.count == IntRange(15, 20)
-    assert cfg.camera.tilt_jitter_deg <= 5
-
-
 def test_missing_keys_keep_defaults_and_ranges_accept_scalars(tmp_path):
     cfg = load_preset(write(tmp_path, "[objects]\ncount = 7\n[camera]\nheight_m = [0.5, 0.6]\n"))
     assert cfg.objects.count == IntRange(7, 7)

@@ -26,3 +26,25 @@ def test_command_prints_a_row_per_scale(capsys):
     assert main(["--trials", "2", "--scales", "1.0,2.0", "--length", "60,160", "--aspect", "0.4,0.9"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 60-160")]
     assert len(rows) == 2
+
+
+def test_mix_draws_each_family_by_weight():
+    from benchmarks.occlusion_model import OUTLINES, mix_rates, parse_mix
+
+    assert parse_mix("slim_box:3,can") == (["slim_box", "can"], [3.0, 1.0])
+    for bad in ("spoon", "can:x", "can:0"):
+        with pytest.raises(Exception, match="--mix"):
+            parse_mix(bad)
+    # Two objects, each drawn "huge" (far larger than the bin) with probability p, else a can,
+    # in random order: one of two huge ones is hidden whole, and a can is when a huge one lies
+    # on it (half the time), so p / 2 of all instances are hidden whole.
+    huge = lambda rng: (5000.0, 5000.0)  # noqa: E731
+    for weight, p in ((1.0, 0.5), (3.0, 0.75)):
+        rates = mix_rates(2, [huge, OUTLINES["can"]], [weight, 1.0], (270, 360), 1000, np.random.default_rng(0))
+        assert np.mean(rates == 1.0) == pytest.approx(p / 2, abs=0.03)
+
+def test_mix_command_prints_a_row_per_mix_and_scale(capsys):
+    assert main(["--trials", "2", "--scales", "1.0,2.0", "--mix", "slim_box:2,can,bottle,carton", "--mix", "can"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| slim_box:2, can:1")
+            or line.startswith("| can:1 |")]
+    assert len(rows) == 4
