@@ -92,14 +92,10 @@ NOT_RUN = {
     ".venv/bin/python -m blender_addon.build": "it builds and validates four extension zips (minutes; fetches wheels)",
     "blender --command extension install-file -r user_default -e dist/amodal_studio-0.1.0-linux_x64.zip":
         "it installs the zip the build writes into Blender's user settings",
-    ".venv/bin/python pipeline/render.py --preset presets/vita_simdata.toml --out out/vita30 --num 30 --set "
-    "render.samples=1 --set render.denoise=false --set render.max_bounces=0 --set lighting.hdris=[] --set "
-    "camera.width_px=320 --set camera.height_px=240": "30 images of 15-20 objects (minutes)",
-    ".venv/bin/python pipeline/render.py --preset presets/vita_simdata.toml --out out/vita60 --num 60 --set "
-    "render.samples=1 --set render.denoise=false --set render.max_bounces=0 --set lighting.hdris=[]":
-        "60 images at 640x480 (minutes)",
-    ".venv/bin/python -m pipeline.check out/vita60 --no-pictures --target 43.50,33.69,22.81":
-        "it checks the 60-image render above",
+    ".venv/bin/python benchmarks/occlusion_mix.py --mix preset --mix slim --num 60 --seeds 2025,7 --per-family":
+        "a benchmark: 240 images of 15-20 objects (an hour on 2 cores)",
+    ".venv/bin/python benchmarks/occlusion_mix.py --mix mix_50 --mix tubes_50 --num 20 --seeds 2025 --per-family":
+        "a benchmark: 40 images of 15-20 objects (minutes)",
     "python benchmarks/render_cost.py": "a benchmark: 3 default scenes rendered several ways",
     "python benchmarks/render_cost.py --scenes 1 --memory-scenes 10": "a benchmark: 11 default scenes",
     **{f"python pipeline/render.py --preset presets/default.toml --num 583 --out out/s/{k} --shard {k}/4":
