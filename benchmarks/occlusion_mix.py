@@ -29,9 +29,10 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from pipeline.core.checks import OCCLUSION_BINS, check_dataset, occlusion_bin  # noqa: E402
+from pipeline.core.checks import check_dataset  # noqa: E402
+from pipeline.core.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bin_counts  # noqa: E402
 
-PAPER = (43.50, 33.69, 22.81)  # ViTA-SimData, % low / medium / high (REFERENCE.md)
+PAPER = tuple(PAPER_BIN_SHARES[name] for name, _, _ in OCCLUSION_BINS)  # ViTA-SimData, % low / medium / high
 # The cheapest photoreal settings: the masks, poses and physics are untouched.
 CHEAP = ("render.samples=1", "render.denoise=false", "render.max_bounces=0", "lighting.hdris=[]")
 
@@ -112,12 +113,9 @@ def family_rates(out: str) -> dict:
 
 
 def shares(rates) -> list[float]:
-    """Percent of ``rates`` in each of ``OCCLUSION_BINS``."""
-    names = [n for n, _, _ in OCCLUSION_BINS]
-    counts = {n: 0 for n in names}
-    for r in rates:
-        counts[occlusion_bin(r)] += 1
-    return [100.0 * counts[n] / max(len(rates), 1) for n in names]
+    """Percent of ``rates`` in each of ``OCCLUSION_BINS``, as the checker bins them."""
+    counts = dataset_bin_counts(list(rates))
+    return [100.0 * counts[name] / max(len(rates), 1) for name, _, _ in OCCLUSION_BINS]
 
 
 def row(label: str, images: int, rates) -> str:
