@@ -73,18 +73,22 @@ def _wrap_u(u: np.ndarray) -> np.ndarray:
 def wrap_surface(mesh: trimesh.Trimesh, span: tuple) -> PrintSurface:
     """A label around the straight wall of a revolved body (can, bottle, jar).
 
-    The label covers ``span`` (object z, m) where it lies on the wall of largest radius,
-    and goes once around: u is the angle, v the height, both isometric on the faceted wall.
+    The label covers ``span`` (object z, m) where it lies on the wall of largest radius
+    within the span (a jar's lid may be wider than its body), and goes once around: u is
+    the angle, v the height, both isometric on the faceted wall.
     """
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     r = np.hypot(v[:, 0], v[:, 1])
-    wall = r >= r.max() * (1 - 1e-6)
+    fz = v[f, 2]  # the faces that reach into the span (a wall's vertices may lie only at its ends)
+    touching = f[(fz.max(1) > span[0]) & (fz.min(1) < span[1])].ravel()
+    r_wall = r[touching].max() if len(touching) else r.max()
+    wall = np.abs(r - r_wall) <= r_wall * 1e-6
     z_wall = v[wall, 2]
     lo, hi = max(span[0], z_wall.min()), min(span[1], z_wall.max())
     if not hi > lo:
         raise ValueError(f"label span {span} misses the wall ({z_wall.min():.4f}..{z_wall.max():.4f} m)")
     sections = int(np.sum(wall & (np.abs(v[:, 2] - z_wall.min()) < 1e-9)))
-    perimeter = sections * 2.0 * r.max() * np.sin(np.pi / sections)
+    perimeter = sections * 2.0 * r_wall * np.sin(np.pi / sections)
     theta = np.mod(np.arctan2(v[:, 1], v[:, 0]), 2.0 * np.pi)
     u = _wrap_u((theta / (2.0 * np.pi))[f])
     vv = ((v[:, 2] - lo) / (hi - lo))[f]

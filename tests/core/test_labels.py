@@ -159,3 +159,20 @@ def test_labels_take_no_draws_from_the_scene():
         assert (a.material.kind, a.material.metallic, a.material.roughness) == \
                (b.material.kind, b.material.metallic, b.material.roughness)
     assert any(o.material.label is not None for o in on.objects)
+
+
+
+def test_every_jar_gets_its_label_around_the_body_even_under_a_wider_lid():
+    """Some jars have a lid wider than their body, and a body wall whose vertices lie only at its
+    two ends: the label still goes around the widest wall its span reaches, the body's."""
+    for seed in (1, 3, 6, 7):
+        for split in ("train", "val"):
+            objects = ObjectsConfig(families=("jar",))
+            for jar in build_library(objects, seed, split):
+                v, f = np.asarray(jar.mesh.vertices), np.asarray(jar.mesh.faces)
+                lo, hi = jar.mesh.metadata["regions"]["label"]
+                fz = v[f, 2]
+                reach = f[(fz.max(1) > lo) & (fz.min(1) < hi)].ravel()
+                r_body = np.hypot(v[reach, 0], v[reach, 1]).max()
+                width = print_surface(jar).size_m[0] * jar.scale
+                assert 2 * np.pi * r_body * 0.97 < width <= 2 * np.pi * r_body + 1e-4, jar.name
