@@ -129,11 +129,7 @@ NOT_RUN = {
 
 # {command: the bug it hits}: run for real like the rest; its failure is reported, not counted,
 # and once it passes the test fails until its entry goes (a bug found here, owned elsewhere).
-KNOWN_BROKEN = {
-    "blender -b --python pipeline/render.py -- --preset presets/quick.toml --out out/quick-blender --num 2 --seed 7":
-        "printed labels: seed 7 of the quick preset draws a model whose label span misses its widest wall "
-        "(ValueError in pipeline/core/unwrap.py wrap_surface; bpy and Blender alike)",
-}
+KNOWN_BROKEN: dict = {}
 
 _FENCE = re.compile(r"^```(\w*)\s*$")
 _ASSIGNMENT = re.compile(r"^[A-Za-z_]\w*=\S*$")
