@@ -127,11 +127,9 @@ are): the chosen image of the dataset, exactly as the batch command builds it"""
     @classmethod
     def poll(cls, context):
         if context.scene is None:
-            cls.poll_message_set("No scene to build in")
-            return False
+            return _refused(cls, "No scene to build in")
         if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode to build the scene")
-            return False
+            return _refused(cls, "Switch to Object Mode to build the scene")
         if preview_running(cls):
             return False
         return True
@@ -180,8 +178,7 @@ your scene"""
     @classmethod
     def poll(cls, context):
         if studio.find_studio() is None:
-            cls.poll_message_set("Nothing built yet")
-            return False
+            return _refused(cls, "Nothing built yet")
         if preview_running(cls):
             return False
         return True
@@ -195,6 +192,12 @@ your scene"""
         preview.forget()
         self.report({"INFO"}, f"Removed the Amodal Studio scene ({n} data-blocks it had made)")
         return {"FINISHED"}
+
+
+def _refused(cls, why: str) -> bool:
+    """For an operator's poll: False, with ``why`` as the greyed-out button's tooltip."""
+    cls.poll_message_set(why)
+    return False
 
 
 def preview_running(op_class) -> bool:
@@ -246,11 +249,9 @@ Editor"""
     def poll(cls, context):
         scene = studio.find_studio()
         if scene is None or preview.built_collection(scene) is None:
-            cls.poll_message_set("Build the scene first (Build Scene)")
-            return False
+            return _refused(cls, "Build the scene first (Build Scene)")
         if scene.camera is None:
-            cls.poll_message_set("The scene has no camera: press Build Scene again")
-            return False
+            return _refused(cls, "The scene has no camera: press Build Scene again")
         if preview_running(cls):
             return False
         return True
@@ -293,8 +294,7 @@ class _CancelJob:
     @classmethod
     def poll(cls, context):
         if background.running(cls.kind) is None:
-            cls.poll_message_set(cls.idle)
-            return False
+            return _refused(cls, cls.idle)
         return True
 
     def execute(self, context):
@@ -322,11 +322,9 @@ stays usable meanwhile, and finished images are kept if it stops"""
     @classmethod
     def poll(cls, context):
         if background.running(background.DATASET) is not None:
-            cls.poll_message_set("A dataset is being rendered: wait for it or Cancel it")
-            return False
+            return _refused(cls, "A dataset is being rendered: wait for it or Cancel it")
         if context.scene is None or not _session(context).output_dir.strip():
-            cls.poll_message_set("Choose an output folder first")
-            return False
+            return _refused(cls, "Choose an output folder first")
         return True
 
     def start(self, context):
@@ -411,8 +409,7 @@ class AMODAL_OT_browse_step(Operator):
     @classmethod
     def poll(cls, context):
         if browser_state.browsed() is None:
-            cls.poll_message_set("Open a dataset folder first")
-            return False
+            return _refused(cls, "Open a dataset folder first")
         return True
 
     def execute(self, context):
