@@ -54,7 +54,7 @@ pictures: setup
 	$(BIN)/python benchmarks/family_sheets.py --out docs/families.png
 	$(BIN)/python benchmarks/camera_effects_picture.py --out docs/camera_effects.png
 	$(BIN)/python tests/addon/picture.py browser docs/browser.png --dataset $(PICTURES)/dataset
-	$(BIN)/python tests/addon/picture.py scene docs/scene.png --preset presets/quick.toml
+	$(BIN)/python tests/addon/picture.py scene docs/scene.png --preset presets/default.toml
 
 bench-render: setup
 	$(BIN)/python benchmarks/render_cost.py

@@ -103,7 +103,7 @@ NOT_RUN = {
     "python -m pipeline.merge out/dataset out/s/1 out/s/2 out/s/3 out/s/4": "it merges the four shards above",
     ".venv/bin/python tests/addon/picture.py browser docs/browser.png --dataset out/pictures/dataset":
         "a session of the real Blender GUI (minutes) on make pictures' dataset",
-    ".venv/bin/python tests/addon/picture.py scene docs/scene.png --preset presets/quick.toml":
+    ".venv/bin/python tests/addon/picture.py scene docs/scene.png --preset presets/default.toml":
         "a session of the real Blender GUI (minutes)",
     "python -m train.fit --config train/configs/synthetic.toml --resume auto --set optim.lr=1e-6 --allow-change "
     "optim.lr": "it continues a synthetic training run",
