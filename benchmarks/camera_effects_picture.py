@@ -47,9 +47,10 @@ def sensor_for(base, overrides: dict, depth: np.ndarray):
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments, preset_config
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    add_preset_arguments(p)
     p.add_argument("--image", type=int, default=1, help="which image of the preset's plan (default 1)")
     p.add_argument("--crop", type=int, default=200, help="crop width, px of the render (default 200)")
     p.add_argument("--out", default="docs/camera_effects.png")
@@ -58,14 +59,12 @@ def main(argv=None) -> int:
     import bpy
     from PIL import Image, ImageDraw, ImageFont
 
-    from pipeline.cli import build_parser, resolve_config
     from pipeline.core.camera_effects import apply_camera_effects
     from pipeline.core.pictures import save_picture, tile_grid
     from pipeline.core.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
 
-    argv_cfg = ["--preset", args.preset, "--out", "unused"] + [a for s in args.set for a in ("--set", s)]
-    cfg = resolve_config(build_parser().parse_args(argv_cfg))
+    cfg = preset_config(args.preset, args.set)
     bare = cfg.replace(sensor={"enabled": False})
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     job = plan_images(bare)[args.image - 1]

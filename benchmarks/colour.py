@@ -327,9 +327,11 @@ def verdicts(chart: dict, clipped: dict) -> dict:
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    add_preset_arguments(p, set_help="override one preset value (with no --set: camera.width_px=320 and "
+                                     "camera.height_px=240)")
     p.add_argument("--draws", type=int, default=10, help="random light draws under the chart (default 10)")
     p.add_argument("--scenes", type=int, default=6, help="default scenes the clipping is measured on (default 6)")
     p.add_argument("--candidate", action="append", default=[], metavar="VIEW[,LOOK[,EXPOSURE]]",

@@ -15,15 +15,15 @@ import sys
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments, preset_config
     from pipeline.core.config import FAMILIES
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
+    add_preset_arguments(p)
     p.add_argument("--families", default=",".join(FAMILIES), help="comma-separated families (default: all)")
     p.add_argument("--objects", default="8,10", help="objects per bin, MIN,MAX (default 8,10)")
     p.add_argument("--size", default="480x360", help="render size WxH (default 480x360)")
     p.add_argument("--columns", type=int, default=4)
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--out", default="docs/families.png")
     args = p.parse_args(argv)
 
@@ -31,7 +31,6 @@ def main(argv=None) -> int:
     import numpy as np
     from PIL import Image, ImageDraw, ImageFont
 
-    from pipeline.cli import build_parser, resolve_config
     from pipeline.core.pictures import save_picture, tile_grid
     from pipeline.core.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
@@ -46,8 +45,7 @@ def main(argv=None) -> int:
         sets = args.set + [f'objects.families=["{family}"]', f"objects.count=[{lo},{hi}]",
                            f"camera.width_px={width}", f"camera.height_px={height}", "output.num_train=1",
                            "output.num_val=0"]
-        argv_cfg = ["--preset", args.preset, "--out", "unused"] + [a for s in sets for a in ("--set", s)]
-        cfg = resolve_config(build_parser().parse_args(argv_cfg))
+        cfg = preset_config(args.preset, sets)
         result = render_scene(cfg, load_libraries(cfg), plan_images(cfg)[0], bpy.context.scene)
         tile = Image.new("RGB", (width, height + 26), (255, 255, 255))
         tile.paste(Image.fromarray(np.asarray(result.passes.rgb)), (0, 0))

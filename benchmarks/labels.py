@@ -154,28 +154,26 @@ def measure_scene(cfg_on, cfg_off, libraries, job, scene, min_visible: int) -> t
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments, preset_config
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
+    add_preset_arguments(p, set_help="override a preset value (both looks)")
     p.add_argument("--scenes", type=int, default=8, help="scenes to drop (default 8)")
     p.add_argument("--families", default=",".join(PRINTED), help="comma-separated families to drop")
     p.add_argument("--min-visible", type=int, default=100,
                    help="instances with fewer visible pixels are left out (default 100)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a preset value (both looks)")
     p.add_argument("--pictures", metavar="DIR", help="write each scene's two renders and its coverage pass here")
     args = p.parse_args(argv)
 
     import bpy
 
-    from pipeline.cli import build_parser, resolve_config
     from pipeline.core.plan import plan_images
     from pipeline.generate import load_libraries
 
     families = [f.strip() for f in args.families.split(",") if f.strip()]
     sets = args.set + [f"objects.families={families!r}".replace("'", '"'),
                        f"output.num_train={args.scenes}", "output.num_val=0"]
-    argv_on = ["--preset", args.preset, "--out", "unused"] + [a for s in sets for a in ("--set", s)]
-    cfg_on = resolve_config(build_parser().parse_args(argv_on + ["--set", "objects.labels=true"]))
+    cfg_on = preset_config(args.preset, sets + ["objects.labels=true"])
     cfg_off = cfg_on.replace(objects={"labels": False})
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     c, r = cfg_on.camera, cfg_on.render

@@ -51,11 +51,10 @@ def rss_mib() -> float:
 
 
 def load_config(preset: str, sets: list[str], objects: int | None):
-    from pipeline.cli import build_parser, resolve_config
+    from pipeline.cli import preset_config
 
     extra = [f"objects.count=[{objects},{objects}]"] if objects else []
-    argv = ["--preset", preset, "--out", "unused"] + [a for s in extra + sets for a in ("--set", s)]
-    return resolve_config(build_parser().parse_args(argv))
+    return preset_config(preset, extra + sets)
 
 
 def _iou(a, b) -> float:
@@ -199,12 +198,12 @@ def views_run(cfg, counts: list[int], images: int) -> dict:
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
+    add_preset_arguments(p, set_help="override a preset value for the cost table")
     p.add_argument("--objects", type=int, default=20, help="objects per scene for the cost table (default 20)")
     p.add_argument("--scenes", type=int, default=3, help="scenes in the cost table (default 3; 0 skips it)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a preset value for the cost table")
     p.add_argument("--memory-scenes", type=int, default=50, help="scenes in the memory run (default 50; 0 skips it)")
     p.add_argument("--memory-warmup", type=int, default=5, help="scenes before the memory baseline (default 5)")
     p.add_argument("--views", default="1,4", help="views per drop to compare, comma-separated (default 1,4; "

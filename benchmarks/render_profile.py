@@ -38,10 +38,10 @@ def _counts(text: str) -> list[int]:
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a preset value (e.g. camera.width_px=320)")
+    add_preset_arguments(p, set_help="override a preset value (e.g. camera.width_px=320)")
     p.add_argument("--samples", type=_counts, default=[1, 4, 16, 64],
                    help="sample counts of the scaling rows (default 1,4,16,64)")
     p.add_argument("--change-samples", type=int, default=16,

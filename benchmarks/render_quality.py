@@ -684,11 +684,11 @@ def summary(rows: dict, candidates: list, references: list, overhead: list, scen
 
 
 def main(argv=None) -> int:
+    from pipeline.cli import add_preset_arguments
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", default="presets/default.toml")
+    add_preset_arguments(p, set_help="override a preset value for every candidate (e.g. camera.width_px=320)")
     p.add_argument("--scenes", type=int, default=3, help="scenes to render (default 3)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a preset value for every candidate (e.g. camera.width_px=320)")
     p.add_argument("--candidate", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                    help="another setting to measure: [render] fields changed from the previous default")
     p.add_argument("--previous-set", default="", metavar="KEY=VALUE,...",

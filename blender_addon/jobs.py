@@ -149,34 +149,42 @@ class DatasetJob:
         tail = [ln.strip() for ln in self.lines if ln.strip() and not ln.startswith("Fra:")]
         return tail[-1] if tail else f"exit code {self.returncode}"
 
+    # The words of the panel's line that a subclass changes (with _progress and _result).
+    FINISHING = "Writing the split files"  # every step done, the process still running
+    CANCELLED = "Cancelled: finished images are kept; Generate again to resume"
+    FAILED = "Failed"
+
     def status_line(self) -> str:
         """One line for the panel."""
         if self.state == "running":
             if not self.total:
                 return "Starting Blender"
             if self.done >= self.total:
-                return "Writing the split files"
-            return f"Rendering image {self.done + 1} of {self.total}"
+                return self.FINISHING
+            return self._progress()
         if self.state == "done":
-            counts = dict(re.findall(r"^(train|val): (\d+) images", "\n".join(self.lines), re.M))
-            return f"Done: {counts.get('train', 0)} train + {counts.get('val', 0)} val images"
+            return self._result()
         if self.state == "cancelled":
-            return "Cancelled: finished images are kept; Generate again to resume"
-        return f"Failed (exit {self.returncode}): {self.error_summary()}"
+            return self.CANCELLED
+        return f"{self.FAILED} (exit {self.returncode}): {self.error_summary()}"
+
+    def _progress(self) -> str:
+        return f"Rendering image {self.done + 1} of {self.total}"
+
+    def _result(self) -> str:
+        counts = dict(re.findall(r"^(train|val): (\d+) images", "\n".join(self.lines), re.M))
+        return f"Done: {counts.get('train', 0)} train + {counts.get('val', 0)} val images"
 
 
 class PreviewJob(DatasetJob):
     """Render Preview's background render (``preview_job.py``): two steps, image then masks."""
 
-    def status_line(self) -> str:
-        if self.state == "running":
-            if not self.total:
-                return "Starting Blender"
-            if self.done >= self.total:
-                return "Reading the result"
-            return f"{self.step} (step {self.done + 1} of {self.total})"
-        if self.state == "done":
-            return "Preview rendered"
-        if self.state == "cancelled":
-            return "Preview cancelled"
-        return f"Preview failed (exit {self.returncode}): {self.error_summary()}"
+    FINISHING = "Reading the result"
+    CANCELLED = "Preview cancelled"
+    FAILED = "Preview failed"
+
+    def _progress(self) -> str:
+        return f"{self.step} (step {self.done + 1} of {self.total})"
+
+    def _result(self) -> str:
+        return "Preview rendered"

@@ -130,9 +130,7 @@ are): the chosen image of the dataset, exactly as the batch command builds it"""
             return _refused(cls, "No scene to build in")
         if context.mode != "OBJECT":
             return _refused(cls, "Switch to Object Mode to build the scene")
-        if preview_running(cls):
-            return False
-        return True
+        return _unless_preview_running(cls)
 
     def execute(self, context):
         cfg = _config(self, context)
@@ -179,9 +177,7 @@ your scene"""
     def poll(cls, context):
         if studio.find_studio() is None:
             return _refused(cls, "Nothing built yet")
-        if preview_running(cls):
-            return False
-        return True
+        return _unless_preview_running(cls)
 
     def execute(self, context):
         try:
@@ -200,20 +196,21 @@ def _refused(cls, why: str) -> bool:
     return False
 
 
-def preview_running(op_class) -> bool:
-    """For an operator's poll: whether a preview renders now (then the poll message says so)."""
+def _unless_preview_running(cls) -> bool:
+    """For an operator's poll, after its own refusals: True, unless a preview renders now (then
+    False, with the tooltip saying so)."""
     if background.running(background.PREVIEW) is None:
-        return False
-    op_class.poll_message_set("A preview is rendering: wait for it or Cancel it")
-    return True
+        return True
+    return _refused(cls, "A preview is rendering: wait for it or Cancel it")
 
 
 class _BackgroundJob:
     """Start a job in another process and return; background.py follows it (panel, status bar, Cancel).
 
     Subclasses set ``kind`` (a background.Kind) and define ``start``, which returns a
-    background.Run or None after reporting why not. Without a UI (``blender -b``, the ``bpy``
-    module) the operator waits for the job instead, so scripts and tests run the same process.
+    background.Run (``_launch`` makes it) or None after reporting why not. Without a UI
+    (``blender -b``, the ``bpy`` module) the operator waits for the job instead, so scripts and
+    tests run the same process.
     """
 
     kind: background.Kind
@@ -235,6 +232,17 @@ class _BackgroundJob:
         self.report({"INFO"}, f"{self.kind.title}: {message}")
         return {"FINISHED"}
 
+    def _launch(self, job_class, argv: list, tmp: str, finished) -> background.Run | None:
+        """For ``start``: the Run of a new ``job_class(argv)`` process whose files are in ``tmp``,
+        ``finished`` its result; None after reporting that it could not start (``tmp`` removed)."""
+        try:
+            job = job_class(argv, cwd=ROOT)
+        except OSError as exc:
+            shutil.rmtree(tmp)
+            self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
+            return None
+        return background.Run(self.kind, job, tmp, finished)
+
 
 class AMODAL_OT_render_preview(_BackgroundJob, Operator):
     """Render the built scene with its masks in a background Blender (this one stays usable), then show the \
@@ -252,9 +260,7 @@ Editor"""
             return _refused(cls, "Build the scene first (Build Scene)")
         if scene.camera is None:
             return _refused(cls, "The scene has no camera: press Build Scene again")
-        if preview_running(cls):
-            return False
-        return True
+        return _unless_preview_running(cls)
 
     def start(self, context):
         cfg = _config(self, context)
@@ -275,14 +281,8 @@ Editor"""
         npz = os.path.join(tmp, "preview.npz")
         script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "preview_job.py")
         argv = jobs.preview_command(script, blend, preset, npz, blender=bpy.app.binary_path or None)
-        try:
-            job = jobs.PreviewJob(argv, cwd=ROOT)
-        except OSError as exc:
-            shutil.rmtree(tmp)
-            self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
-            return None
         window = context.window.as_pointer() if context.window is not None else None
-        return background.Run(self.kind, job, tmp, functools.partial(preview.show_rendered, npz, window))
+        return self._launch(jobs.PreviewJob, argv, tmp, functools.partial(preview.show_rendered, npz, window))
 
 
 class _CancelJob:
@@ -341,13 +341,8 @@ stays usable meanwhile, and finished images are kept if it stops"""
         with open(preset, "w", encoding="utf-8") as fh:
             fh.write(config.dump_toml(cfg, header="Written by the Amodal Studio panel for Generate Dataset."))
         argv = jobs.dataset_command(render_script(), preset, out_dir, blender=bpy.app.binary_path or None)
-        try:
-            job = jobs.DatasetJob(argv, cwd=ROOT)
-        except OSError as exc:
-            shutil.rmtree(tmp)
-            self.report({"ERROR"}, f"cannot start {argv[0]}: {exc}")
-            return None
-        return background.Run(self.kind, job, tmp, functools.partial(_dataset_finished, context.scene.name, out_dir))
+        finished = functools.partial(_dataset_finished, context.scene.name, out_dir)
+        return self._launch(jobs.DatasetJob, argv, tmp, finished)
 
 
 def _dataset_finished(scene_name: str, out_dir: str, job) -> str:

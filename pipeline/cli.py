@@ -17,7 +17,7 @@ from .core.plan import parse_shard, plan_images, shard_jobs, split_counts
 from .core.quiet import set_verbose
 from .core.runner import ArgumentParser, run
 
-__all__ = ["main", "build_parser", "resolve_config"]
+__all__ = ["main", "build_parser", "resolve_config", "add_preset_arguments", "preset_config"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,6 +38,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also show Blender's own output (per-frame Fra: lines, GPU-library probes), "
                         "which is filtered out by default")
     return p
+
+
+def add_preset_arguments(parser: argparse.ArgumentParser, default: str = "presets/default.toml",
+                         set_help: str = "override one preset value, TOML syntax, e.g. --set render.samples=16"
+                         ) -> None:
+    """Add ``--preset`` (``default`` when not given) and the repeatable ``--set`` to ``parser``, for
+    the commands that render from a preset besides this one (the benchmarks); read them back
+    with :func:`preset_config`."""
+    parser.add_argument("--preset", default=default, help=f"TOML preset (default {default})")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help=set_help)
+
+
+def preset_config(preset: str, sets=()) -> SceneConfig:
+    """The preset with ``--set`` items applied, validated as the renderer's command line does
+    (each ``--set`` first on its own, so an error names the flag)."""
+    return resolve_config(build_parser().parse_args(["--preset", preset, "--out", "unused",
+                                                     *(a for s in sets for a in ("--set", s))]))
 
 
 def resolve_config(args) -> SceneConfig:

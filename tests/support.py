@@ -9,6 +9,8 @@ import os
 import subprocess
 import sys
 
+import numpy as np
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # `make setup` installs the project (pip install -e .); this keeps the tests runnable from a
 # checkout whose venv lacks that install (e.g. a worktree sharing another checkout's venv).
@@ -54,3 +56,31 @@ def process_alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def uncompressed_rle(mask) -> dict:
+    """COCO's uncompressed RLE of ``mask`` ((H, W) bool), written out by hand as an independent
+    encoder: run lengths over the pixels in column-major order, the first run background."""
+    counts, cur, n = [], 0, 0
+    for v in mask.astype(np.uint8).flatten(order="F"):
+        if v != cur:
+            counts.append(n)
+            cur, n = v, 0
+        n += 1
+    counts.append(n)
+    return {"size": list(mask.shape), "counts": counts}
+
+
+def image_instances(root, split="val", instance=0):
+    """One image of a dataset export read as the trainer reads it, the image of instance
+    ``instance`` (an index into the split's instances) of ``split``.
+
+    Returns:
+        (image id, RGB (H, W, 3) uint8, visible masks (K, H, W) bool of the image's K instances).
+    """
+    from train.data import load_annotations, read_rgb, resolve_split
+
+    data = load_annotations(*resolve_split(root, split))
+    image_id = data.instances[instance].image_id
+    visible = np.stack([data.masks(i)[1] for i, inst in enumerate(data.instances) if inst.image_id == image_id])
+    return image_id, read_rgb(data.images[image_id].path), visible

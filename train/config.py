@@ -12,7 +12,7 @@ import dataclasses
 import math
 import re
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .data.formats import FORMATS
@@ -23,7 +23,7 @@ from .models.registry import MODELS
 
 # One strict-TOML machinery (reading, --set, errors, writing) for the renderer and the trainer.
 from pipeline.core.strict_toml import (ConfigError, apply_sets, check_number, dump_tables, parse_set,  # noqa: E402
-                                       read_toml, tables_to_dataclasses)
+                                       read_toml, sections, tables_to_dataclasses)
 
 
 @dataclass(frozen=True)
@@ -100,14 +100,14 @@ class TrainConfig:
     keep_checkpoints: int = 3  # step checkpoints kept besides last.pt
 
 
-@dataclass(frozen=True)
+@sections
 class Config:
-    model: ModelConfig = field(default_factory=ModelConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    augment: AugmentConfig = field(default_factory=AugmentConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    model: ModelConfig
+    data: DataConfig
+    augment: AugmentConfig
+    optim: OptimConfig
+    loss: LossConfig
+    train: TrainConfig
 
 
 CHOICES = {

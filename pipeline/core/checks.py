@@ -2,17 +2,21 @@
 
 Every ``check_*`` function takes a ``DatasetView`` and returns a list of violation strings,
 each naming the split, image and annotation it is about and what is wrong; an empty list
-means the check passed. ``check_dataset`` runs them all and adds the counts and the
-occlusion-rate distribution in the paper's bins. The same functions back
-``python -m pipeline.check`` and the pytest suite in ``tests/dataset``.
+means the check passed (a check that judges one image or annotation is written for that one
+and made a check of the view by ``_per_image``, ``_per_annotation`` or ``_per_decoded``).
+``check_dataset`` runs them all and adds the counts and the occlusion-rate distribution in
+the paper's bins. The same functions back ``python -m pipeline.check`` and the pytest suite
+in ``tests/dataset``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +33,7 @@ __all__ = ["DatasetView", "Report", "load_dataset", "decode_checked", "CHECKS", 
 
 MASK_FIELDS = ("segmentation", "visible_mask", "occluded_mask", "inmodal_seg")
 RATE_TOL = 1e-6
+_KNOWN_KEYS = frozenset(ANNOTATION_KEYS)
 
 
 @dataclass
@@ -87,6 +92,34 @@ def _decoded_annotations(view: DatasetView):
             m = _masks(im, ann)
             if m is not None:
                 yield split, im, ann, m
+
+
+def _per_image(check):
+    """``check(split, image, annotations)``, which yields the violations of one image, as a
+    ``check(view) -> list[str]`` over every image of the view, in the view's order."""
+    @functools.wraps(check)
+    def over_images(view: DatasetView) -> list[str]:
+        return [v for split, im, anns in view.each_image() for v in check(split, im, anns)]
+    return over_images
+
+
+def _per_annotation(check):
+    """``check(split, image, annotation)``, which yields the violations of one annotation, as a
+    ``check(view) -> list[str]`` over every annotation of the view, in the view's order."""
+    @functools.wraps(check)
+    def over_annotations(view: DatasetView) -> list[str]:
+        return [v for split, im, anns in view.each_image() for ann in anns for v in check(split, im, ann)]
+    return over_annotations
+
+
+def _per_decoded(check):
+    """``check(split, image, annotation, masks)`` (masks: ``_masks``' dict), which yields the
+    violations of one annotation, as a ``check(view) -> list[str]`` over every annotation whose
+    masks all decode (``check_masks_decode`` names the others)."""
+    @functools.wraps(check)
+    def over_annotations(view: DatasetView) -> list[str]:
+        return [v for split, im, ann, m in _decoded_annotations(view) for v in check(split, im, ann, m)]
+    return over_annotations
 
 
 def check_files(view: DatasetView) -> list[str]:
@@ -155,76 +188,63 @@ def check_split_files(view: DatasetView) -> list[str]:
     return out
 
 
-def check_masks_decode(view: DatasetView) -> list[str]:
+@_per_annotation
+def check_masks_decode(split: str, im: dict, ann: dict) -> Iterator[str]:
     """Every mask field of every annotation is a valid RLE of its image's size."""
-    out = []
-    for split, im, anns in view.each_image():
-        for ann in anns:
-            for name in MASK_FIELDS:
-                if name not in ann:
-                    out.append(f"{_where(split, im, ann)}: no {name!r}")
-                    continue
-                _, why = decode_checked(ann[name], im.get("height"), im.get("width"))
-                if why:
-                    out.append(f"{_where(split, im, ann)}: {name} {why}")
-    return out
+    for name in MASK_FIELDS:
+        if name not in ann:
+            yield f"{_where(split, im, ann)}: no {name!r}"
+            continue
+        _, why = decode_checked(ann[name], im.get("height"), im.get("width"))
+        if why:
+            yield f"{_where(split, im, ann)}: {name} {why}"
 
 
-def check_visible_inside_amodal(view: DatasetView) -> list[str]:
+@_per_decoded
+def check_visible_inside_amodal(split: str, im: dict, ann: dict, m: dict) -> Iterator[str]:
     """No visible pixel lies outside the amodal mask."""
-    out = []
-    for split, im, ann, m in _decoded_annotations(view):
-        n = int((m["visible_mask"] & ~m["segmentation"]).sum())
-        if n:
-            out.append(f"{_where(split, im, ann)}: visible mask has {n} px outside the amodal mask")
-        if not np.array_equal(m["inmodal_seg"], m["visible_mask"]):
-            out.append(f"{_where(split, im, ann)}: inmodal_seg differs from visible_mask")
-    return out
+    n = int((m["visible_mask"] & ~m["segmentation"]).sum())
+    if n:
+        yield f"{_where(split, im, ann)}: visible mask has {n} px outside the amodal mask"
+    if not np.array_equal(m["inmodal_seg"], m["visible_mask"]):
+        yield f"{_where(split, im, ann)}: inmodal_seg differs from visible_mask"
 
 
-def check_occluded_is_difference(view: DatasetView) -> list[str]:
+@_per_decoded
+def check_occluded_is_difference(split: str, im: dict, ann: dict, m: dict) -> Iterator[str]:
     """occluded_mask == amodal and not visible, pixel for pixel."""
-    out = []
-    for split, im, ann, m in _decoded_annotations(view):
-        n = int((m["occluded_mask"] != (m["segmentation"] & ~m["visible_mask"])).sum())
-        if n:
-            out.append(f"{_where(split, im, ann)}: occluded mask differs from amodal - visible in {n} px")
-    return out
+    n = int((m["occluded_mask"] != (m["segmentation"] & ~m["visible_mask"])).sum())
+    if n:
+        yield f"{_where(split, im, ann)}: occluded mask differs from amodal - visible in {n} px"
 
 
-def check_area_bbox(view: DatasetView) -> list[str]:
+@_per_decoded
+def check_area_bbox(split: str, im: dict, ann: dict, m: dict) -> Iterator[str]:
     """area/bbox match the amodal mask; visible_area/visible_bbox/inmodal_bbox the visible one."""
-    out = []
-    for split, im, ann, m in _decoded_annotations(view):
-        amodal, visible = m["segmentation"], m["visible_mask"]
-        want = {"area": int(amodal.sum()), "bbox": mask_bbox(amodal),
-                "visible_area": int(visible.sum()), "visible_bbox": mask_bbox(visible),
-                "inmodal_bbox": mask_bbox(visible), "occluded_area": int(m["occluded_mask"].sum())}
-        for key, value in want.items():
-            got = ann.get(key)
-            same = (isinstance(got, list) and len(got) == 4 and np.allclose(got, value)
-                    if isinstance(value, list) else got == value)
-            if not same:
-                out.append(f"{_where(split, im, ann)}: {key} is {got}, the mask gives {value}")
-    return out
+    amodal, visible = m["segmentation"], m["visible_mask"]
+    want = {"area": int(amodal.sum()), "bbox": mask_bbox(amodal),
+            "visible_area": int(visible.sum()), "visible_bbox": mask_bbox(visible),
+            "inmodal_bbox": mask_bbox(visible), "occluded_area": int(m["occluded_mask"].sum())}
+    for key, value in want.items():
+        got = ann.get(key)
+        same = (isinstance(got, list) and len(got) == 4 and np.allclose(got, value)
+                if isinstance(value, list) else got == value)
+        if not same:
+            yield f"{_where(split, im, ann)}: {key} is {got}, the mask gives {value}"
 
 
-def check_occlusion_rate(view: DatasetView) -> list[str]:
+@_per_annotation
+def check_occlusion_rate(split: str, im: dict, ann: dict) -> Iterator[str]:
     """occlude_rate == occluded_rate == occluded_area / area, within 1e-6."""
-    out = []
-    for split, im, anns in view.each_image():
-        for ann in anns:
-            area, occ = ann.get("area"), ann.get("occluded_area")
-            if not isinstance(area, int) or not isinstance(occ, int) or area <= 0:
-                out.append(f"{_where(split, im, ann)}: cannot compute the occlusion rate "
-                           f"(area {area!r}, occluded_area {occ!r})")
-                continue
-            want = rate(occ, area)
-            for key in ("occlude_rate", "occluded_rate"):
-                got = ann.get(key)
-                if not isinstance(got, (int, float)) or abs(got - want) > RATE_TOL:
-                    out.append(f"{_where(split, im, ann)}: {key} is {got}, occluded_area / area is {want:.6f}")
-    return out
+    area, occ = ann.get("area"), ann.get("occluded_area")
+    if not isinstance(area, int) or not isinstance(occ, int) or area <= 0:
+        yield f"{_where(split, im, ann)}: cannot compute the occlusion rate (area {area!r}, occluded_area {occ!r})"
+        return
+    want = rate(occ, area)
+    for key in ("occlude_rate", "occluded_rate"):
+        got = ann.get(key)
+        if not isinstance(got, (int, float)) or abs(got - want) > RATE_TOL:
+            yield f"{_where(split, im, ann)}: {key} is {got}, occluded_area / area is {want:.6f}"
 
 
 def check_unique_ids(view: DatasetView) -> list[str]:
@@ -295,55 +315,48 @@ def check_disjoint_geometry(view: DatasetView) -> list[str]:
     return out
 
 
-def check_order(view: DatasetView) -> list[str]:
+@_per_image
+def check_order(split: str, im: dict, anns: list) -> Iterator[str]:
     """Each image's ``order`` values are a permutation of 1..N (1 = nearest)."""
-    out = []
-    for split, im, anns in view.each_image():
-        orders = [a.get("order") for a in anns]
-        ints = all(isinstance(o, int) and not isinstance(o, bool) for o in orders)
-        if not ints or sorted(orders) != list(range(1, len(anns) + 1)):
-            out.append(f"{_where(split, im)}: order values {sorted(orders, key=str)} are not a "
-                       f"permutation of 1..{len(anns)}")
-    return out
+    orders = [a.get("order") for a in anns]
+    ints = all(isinstance(o, int) and not isinstance(o, bool) for o in orders)
+    if not ints or sorted(orders) != list(range(1, len(anns) + 1)):
+        yield (f"{_where(split, im)}: order values {sorted(orders, key=str)} are not a "
+               f"permutation of 1..{len(anns)}")
 
 
-def check_occluded_by(view: DatasetView) -> list[str]:
+@_per_image
+def check_occluded_by(split: str, im: dict, anns: list) -> Iterator[str]:
     """occluded_by names other annotations of the same image, and occludes is its inverse."""
-    out = []
-    for split, im, anns in view.each_image():
-        ids = {a.get("id") for a in anns}
-        inverse = {i: set() for i in ids}
-        for a in anns:
-            for j in a.get("occluded_by", []):
-                if j == a.get("id"):
-                    out.append(f"{_where(split, im, a)}: occluded_by names itself")
-                elif j not in ids:
-                    out.append(f"{_where(split, im, a)}: occluded_by names annotation {j}, "
-                               f"which is not in this image")
-                else:
-                    inverse[j].add(a.get("id"))
-        for a in anns:
-            if "occludes" in a and set(a["occludes"]) != inverse[a.get("id")]:
-                out.append(f"{_where(split, im, a)}: occludes is {sorted(a['occludes'], key=str)}, "
-                           f"occluded_by entries give {sorted(inverse[a.get('id')], key=str)}")
-    return out
+    ids = {a.get("id") for a in anns}
+    inverse = {i: set() for i in ids}
+    for a in anns:
+        for j in a.get("occluded_by", []):
+            if j == a.get("id"):
+                yield f"{_where(split, im, a)}: occluded_by names itself"
+            elif j not in ids:
+                yield f"{_where(split, im, a)}: occluded_by names annotation {j}, which is not in this image"
+            else:
+                inverse[j].add(a.get("id"))
+    for a in anns:
+        if "occludes" in a and set(a["occludes"]) != inverse[a.get("id")]:
+            yield (f"{_where(split, im, a)}: occludes is {sorted(a['occludes'], key=str)}, "
+                   f"occluded_by entries give {sorted(inverse[a.get('id')], key=str)}")
 
 
-def check_order_vs_occlusion(view: DatasetView) -> list[str]:
+@_per_image
+def check_order_vs_occlusion(split: str, im: dict, anns: list) -> Iterator[str]:
     """An occluder is nearer (smaller ``order``) than what it hides.
 
     A warning, not a violation: ``order`` ranks object centres by depth, and a long object
     can hide part of one whose centre is nearer the camera.
     """
-    out = []
-    for split, im, anns in view.each_image():
-        order = {a.get("id"): a.get("order") for a in anns}
-        for a in anns:
-            for j in a.get("occluded_by", []):
-                if isinstance(order.get(j), int) and isinstance(a.get("order"), int) and order[j] > a["order"]:
-                    out.append(f"{_where(split, im, a)}: order {a['order']} but occluded by annotation {j} "
-                               f"of order {order[j]} (farther)")
-    return out
+    order = {a.get("id"): a.get("order") for a in anns}
+    for a in anns:
+        for j in a.get("occluded_by", []):
+            if isinstance(order.get(j), int) and isinstance(a.get("order"), int) and order[j] > a["order"]:
+                yield (f"{_where(split, im, a)}: order {a['order']} but occluded by annotation {j} "
+                       f"of order {order[j]} (farther)")
 
 
 def _is_int(v) -> bool:
@@ -562,17 +575,14 @@ def check_file_hashes(view: DatasetView) -> list[str]:
     return out
 
 
-def check_annotation_keys(view: DatasetView) -> list[str]:
+@_per_annotation
+def check_annotation_keys(split: str, im: dict, ann: dict) -> Iterator[str]:
     """Every annotation holds only the keys the writer writes (``annotations.ANNOTATION_KEYS``)."""
-    out, known = [], set(ANNOTATION_KEYS)
-    for split, im, anns in view.each_image():
-        for ann in anns:
-            unknown = sorted(k for k in ann if k not in known)
-            if unknown:
-                out.append(f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}: unknown "
-                           f"key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (not one "
-                           f"Amodal Studio writes)")
-    return out
+    unknown = sorted(k for k in ann if k not in _KNOWN_KEYS)
+    if unknown:
+        yield (f"{_split_file(split)} image {im.get('id')!r} annotation {ann.get('id')!r}: unknown "
+               f"key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (not one "
+               f"Amodal Studio writes)")
 
 
 CHECKS = {

@@ -16,7 +16,8 @@ import typing
 from dataclasses import dataclass, field
 
 from . import strict_toml
-from .strict_toml import ConfigError, apply_sets, check_number, dump_tables, read_toml, tables_to_dataclasses
+from .strict_toml import (ConfigError, apply_sets, check_number, dump_tables, read_toml, sections,
+                          tables_to_dataclasses)
 
 __all__ = [
     "ConfigError", "Range", "IntRange", "BinConfig", "ObjectsConfig", "PhysicsConfig",
@@ -288,18 +289,18 @@ class OutputConfig:
                                0.001, 100.0)
 
 
-@dataclass(frozen=True)
+@sections
 class SceneConfig:
     """The whole run: every section of a preset."""
 
-    bin: BinConfig = field(default_factory=BinConfig)
-    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
-    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    lighting: LightingConfig = field(default_factory=LightingConfig)
-    render: RenderConfig = field(default_factory=RenderConfig)
-    sensor: SensorConfig = field(default_factory=SensorConfig)
-    output: OutputConfig = field(default_factory=OutputConfig)
+    bin: BinConfig
+    objects: ObjectsConfig
+    physics: PhysicsConfig
+    camera: CameraConfig
+    lighting: LightingConfig
+    render: RenderConfig
+    sensor: SensorConfig
+    output: OutputConfig
 
     def replace(self, **sections) -> "SceneConfig":
         """A copy with ``section={field: value}`` overrides applied and validated."""

@@ -18,7 +18,7 @@ import typing
 
 from .runner import BadInput
 
-__all__ = ["ConfigError", "read_toml", "parse_value", "parse_set", "apply_sets", "check_number",
+__all__ = ["ConfigError", "read_toml", "parse_value", "parse_set", "apply_sets", "check_number", "sections",
            "tables_to_dataclasses", "toml_value", "dump_tables"]
 
 
@@ -96,6 +96,16 @@ def check_number(v, integral: bool, where: str, lo=None, hi=None):
     return v
 
 
+def sections(cls):
+    """Class decorator for a configuration's root: a frozen dataclass whose fields are its
+    sections, each annotated with its section dataclass (``bin: BinConfig``) and defaulting
+    to that section's defaults, so a section is named once."""
+    hints = typing.get_type_hints(cls)
+    for name in cls.__dict__.get("__annotations__", {}):
+        setattr(cls, name, dataclasses.field(default_factory=hints[name]))
+    return dataclasses.dataclass(frozen=True)(cls)
+
+
 def _sections(top_cls) -> dict:
     return typing.get_type_hints(top_cls)
 
@@ -117,7 +127,8 @@ def _field_value(top_cls, section: str, key: str, value, source: str, convert_fi
 
 
 def tables_to_dataclasses(data, top_cls, source: str, convert_field):
-    """Build ``top_cls`` (a dataclass of section dataclasses) from ``{section: {key: value}}``.
+    """Build ``top_cls`` (a dataclass of section dataclasses, :func:`sections`) from
+    ``{section: {key: value}}``.
 
     Missing sections and keys keep their defaults; anything unknown or of the wrong kind is
     a ConfigError naming ``source`` and ``section.key``.

@@ -7,6 +7,7 @@ from pycocotools import mask as mask_utils
 from pipeline.core.annotations import ObjectFacts, build_annotations, build_coco, build_image_record
 from pipeline.core.masks import derive_masks, occluders
 from pipeline.core.rle import decode_rle, encode_rle, mask_bbox, polygons_to_rle, rle_area
+from support import uncompressed_rle
 
 
 def box(h, w, y0, y1, x0, x1):
@@ -28,15 +29,7 @@ def test_rle_round_trip_has_string_counts_and_matches_pycocotools():
 
 def test_uncompressed_rle_and_polygons_decode():
     m = box(10, 12, 2, 5, 3, 9)
-    fortran = m.T.ravel().astype(int)
-    counts, cur, n = [], 0, 0
-    for v in fortran:
-        if v != cur:
-            counts.append(n)
-            cur, n = v, 0
-        n += 1
-    counts.append(n)
-    assert np.array_equal(decode_rle({"size": [10, 12], "counts": counts}), m)
+    assert np.array_equal(decode_rle(uncompressed_rle(m)), m)
     poly = polygons_to_rle([[3, 2, 9, 2, 9, 5, 3, 5]], 10, 12)
     assert 15 <= rle_area(poly) <= 30
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
+from support import image_instances
 from train import fit
 from train.config import config_from_dict, dump_toml
-from train.data import load_annotations, read_rgb, resolve_split
 from train.predictor import Predictor
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,11 +35,7 @@ def checkpoint(tiny_root, tmp_path_factory):
 
 
 def test_predictor_batched_full_resolution(checkpoint, tiny_root):
-    data = load_annotations(*resolve_split(tiny_root, "val"))
-    image_id = data.instances[0].image_id
-    idx = [i for i, inst in enumerate(data.instances) if inst.image_id == image_id]
-    visible = np.stack([data.masks(i)[1] for i in idx])
-    image = read_rgb(data.images[image_id].path)
+    _, image, visible = image_instances(tiny_root)
     one = Predictor.from_checkpoint(checkpoint, "cpu", batch_size=1).predict(image, visible)
     many = Predictor.from_checkpoint(checkpoint, "cpu", batch_size=16).predict(image, visible)
     assert one.amodal.shape == one.occluded.shape == visible.shape and one.amodal.dtype == bool

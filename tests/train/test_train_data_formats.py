@@ -5,6 +5,7 @@ import pytest
 from PIL import Image
 from pycocotools import mask as mask_utils
 
+from support import uncompressed_rle
 from train.data import CropDataset, CropSpec, AugmentSpec, load_annotations
 
 H, W = 40, 60
@@ -19,18 +20,6 @@ POLY_V = [[10, 10, 25, 10, 25, 30, 10, 30]]
 def rle_str(m):
     r = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
     return {"size": [H, W], "counts": r["counts"].decode("ascii")}
-
-
-def rle_uncompressed(m):
-    flat = m.astype(np.uint8).flatten(order="F")
-    counts, cur, n = [], 0, 0
-    for v in flat:
-        if v != cur:
-            counts.append(n)
-            cur, n = v, 0
-        n += 1
-    counts.append(n)
-    return {"size": [H, W], "counts": counts}
 
 
 def write_set(tmp_path, name, anns, image_dir="images"):
@@ -58,7 +47,7 @@ def check(aset, fmt, visible=VISIBLE):
 
 
 def test_cocoa_cls_polygon_amodal_and_uncompressed_visible(tmp_path):
-    ann = {"id": 1, "image_id": 5, "category_id": 1, "segmentation": POLY_A, "visible_mask": rle_uncompressed(VISIBLE),
+    ann = {"id": 1, "image_id": 5, "category_id": 1, "segmentation": POLY_A, "visible_mask": uncompressed_rle(VISIBLE),
            "occlude_rate": 0.5, "bbox": [10, 10, 30, 20], "area": 600, "iscrowd": 0}
     clean = {"id": 2, "image_id": 5, "category_id": 1, "segmentation": rle_str(AMODAL), "occlude_rate": 0.0,
              "bbox": [10, 10, 30, 20], "area": 600, "iscrowd": 0}  # COCOA-cls omits visible_mask when unoccluded

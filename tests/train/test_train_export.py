@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from train import fit
 from pipeline.core.runner import run as run_command
+from support import image_instances
+from train import fit
 from train.config import dump_toml
 from train.data import load_annotations, read_rgb, resolve_split
 from train.data.crop import CropSpec
@@ -145,11 +146,7 @@ def test_contract_in_metadata_and_dynamic_batch(exported):
 
 def test_predictor_backends_share_one_api(exported, tiny_root):
     ckpt, onnx_path = exported["dual"]
-    data = load_annotations(*resolve_split(tiny_root, "val"))
-    image_id = data.instances[0].image_id
-    idx = [i for i, inst in enumerate(data.instances) if inst.image_id == image_id]
-    visible = np.stack([data.masks(i)[1] for i in idx])
-    image = read_rgb(data.images[image_id].path)
+    image_id, image, visible = image_instances(tiny_root)
     eager = Predictor.load(ckpt, "cpu", batch_size=2).predict(image, visible)
     onnx_pred = Predictor.load(onnx_path, "cpu", batch_size=2)
     assert onnx_pred.crop.size == 32 and onnx_pred.has_occluded_head
@@ -223,11 +220,7 @@ def test_docs_onnx_example_runs_and_matches_the_predictor(exported, tiny_root, t
     _, onnx_path = exported["dual"]
     script = tmp_path / "amodal_onnx.py"
     script.write_text(docs_example())
-    data = load_annotations(*resolve_split(tiny_root, "val"))
-    image_id = data.instances[-1].image_id
-    idx = [i for i, inst in enumerate(data.instances) if inst.image_id == image_id]
-    visible = np.stack([data.masks(i)[1] for i in idx])
-    image = read_rgb(data.images[image_id].path)
+    _, image, visible = image_instances(tiny_root, instance=-1)
     Image.fromarray(image).save(tmp_path / "image.png")
     np.save(tmp_path / "visible.npy", visible)
     proc = subprocess.run([sys.executable, str(script), str(onnx_path), str(tmp_path / "image.png"),

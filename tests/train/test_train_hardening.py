@@ -40,6 +40,21 @@ def refused(capsys, main, *args) -> str:
     return one_error_line(err)
 
 
+def path_filler(tmp_path):
+    """For a bad-argument case: a function that puts paths under ``tmp_path`` for the words FILE
+    (an existing file), DIR (an existing folder), NOWHERE and OUT (nothing there)."""
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "dir").mkdir()
+    paths = {"FILE": tmp_path / "file", "DIR": tmp_path / "dir", "NOWHERE": tmp_path / "none",
+             "OUT": tmp_path / "m.onnx"}
+
+    def fill(text: str) -> str:
+        for word, path in paths.items():
+            text = text.replace(word, str(path))
+        return text
+    return fill
+
+
 def write_cfg(path, root, out, **sections) -> str:
     data = {
         "model": {"name": "vita_dual_micro"},
@@ -150,22 +165,45 @@ def test_a_new_run_into_a_folder_holding_one_is_refused(run_copy, capsys):
     assert (folder / "last.pt").read_bytes() == before
 
 
-# ---------------------------------------------------------------- fit: validation before anything is written
+# ---------------------------------------------------------------- bad arguments: one line, exit 2, before any work
 
-@pytest.mark.parametrize("args, expected", [
-    (["--stop-after", "-1"], "--stop-after: expected at least 1, got -1"),
-    (["--stop-after", "0"], "--stop-after: expected at least 1, got 0"),
-    (["--set", "train.out_dir=FILE/run"], "train.out_dir FILE/run: FILE is a file, not a folder"),
-    (["--resume", "NOWHERE/last.pt"], "checkpoint not found: NOWHERE/last.pt"),
-    (["--allow-change", "optim.lr"], "--allow-change: only with --resume"),
+@pytest.mark.parametrize("name, args, expected", [
+    ("fit", ["--stop-after", "-1"], "--stop-after: expected at least 1, got -1"),
+    ("fit", ["--stop-after", "0"], "--stop-after: expected at least 1, got 0"),
+    ("fit", ["--set", "train.out_dir=FILE/run"], "train.out_dir FILE/run: FILE is a file, not a folder"),
+    ("fit", ["--resume", "NOWHERE/last.pt"], "checkpoint not found: NOWHERE/last.pt"),
+    ("fit", ["--allow-change", "optim.lr"], "--allow-change: only with --resume"),
+    ("export", ["--out", "DIR"], "--out DIR: is a folder; give a file name"),
+    ("export", ["--out", "FILE/m.onnx"], "--out FILE/m.onnx: FILE is a file, not a folder"),
+    ("export", ["--out", "OUT", "--opset", "999"], "--opset 999: the installed exporter writes opsets 18.."),
+    ("export", ["--out", "OUT", "--opset", "-1"], "--opset -1: the installed exporter writes opsets 18.."),
+    ("export", ["--out", "OUT", "--int8", "OUT"], "--int8 OUT: is the --out file"),
+    ("export", ["--out", "OUT", "--int8", "FILE/q.onnx"], "--int8 FILE/q.onnx: FILE is a file, not a folder"),
+    ("evaluate", ["--out", "FILE/eval.json"], "--out FILE/eval.json: FILE is a file, not a folder"),
+    ("evaluate", ["--out", "DIR"], "--out DIR: is a folder"),
+    ("evaluate", ["--batch-size", "0"], "--batch-size: expected at least 1, got 0"),
+    ("evaluate", ["--crop-size", "20"], "--crop-size: expected a positive multiple of 16, got 20"),
+    ("evaluate", ["--max-images", "-3"], "--max-images: expected at least 0, got -3"),
 ])
-def test_fit_refuses_bad_arguments_writing_nothing(tiny_root, tmp_path, capsys, args, expected):
-    (tmp_path / "file").write_text("x")
-    cfg = write_cfg(tmp_path / "c.toml", tiny_root, tmp_path / "run")
-    args = [a.replace("FILE", str(tmp_path / "file")).replace("NOWHERE", str(tmp_path / "none")) for a in args]
-    line = refused(capsys, fit.main, "--config", cfg, *args)
-    assert expected.replace("FILE", str(tmp_path / "file")).replace("NOWHERE", str(tmp_path / "none")) in line
-    assert not (tmp_path / "run").exists()
+def test_a_bad_argument_is_refused_before_any_work_writing_nothing(name, args, expected, tiny_root, tmp_path,
+                                                                   capsys, request):
+    """fit, evaluate and export each name a bad argument in one line and exit 2 before they train,
+    score or export: no run folder, no report, no model file."""
+    fill = path_filler(tmp_path)
+    given = tmp_path / "given"  # what the command line names besides the bad argument
+    given.mkdir()
+    if name == "fit":
+        first = ["--config", write_cfg(given / "c.toml", tiny_root, tmp_path / "run")]
+    elif name == "evaluate":
+        first = ["--data", tiny_root]
+    else:
+        first = ["--checkpoint", request.getfixturevalue("stopped_run")[1] / "last.pt"]
+    main = {"fit": fit.main, "evaluate": evaluate.main, "export": export.main}[name]
+    code, out, err = command(capsys, main, *first, *map(fill, args))
+    assert code == 2, err[-2000:]
+    assert fill(expected) in one_error_line(err)
+    assert "mIoU" not in out and "scoring" not in err and "exporting" not in err, "refused only after working"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir", "file", "given"]
 
 
 @pytest.mark.parametrize("damage, expected", [
@@ -265,51 +303,7 @@ def test_evaluate_names_an_image_smaller_than_its_entry(tiny_root, tmp_path, cap
     assert code == 0 and "left out:" in err and "mIoU_A" in out
 
 
-@pytest.mark.parametrize("args, expected", [
-    (["--out", "FILE/eval.json"], "--out FILE/eval.json: FILE is a file, not a folder"),
-    (["--out", "DIR"], "--out DIR: is a folder"),
-    (["--batch-size", "0"], "--batch-size: expected at least 1, got 0"),
-    (["--crop-size", "20"], "--crop-size: expected a positive multiple of 16, got 20"),
-    (["--max-images", "-3"], "--max-images: expected at least 0, got -3"),
-])
-def test_evaluate_checks_its_arguments_before_scoring(tiny_root, tmp_path, capsys, args, expected):
-    (tmp_path / "file").write_text("x")
-    (tmp_path / "dir").mkdir()
-    subst = {"FILE": str(tmp_path / "file"), "DIR": str(tmp_path / "dir")}
-    args = [subst.get(a.split("/")[0], a.split("/")[0]) + a[len(a.split("/")[0]):] for a in args]
-    code, out, err = command(capsys, evaluate.main, "--data", tiny_root, *args)
-    assert code == 2 and "mIoU" not in out and "scoring" not in err, "refused only after the scoring"
-    line = one_error_line(err)
-    for k, v in subst.items():
-        expected = expected.replace(k, v)
-    assert expected in line
-
-
 # ---------------------------------------------------------------- export
-
-@pytest.mark.parametrize("args, expected", [
-    (["--out", "DIR"], "--out DIR: is a folder; give a file name"),
-    (["--out", "FILE/m.onnx"], "--out FILE/m.onnx: FILE is a file, not a folder"),
-    (["--out", "OUT", "--opset", "999"], "--opset 999: the installed exporter writes opsets 18.."),
-    (["--out", "OUT", "--opset", "-1"], "--opset -1: the installed exporter writes opsets 18.."),
-    (["--out", "OUT", "--int8", "OUT"], "--int8 OUT: is the --out file"),
-    (["--out", "OUT", "--int8", "FILE/q.onnx"], "--int8 FILE/q.onnx: FILE is a file, not a folder"),
-])
-def test_export_refuses_bad_arguments_before_exporting(stopped_run, tmp_path, capsys, args, expected):
-    (tmp_path / "file").write_text("x")
-    (tmp_path / "dir").mkdir()
-    subst = {"FILE": str(tmp_path / "file"), "DIR": str(tmp_path / "dir"), "OUT": str(tmp_path / "m.onnx")}
-
-    def fill(text):
-        for k, v in subst.items():
-            text = text.replace(k, v)
-        return text
-
-    code, out, err = command(capsys, export.main, "--checkpoint", stopped_run[1] / "last.pt", *map(fill, args))
-    assert code == 2, err[-2000:]
-    assert fill(expected) in one_error_line(err) and "exporting" not in err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir", "file"]
-
 
 def test_the_opset_range_is_the_installed_exporters():
     low, high = export.supported_opsets()
