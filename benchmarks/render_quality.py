@@ -19,8 +19,11 @@ Two checks say whether the reference can be trusted, on every scene:
   benchmark stops with exit code 1, naming the scene.
 - **Converged.** The reference's samples come in two halves under two seeds; the PSNR of one
   half against the other measures the noise left in their mean (its own PSNR is 6.02 dB
-  above their agreement). The summary prints by how much that noise can lower the best
-  candidate's PSNR; it must stay within ``REFERENCE_BIAS_DB``.
+  above their agreement). That noise lowers the best candidate's PSNR by
+  ``reference_bias_db``; where it is more than ``REFERENCE_BIAS_DB`` on a scene, the scene's
+  reference gets twice the samples under new seeds (``refine_reference``) and every
+  candidate is scored again, up to ``--reference-max-samples``. The summary prints each
+  scene's samples and bias; a bias still above the limit is a miss.
 
 PSNR and SSIM are taken on the display-referred RGB, the stored 8-bit image of a candidate
 against the reference put through the same colour management without the 8-bit step, over
@@ -408,7 +411,37 @@ def reference_regions(built, render_cfg, boxes, samples: int, light_samples: int
                      np.concatenate([c.reshape(-1, 3) for c in shown[1]]))
     world_lit, lamp_lit = lit_apart(built, reference_config(render_cfg, light_samples), boxes, seeds[0] + 2)
     return {"linear": linear, "display": [display_float(scene, c) for c in linear], "agreement_db": agreement,
-            "own_db": agreement + 10 * np.log10(4.0), "light_sum": light_sum_ratio(linear, world_lit, lamp_lit)}
+            "own_db": agreement + 10 * np.log10(4.0), "light_sum": light_sum_ratio(linear, world_lit, lamp_lit),
+            "halves": halves, "samples": samples}
+
+
+def reference_bias_db(best_psnr: float, own_db: float) -> float:
+    """How much a reference whose own noise is ``own_db`` (PSNR against the truth) lowers the
+    PSNR of a candidate measured at ``best_psnr`` against it, dB: its mean squared error adds to
+    the candidate's, 10 log10(1 + MSE_ref / MSE_candidate) (inf when the reference's noise is as
+    large as the whole measured error)."""
+    mse_best, mse_ref = 10 ** (-best_psnr / 10), 10 ** (-own_db / 10)
+    return 10 * np.log10(mse_best / (mse_best - mse_ref)) if mse_best > mse_ref else float("inf")
+
+
+def refine_reference(built, render_cfg, boxes, ref: dict) -> dict:
+    """``ref`` (``reference_regions``) with twice the samples: another pair of halves as large
+    as all before together, under two seeds of their own, averaged into the first (each half is
+    then the mean of its seed's renders, weighted by samples); the halves' agreement is
+    measured again, the light sum kept."""
+    rounds = ref.get("rounds", 0) + 1
+    seeds = (REFERENCE_SEED + 10 * rounds, REFERENCE_SEED + 10 * rounds + 1)
+    new = [[render_region(built, reference_config(render_cfg, ref["samples"] // 2), box, seed, linear=True)
+            for box in boxes] for seed in seeds]
+    halves = [[0.5 * (a + b) for a, b in zip(old, add)] for old, add in zip(ref["halves"], new)]
+    linear = [0.5 * (a + b) for a, b in zip(*halves)]
+    scene = built.scene
+    shown = [[display_float(scene, c) for c in half] for half in halves]
+    agreement = psnr(np.concatenate([c.reshape(-1, 3) for c in shown[0]]),
+                     np.concatenate([c.reshape(-1, 3) for c in shown[1]]))
+    return {**ref, "linear": linear, "display": [display_float(scene, c) for c in linear], "halves": halves,
+            "agreement_db": agreement, "own_db": agreement + 10 * np.log10(4.0), "samples": 2 * ref["samples"],
+            "rounds": rounds}
 
 
 def timed_render(built, render_cfg):
@@ -427,9 +460,12 @@ def timed_render(built, render_cfg):
 
 def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_samples: int,
         light_samples: int, save_dir: str | None, only: int | None = None, tiles: int = 1,
-        keep: str | None = None) -> dict:
-    """Per scene: build and drop, the reference and its checks, every candidate. Raises
+        keep: str | None = None, ref_max_samples: int | None = None) -> dict:
+    """Per scene: build and drop, the reference and its checks, every candidate, then more
+    reference samples (``refine_reference``, up to ``ref_max_samples``) while the reference's own
+    noise lowers the scene's best candidate by more than ``REFERENCE_BIAS_DB``. Raises
     LightSumError at the first scene whose light does not add up within ``LIGHT_SUM_TOLERANCE``."""
+    ref_max_samples = ref_samples if ref_max_samples is None else ref_max_samples
     import bpy
 
     from pipeline.blender.passes import render_amodal
@@ -474,17 +510,17 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
         x0, y0, x1, y1 = boxes[0]
         t, ct = time.perf_counter(), time.process_time()
         ref = reference_regions(built, cfg.render, boxes, ref_samples, light_samples)
-        references.append({"scene": job.image_id, "agreement_db": ref["agreement_db"], "own_db": ref["own_db"],
-                           "light_sum": ref["light_sum"]})
         print(f"  scene {job.image_id}: reference ({ref_samples} samples, 2 seeds x {ref_samples // 2}, "
               f"{len(boxes)} x {x1 - x0 + 1}x{y1 - y0 + 1} px) {time.perf_counter() - t:.1f} s "
               f"({time.process_time() - ct:.1f} CPU s): halves agree at {ref['agreement_db']:.2f} dB (its own noise "
               f"{ref['own_db']:.2f} dB); world + lamps together / apart = {ref['light_sum']:.4f}", flush=True)
         check_light_sum(job.image_id, ref["light_sum"])
-        kept = {"reference": np.stack(ref["linear"]), "boxes": np.array(boxes)}
+        kept = {"boxes": np.array(boxes)}
+        shots = {}  # each candidate's full-frame 8-bit image, scored again if the reference grows
         order = candidates[n % len(candidates):] + candidates[:n % len(candidates)]
         for name, rc in order:
             rgb, linear, wall, cpu = timed_render(built, rc)
+            shots[name] = rgb
             quality = tiles_psnr_ssim(rgb, ref["display"], boxes, margin)
             first = name == candidates[0][0]
             row = {"wall": wall, "cpu": cpu, "psnr": quality[0], "ssim": quality[1],
@@ -501,6 +537,25 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
                 os.makedirs(save_dir, exist_ok=True)
                 Image.fromarray(_mosaic(crops, tiles)).save(
                     os.path.join(save_dir, f"{job.image_id}_{name.replace(' ', '_')}.png"))
+        # The reference must be converged against the best candidate of this scene: double its
+        # samples until its own noise lowers that candidate's PSNR by at most REFERENCE_BIAS_DB.
+        while True:
+            best = max(results[name][-1]["psnr"] for name, _ in candidates)
+            bias = reference_bias_db(best, ref["own_db"])
+            if bias <= REFERENCE_BIAS_DB or 2 * ref["samples"] > ref_max_samples:
+                break
+            t, ct = time.perf_counter(), time.process_time()
+            ref = refine_reference(built, cfg.render, boxes, ref)
+            for name, _ in candidates:
+                results[name][-1]["psnr"], results[name][-1]["ssim"] = tiles_psnr_ssim(
+                    shots[name], ref["display"], boxes, margin)
+            print(f"  scene {job.image_id}: its noise lowered the best candidate ({best:.2f} dB) by {bias:.2f} dB: "
+                  f"reference now {ref['samples']} samples ({time.perf_counter() - t:.1f} s, "
+                  f"{time.process_time() - ct:.1f} CPU s more), halves agree at {ref['agreement_db']:.2f} dB; "
+                  + ", ".join(f"{name} {results[name][-1]['psnr']:.2f} dB" for name, _ in candidates), flush=True)
+        references.append({"scene": job.image_id, "agreement_db": ref["agreement_db"], "own_db": ref["own_db"],
+                           "light_sum": ref["light_sum"], "samples": ref["samples"]})
+        kept["reference"] = np.stack(ref["linear"])
         if save_dir:
             from PIL import Image
 
@@ -654,11 +709,9 @@ def summary(rows: dict, candidates: list, references: list, overhead: list, scen
     # candidate's PSNR is lowered most: by 10 log10(1 + MSE_ref / MSE_candidate).
     bias = []
     for i, ref in enumerate(references):
-        best = max(rows[name][i]["psnr"] for name, _ in candidates)
-        mse_best, mse_ref = 10 ** (-best / 10), 10 ** (-ref["own_db"] / 10)
-        bias.append(10 * np.log10(mse_best / max(mse_best - mse_ref, 1e-30)) if mse_best > mse_ref else float("inf"))
+        bias.append(reference_bias_db(max(rows[name][i]["psnr"] for name, _ in candidates), ref["own_db"]))
     print("reference per scene: " + ", ".join(
-        f"scene {r['scene']}: halves agree {r['agreement_db']:.2f} dB, own noise {r['own_db']:.2f} dB, light sum "
+        f"scene {r['scene']}: {r.get('samples', '?')} samples, halves agree {r['agreement_db']:.2f} dB, own noise {r['own_db']:.2f} dB, light sum "
         f"{r['light_sum']:.4f}, lowers the best candidate by {b:.2f} dB" for r, b in zip(references, bias)))
     converged = max(bias) <= REFERENCE_BIAS_DB
     print(f"  {'met' if converged else 'MISSED'}: the reference's own noise lowers the best candidate's PSNR by "
@@ -706,6 +759,10 @@ def main(argv=None) -> int:
     p.add_argument("--margin", type=int, default=0, help="pixels left out at each region's edges (default 0)")
     p.add_argument("--reference-samples", type=int, default=4096,
                    help="samples per pixel of the reference, in two halves under two seeds (default 4096)")
+    p.add_argument("--reference-max-samples", type=int, default=None,
+                   help="double a scene's reference samples up to this many while its own noise lowers the "
+                        "scene's best candidate by more than %g dB (default: 8 x --reference-samples)"
+                        % REFERENCE_BIAS_DB)
     p.add_argument("--light-samples", type=int, default=None,
                    help="samples per pixel of each of the world-lit and lamp-lit renders of the light sum "
                         "(default a quarter of the reference's)")
@@ -731,6 +788,10 @@ def main(argv=None) -> int:
         args.region = 0.25 if args.tiles == 1 else 0.06
     if args.light_samples is None:
         args.light_samples = max(1, args.reference_samples // 4)
+    if args.reference_max_samples is None:
+        args.reference_max_samples = 8 * args.reference_samples
+    if args.reference_max_samples < args.reference_samples:
+        p.error("--reference-max-samples: at least --reference-samples")
     if args.reference_samples < 2:
         p.error("--reference-samples: at least 2 (two halves)")
     try:
@@ -797,7 +858,8 @@ def main(argv=None) -> int:
             out = _parallel(argv if argv is not None else sys.argv[1:], args)
         else:
             out = run(cfg, candidates, args.scenes, args.region, args.margin, args.reference_samples,
-                      args.light_samples, args.save, args.only_scene, args.tiles, args.keep)
+                      args.light_samples, args.save, args.only_scene, args.tiles, args.keep,
+                      args.reference_max_samples)
     except LightSumError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 1

@@ -223,3 +223,32 @@ def test_the_reference_regions_colour_managed_and_lit_apart_put_everything_back(
     assert scene.world is world and lamps and not any(ob.hide_render for ob in lamps)
     assert world_lit[0].mean() > 1e-3 and lamp_lit[0].mean() > 1e-3  # both kinds of light reach the region
     assert light_sum_ratio(together, world_lit, lamp_lit) == pytest.approx(1.0, abs=0.03)
+
+
+def test_the_reference_bias_is_the_share_of_its_noise_in_the_measured_error():
+    from benchmarks.render_quality import reference_bias_db
+
+    # Equal noise: the reference's MSE is half of what the candidate measured, 3.01 dB.
+    assert reference_bias_db(40.0, 40.0 + 10 * np.log10(2)) == pytest.approx(10 * np.log10(2))
+    assert reference_bias_db(40.0, 60.0) == pytest.approx(10 * np.log10(1 / (1 - 0.01)))
+    assert reference_bias_db(40.0, 40.0) == float("inf") and reference_bias_db(40.0, 39.0) == float("inf")
+
+
+def test_more_reference_samples_are_a_new_pair_of_seeds_averaged_in(bpy_module):
+    """refine_reference doubles the samples with two seeds unused so far, each half the mean of
+    its seeds' renders, and the doubled reference's halves agree better than the first pair."""
+    from benchmarks.render_quality import refine_reference, reference_regions
+
+    cfg, built = _quick_scene(bpy_module, 4, 64, 48)
+    boxes = [(8, 8, 23, 23), (40, 24, 55, 39)]
+    ref = reference_regions(built, cfg.render, boxes, 16, 4)
+    more = refine_reference(built, cfg.render, boxes, ref)
+    again = refine_reference(built, cfg.render, boxes, more)
+    assert (ref["samples"], more["samples"], again["samples"]) == (16, 32, 64)
+    assert more["light_sum"] == ref["light_sum"]
+    for r in (more, again):
+        for lin, a, b in zip(r["linear"], *r["halves"]):
+            np.testing.assert_allclose(lin, 0.5 * (a + b))
+    # The new pair is not the old one again (other seeds), so the halves changed.
+    assert not np.array_equal(more["halves"][0][0], ref["halves"][0][0])
+    assert again["agreement_db"] > ref["agreement_db"]
