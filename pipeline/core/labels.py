@@ -547,7 +547,9 @@ def design_label(surface, family: str, seed: int, top_radius_m: float | None = N
     metallic, roughness = 0.0, float(rng.uniform(0.25, 0.6))
     dark_ink = None
     if family in ("can",):
-        metallic = float(rng.uniform(0.3, 0.8)) if rng.random() < 0.7 else 0.0
+        # Most can inks lie on a white base coat under a clear varnish (a dielectric print);
+        # a fifth are transparent inks over the bare metal, which keep its sheen.
+        metallic = float(rng.uniform(0.3, 0.7)) if rng.random() < 0.2 else 0.0
         roughness = float(rng.uniform(0.2, 0.45))
         full = rng.random() >= 0.25  # else bare metal between the prints
     elif family in ("box", "carton", "slim_box") and rng.random() < 0.25:
@@ -556,7 +558,8 @@ def design_label(surface, family: str, seed: int, top_radius_m: float | None = N
         dark_ink = _rgb(rng.uniform(0, 1), rng.uniform(0.0, 0.8), rng.uniform(0.05, 0.3))
         roughness = float(rng.uniform(0.75, 0.9))
     elif family == "pouch":
-        metallic = float(rng.uniform(0.2, 0.5)) if rng.random() < 0.4 else 0.0
+        # Foil-lined bags are printed over a white underlay, but for a share that lets the foil show.
+        metallic = float(rng.uniform(0.2, 0.5)) if rng.random() < 0.2 else 0.0
         roughness = float(rng.uniform(0.1, 0.3))
     style = _style(rng, full, dark_ink)
     if not full:
