@@ -37,14 +37,14 @@ def dataset_command(render_script: str, preset: str, out_dir: str, extra=(), ble
     """
     args = ["--preset", preset, "--out", out_dir, *extra]
     if blender:
-        return [blender, "-b", "--python-exit-code", "1", "--python", render_script, "--", *args]
+        return [blender, "-b", "-q", "--python-exit-code", "1", "--python", render_script, "--", *args]
     return [sys.executable, render_script, *args]
 
 
 def preview_command(preview_script: str, blend: str, preset: str, out_npz: str, blender: str | None = None) -> list:
     """argv of Render Preview's background render of ``blend`` (see ``preview_job.py``)."""
     if blender:
-        return [blender, "-b", blend, "--python-exit-code", "1", "--python", preview_script, "--", preset, out_npz]
+        return [blender, "-b", "-q", blend, "--python-exit-code", "1", "--python", preview_script, "--", preset, out_npz]
     return [sys.executable, preview_script, blend, preset, out_npz]
 
 

@@ -48,6 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one preset value, as for render.py")
     p.add_argument("--amodal-method", choices=("single_pass", "per_object"))
+    p.add_argument("--verbose", action="store_true",
+                   help="every shard prints Blender's own render and warning lines too (render.py --verbose)")
     p.add_argument("--address", help="existing Ray cluster (e.g. ray://head:10001 or auto); default: a local one")
     p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray instance (default: all)")
     p.add_argument("--cpus-per-shard", type=float, default=1.0, help="Ray CPUs each task reserves (default 1)")
@@ -69,6 +71,8 @@ def shard_command(args, k: int, python: str = sys.executable) -> list[str]:
             cmd += [flag, str(value)]
     for item in args.set:
         cmd += ["--set", item]
+    if getattr(args, "verbose", False):
+        cmd.append("--verbose")
     return cmd
 
 

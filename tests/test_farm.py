@@ -335,3 +335,16 @@ def test_farm_on_a_two_node_ray_cluster_survives_a_killed_shard(ray_cluster, tin
     merged, whole = dataset_files(out), dataset_files(tiny_dataset)
     assert sorted(merged) == sorted(whole)
     assert [rel for rel in whole if merged[rel] != whole[rel]] == []
+
+
+def test_each_shard_command_carries_the_farm_s_flags_verbose_included():
+    from pipeline.farm import build_parser, shard_command
+
+    args = build_parser().parse_args(["--preset", "presets/quick.toml", "--out", "o", "--shards", "3", "--num", "9",
+                                      "--set", "camera.width_px=64", "--verbose"])
+    cmd = shard_command(args, 2, python="py")
+    assert cmd[:2] == ["py", os.path.join(ROOT, "pipeline", "render.py")]
+    assert cmd[cmd.index("--shard") + 1] == "2/3" and cmd[cmd.index("--num") + 1] == "9"
+    assert cmd[cmd.index("--set") + 1] == "camera.width_px=64" and cmd[-1] == "--verbose"
+    quiet = shard_command(build_parser().parse_args(["--preset", "p.toml", "--out", "o", "--shards", "1"]), 1)
+    assert "--verbose" not in quiet

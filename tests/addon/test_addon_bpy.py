@@ -236,7 +236,7 @@ def test_dataset_command_is_the_batch_command(addon):
     script = where.render_script()
     assert os.path.isfile(script)
     assert jobs.dataset_command(script, "p.toml", "out", blender="/opt/blender") == [
-        "/opt/blender", "-b", "--python-exit-code", "1", "--python", script, "--", "--preset", "p.toml", "--out", "out"]
+        "/opt/blender", "-b", "-q", "--python-exit-code", "1", "--python", script, "--", "--preset", "p.toml", "--out", "out"]
     assert jobs.dataset_command(script, "p.toml", "out", extra=("--num", "1"), blender="") == [
         sys.executable, script, "--preset", "p.toml", "--out", "out", "--num", "1"]
 
