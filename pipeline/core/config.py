@@ -193,7 +193,7 @@ class LightingConfig:
 class RenderConfig:
     samples: int = _f(64, "Cycles samples per pixel for the photoreal image (the most, with adaptive sampling)",
                       1, 100000)
-    adaptive_threshold: float = _f(0.07, "Cycles adaptive-sampling noise threshold; 0 disables it",
+    adaptive_threshold: float = _f(0.05, "Cycles adaptive-sampling noise threshold; 0 disables it",
                                    0.0, 1.0)
     adaptive_min_samples: int = _f(14, "samples every pixel gets before adaptive sampling may stop it; "
                                       "Cycles checks every 16 samples, first at the next multiple of 16 "
