@@ -385,6 +385,12 @@ def light_sum_ratio(together: list, world_lit: list, lamp_lit: list) -> float:
     return both / apart
 
 
+def halves_agreement(scene, halves: list) -> float:
+    """PSNR of one half's crops against the other's, display-referred (``display_float``)."""
+    shown = [np.concatenate([display_float(scene, c).reshape(-1, 3) for c in half]) for half in halves]
+    return psnr(shown[0], shown[1])
+
+
 def reference_regions(built, render_cfg, boxes, samples: int, light_samples: int,
                       seeds=(REFERENCE_SEED, REFERENCE_SEED + 1)) -> dict:
     """The converged reference of ``boxes`` and the two checks it is trusted on.
@@ -406,9 +412,7 @@ def reference_regions(built, render_cfg, boxes, samples: int, light_samples: int
     halves = [[render_region(built, reference_config(render_cfg, samples // 2), box, seed, linear=True)
                for box in boxes] for seed in seeds]
     linear = [0.5 * (a + b) for a, b in zip(*halves)]
-    shown = [[display_float(scene, c) for c in half] for half in halves]
-    agreement = psnr(np.concatenate([c.reshape(-1, 3) for c in shown[0]]),
-                     np.concatenate([c.reshape(-1, 3) for c in shown[1]]))
+    agreement = halves_agreement(scene, halves)
     world_lit, lamp_lit = lit_apart(built, reference_config(render_cfg, light_samples), boxes, seeds[0] + 2)
     return {"linear": linear, "display": [display_float(scene, c) for c in linear], "agreement_db": agreement,
             "own_db": agreement + 10 * np.log10(4.0), "light_sum": light_sum_ratio(linear, world_lit, lamp_lit),
@@ -436,9 +440,7 @@ def refine_reference(built, render_cfg, boxes, ref: dict) -> dict:
     halves = [[0.5 * (a + b) for a, b in zip(old, add)] for old, add in zip(ref["halves"], new)]
     linear = [0.5 * (a + b) for a, b in zip(*halves)]
     scene = built.scene
-    shown = [[display_float(scene, c) for c in half] for half in halves]
-    agreement = psnr(np.concatenate([c.reshape(-1, 3) for c in shown[0]]),
-                     np.concatenate([c.reshape(-1, 3) for c in shown[1]]))
+    agreement = halves_agreement(scene, halves)
     return {**ref, "linear": linear, "display": [display_float(scene, c) for c in linear], "halves": halves,
             "agreement_db": agreement, "own_db": agreement + 10 * np.log10(4.0), "samples": 2 * ref["samples"],
             "rounds": rounds}
