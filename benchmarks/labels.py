@@ -22,6 +22,10 @@ edges do not count):
     python benchmarks/labels.py --scenes 1 --set camera.width_px=160 --set camera.height_px=120 \\
         --set render.samples=8 --min-visible 20
 
+A second table splits each family's pooled visible pixels into those that show print and the
+rest (bare metal, clear glass or PET, caps and lids left plain), with the ratio on each: a
+family's ratio lies between the two, the nearer the first the more of it shows print.
+
 Targets (issue 24): per family, the ratio is at least 2 and at least 80 % of the instances
 show print on 30 % of their visible area. Exit code 1 when one is missed.
 """
@@ -71,8 +75,11 @@ def instance_rows(ids: np.ndarray, families: dict, grad_on: np.ndarray, grad_off
         n = int(inner.sum())
         if n == 0:
             continue
+        printed = inner & coverage
         rows.append({"family": family, "px": n, "on": float(grad_on[inner].sum()),
-                     "off": float(grad_off[inner].sum()), "printed": float(coverage[visible].mean())})
+                     "off": float(grad_off[inner].sum()), "printed": float(coverage[visible].mean()),
+                     "printed_px": int(printed.sum()), "printed_on": float(grad_on[printed].sum()),
+                     "printed_off": float(grad_off[printed].sum())})
     return rows
 
 
@@ -85,6 +92,21 @@ def family_table(rows: list[dict]) -> dict:
         off, on = sum(r["off"] for r in rs) / px, sum(r["on"] for r in rs) / px
         share = sum(r["printed"] >= TARGET_PRINTED for r in rs) / len(rs)
         out[family] = (len(rs), off, on, on / off if off > 0 else float("inf"), share)
+    return out
+
+
+def region_table(rows: list[dict]) -> dict:
+    """{family: (share of the pooled visible pixels that show print, gradient ratio on those
+    pixels, ratio on the rest)}: where a family's ratio comes from."""
+    out = {}
+    for family in sorted({r["family"] for r in rows}):
+        rs = [r for r in rows if r["family"] == family]
+        px, printed = sum(r["px"] for r in rs), sum(r["printed_px"] for r in rs)
+        sums = {k: sum(r[k] for r in rs) for k in ("on", "off", "printed_on", "printed_off")}
+        rest_on, rest_off = sums["on"] - sums["printed_on"], sums["off"] - sums["printed_off"]
+        out[family] = (printed / px,
+                       sums["printed_on"] / sums["printed_off"] if sums["printed_off"] > 0 else float("nan"),
+                       rest_on / rest_off if rest_off > 0 else float("nan"))
     return out
 
 
@@ -210,6 +232,11 @@ def main(argv=None) -> int:
         n, off, on, ratio, share = table[family]
         print(f"| {family} | {n} | {off:.4f} | {on:.4f} | {ratio:.2f}x | {100 * share:.0f} % |")
         ok &= ratio >= TARGET_RATIO and share >= TARGET_SHARE
+    print("\nWhere the ratio comes from (pooled visible pixels, eroded as above):\n")
+    print("| family | visible pixels that show print | ratio on them | ratio on the rest |")
+    print("|---|---|---|---|")
+    for family, (printed, on_print, on_rest) in region_table(rows).items():
+        print(f"| {family} | {100 * printed:.0f} % | {on_print:.2f}x | {on_rest:.2f}x |")
     worst_ratio = min(t[3] for t in table.values()) if table else 0.0
     worst_share = min(t[4] for t in table.values()) if table else 0.0
     print(f"\n  {'met' if worst_ratio >= TARGET_RATIO else 'MISSED'}: mean gradient at least doubles in every family "
