@@ -1,6 +1,8 @@
 """The colour benchmark's yardstick: CIEDE2000 against Sharma, Wu and Dalal's published test
 pairs, the white balance fit, and a small run of the benchmark itself."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -114,8 +116,9 @@ def test_colour_management_comes_from_the_preset_and_a_preview_puts_the_artists_
             assert vs.exposure == pytest.approx(default.exposure)
         assert (vs.view_transform, vs.exposure, vs.gamma) == ("Filmic", 1.5, pytest.approx(1.2))
         assert getattr(vs, "use_white_balance", True)
+        # The preset refuses this pair (tests/core/test_config.py); the Blender layer still names it.
         with pytest.raises(ValueError, match="render.look: the Standard view transform has no 'Punchy' look"):
-            configure_look(scene, SceneConfig().replace(render={"view_transform": "standard",
-                                                                "look": "punchy"}).render)
+            configure_look(scene, dataclasses.replace(SceneConfig().render, view_transform="standard",
+                                                      look="punchy"))
     finally:
         bpy_module.data.scenes.remove(scene)

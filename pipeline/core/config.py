@@ -402,6 +402,11 @@ def _check_cross_fields(cfg: SceneConfig, source: str) -> None:
         raise ConfigError(f"{source}: objects.families is empty and no objects.mesh_dir is set: nothing to drop")
     if cfg.output.num_train + cfg.output.num_val == 0:
         raise ConfigError(f"{source}: output.num_train and output.num_val are both 0: nothing to render")
+    r = cfg.render
+    if r.look == "punchy" and r.view_transform != "agx":
+        # Blender 4.2-5.0 give Punchy to AgX alone; the contrast looks belong to every view transform.
+        raise ConfigError(f"{source}: render.look: punchy is a look of the agx view transform only, not of "
+                          f"{r.view_transform}; use none, high_contrast or low_contrast, or view_transform = agx")
 
 
 # The line that makes a preset which sets nothing a deliberate "the built-in defaults".
