@@ -9,13 +9,18 @@ asset's mesh, which is what the exported ``meshes/*.ply`` hold.
 
 from __future__ import annotations
 
+import base64
+import io
+import json
 import os
 import re
+import struct
+import urllib.parse
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SurfaceLook", "extract_look", "missing_material_files", "srgb_to_linear_array"]
+__all__ = ["SurfaceLook", "extract_look", "missing_material_files", "undecodable_gltf_texture", "srgb_to_linear_array"]
 
 
 def srgb_to_linear_array(c: np.ndarray) -> np.ndarray:
@@ -131,8 +136,9 @@ _MTLLIB = re.compile(rb"^\s*mtllib\s+(.+?)\s*$", re.M)
 _MAPS = re.compile(r"^\s*(map_Kd|map_Ka|map_Ks|map_Bump|bump|map_d|norm|map_Pr|map_Pm)\s+(.+?)\s*$", re.M)
 
 
-def _undecodable(path: str) -> str:
-    """Why Pillow cannot decode the image file at ``path``, or "" when it decodes whole."""
+def _undecodable(path) -> str:
+    """Why Pillow cannot decode the image file at ``path`` (a name or a binary stream), or ""
+    when it decodes whole."""
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -172,4 +178,78 @@ def missing_material_files(obj_path: str) -> str:
             why = _undecodable(texture)
             if why:
                 return f"uses the texture {name} (in {lib}), which does not decode as an image ({why})"
+    return ""
+
+
+def _gltf_document(path: str) -> tuple[dict, bytes | None]:
+    """(JSON document, GLB binary chunk or None) of a .gltf or .glb file; ValueError when the
+    container itself is malformed (trimesh has read the geometry by then, so rarely)."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if not data.startswith(b"glTF"):
+        return json.loads(data.decode("utf-8")), None
+    doc, binary, at = None, None, 12
+    while at + 8 <= len(data):
+        length, kind = struct.unpack_from("<II", data, at)
+        chunk = data[at + 8:at + 8 + length]
+        if kind == 0x4E4F534A:  # "JSON"
+            doc = json.loads(chunk.decode("utf-8"))
+        elif kind == 0x004E4942 and binary is None:  # "BIN\0"
+            binary = chunk
+        at += 8 + length
+    if doc is None:
+        raise ValueError("the GLB has no JSON chunk")
+    return doc, binary
+
+
+def _gltf_image_bytes(doc: dict, binary: bytes | None, image: dict, folder: str) -> bytes:
+    """The encoded bytes of one glTF image: from a buffer view, a data: URI or a file beside."""
+    if "bufferView" in image:
+        view = doc["bufferViews"][image["bufferView"]]
+        buffer = doc["buffers"][view.get("buffer", 0)]
+        if "uri" in buffer:
+            blob = _gltf_uri_bytes(buffer["uri"], folder)
+        elif binary is not None:
+            blob = binary
+        else:
+            raise ValueError("its buffer has no data")
+        start = view.get("byteOffset", 0)
+        return blob[start:start + view["byteLength"]]
+    return _gltf_uri_bytes(image["uri"], folder)
+
+
+def _gltf_uri_bytes(uri: str, folder: str) -> bytes:
+    if uri.startswith("data:"):
+        return base64.b64decode(uri.split(",", 1)[1], validate=False)
+    with open(os.path.join(folder, urllib.parse.unquote(uri)), "rb") as fh:
+        return fh.read()
+
+
+def undecodable_gltf_texture(path: str) -> str:
+    """For a .gltf or .glb file: a sentence naming a texture image that is missing or does not
+    decode, or "" when every texture's image decodes whole.
+
+    trimesh drops such an image without a word and keeps the material's factors, so the
+    object would render plain white where the file's author painted it; this decodes every
+    image a texture uses.
+    """
+    try:
+        doc, binary = _gltf_document(path)
+    except (ValueError, UnicodeDecodeError, struct.error) as exc:
+        return f"has a glTF container that does not parse ({exc})"
+    images = doc.get("images", [])
+    used = sorted({t["source"] for t in doc.get("textures", []) if isinstance(t.get("source"), int)})
+    for k in used:
+        image = images[k] if k < len(images) else {}
+        uri = image.get("uri", "")
+        name = image.get("name") or (uri if uri and not uri.startswith("data:") else f"embedded image {k}")
+        try:
+            blob = _gltf_image_bytes(doc, binary, image, os.path.dirname(path))
+        except FileNotFoundError:
+            return f"uses the texture {name}, which is not there"
+        except (KeyError, IndexError, ValueError, OSError) as exc:
+            return f"uses the texture {name}, whose data cannot be found in the file ({type(exc).__name__}: {exc})"
+        why = _undecodable(io.BytesIO(blob))
+        if why:
+            return f"uses the texture {name}, which does not decode as an image ({why})"
     return ""

@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 
 from .config import ConfigError, Range
-from .looks import SurfaceLook, extract_look, missing_material_files
+from .looks import SurfaceLook, extract_look, missing_material_files, undecodable_gltf_texture
 
 __all__ = ["MESH_EXTENSIONS", "UNITS_M", "MeshWarning", "MeshSkippedWarning", "MeshLookWarning", "UserMesh",
            "load_user_meshes", "split_user_meshes", "prepare_mesh", "geometry_signature", "same_geometry",
@@ -401,8 +401,8 @@ def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> U
     raw, normals = _read(path)
     look, note = extract_look(raw, path) if looks else (None, "")
     missing = ""
-    if looks and path.lower().endswith(".obj"):
-        missing = missing_material_files(path)
+    if looks and path.lower().endswith((".obj", ".glb", ".gltf")):
+        missing = missing_material_files(path) if path.lower().endswith(".obj") else undecodable_gltf_texture(path)
         if missing:
             _warn(f"{path}: {missing}; it gets a random look", MeshLookWarning)
             look = None if look is None or look.vertex_colors is None else look

@@ -1,5 +1,6 @@
 import dataclasses
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -322,6 +323,40 @@ def test_missing_mtl_or_texture_is_one_warning_naming_the_file(tmp_path):
     assert any("bare.obj: has no material library" in m for m in looks)
     assert any("lost.obj: names the material library lost.mtl" in m for m in looks)
     assert any("notex.obj: uses the texture gone.png" in m for m in looks)
+
+
+def _textured_glb(rgb) -> bytes:
+    from PIL import Image
+
+    box = trimesh.creation.box((0.1, 0.1, 0.1))
+    uv = np.random.default_rng(0).random((len(box.vertices), 2))
+    texture = Image.fromarray(np.full((8, 8, 3), rgb, np.uint8))
+    box.visual = trimesh.visual.TextureVisuals(uv=uv, material=trimesh.visual.material.PBRMaterial(
+        baseColorTexture=texture))
+    return trimesh.Scene([box]).export(file_type="glb")
+
+
+def test_a_gltf_texture_that_is_missing_or_does_not_decode_is_one_warning_and_a_random_look(tmp_path):
+    good = _textured_glb((200, 40, 40))
+    (tmp_path / "good.glb").write_bytes(good)
+    png = good.index(b"\x89PNG")
+    (tmp_path / "cut.glb").write_bytes(good[:png + 40] + bytes(len(good) - png - 40))  # the PNG's data zeroed
+    files = trimesh.exchange.gltf.export_gltf(trimesh.load(tmp_path / "good.glb"), embed_buffers=False)
+    doc = json.loads(files.pop("model.gltf"))
+    doc["images"] = [{"uri": "paint.png"}]  # a texture file beside the .gltf, which is not there
+    (tmp_path / "split.gltf").write_text(json.dumps(doc))
+    for name, blob in files.items():
+        (tmp_path / name).write_bytes(blob)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = {m.rel: m for m in load_user_meshes(str(tmp_path), "m")}
+    looks = sorted(str(w.message) for w in caught if issubclass(w.category, MeshLookWarning))
+    assert len(looks) == 2, looks
+    assert "cut.glb: uses the texture embedded image 0, which does not decode as an image" in looks[0]
+    assert looks[0].endswith("it gets a random look")
+    assert "split.gltf: uses the texture paint.png, which is not there" in looks[1]
+    assert loaded["cut.glb"].look is None and loaded["split.gltf"].look is None
+    assert np.array_equal(loaded["good.glb"].look.base_color_texture[0, 0, :3], (200, 40, 40))
 
 
 def test_infinite_vertices_are_named_before_any_repair_and_big_meshes_are_decimated(tmp_path):
