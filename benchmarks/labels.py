@@ -106,7 +106,7 @@ def region_table(rows: list[dict]) -> dict:
         rest_on, rest_off = sums["on"] - sums["printed_on"], sums["off"] - sums["printed_off"]
         out[family] = (printed / px,
                        sums["printed_on"] / sums["printed_off"] if sums["printed_off"] > 0 else float("nan"),
-                       rest_on / rest_off if rest_off > 0 else float("nan"))
+                       rest_on / rest_off if printed < px and rest_off > 0 else float("nan"))
     return out
 
 
@@ -235,8 +235,11 @@ def main(argv=None) -> int:
     print("\nWhere the ratio comes from (pooled visible pixels, eroded as above):\n")
     print("| family | visible pixels that show print | ratio on them | ratio on the rest |")
     print("|---|---|---|---|")
-    for family, (printed, on_print, on_rest) in region_table(rows).items():
-        print(f"| {family} | {100 * printed:.0f} % | {on_print:.2f}x | {on_rest:.2f}x |")
+    regions = region_table(rows)
+    for family in (f for f in families if f in regions):
+        printed, on_print, on_rest = regions[family]
+        print(f"| {family} | {100 * printed:.0f} % | {on_print:.2f}x | "
+              f"{'-' if np.isnan(on_rest) else f'{on_rest:.2f}x'} |")
     worst_ratio = min(t[3] for t in table.values()) if table else 0.0
     worst_share = min(t[4] for t in table.values()) if table else 0.0
     print(f"\n  {'met' if worst_ratio >= TARGET_RATIO else 'MISSED'}: mean gradient at least doubles in every family "

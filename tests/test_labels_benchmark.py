@@ -34,3 +34,11 @@ def test_rows_and_tables_split_printed_pixels_from_the_rest():
     assert ratio == pytest.approx(2.5) and share == 1.0
     printed, on_print, on_rest = region_table(rows)["bottle"]
     assert printed == pytest.approx(0.5) and on_print == pytest.approx(4.0) and on_rest == pytest.approx(1.0)
+
+
+def test_a_family_printed_all_over_has_no_rest_ratio():
+    ids = np.ones((6, 6), int)
+    coverage = np.ones((6, 6), bool)
+    rows = instance_rows(ids, {1: "pouch"}, np.full((6, 6), 0.02), np.full((6, 6), 0.01), coverage, 1)
+    printed, on_print, on_rest = region_table(rows)["pouch"]
+    assert printed == 1.0 and on_print == pytest.approx(2.0) and np.isnan(on_rest)
