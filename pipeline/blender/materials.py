@@ -132,7 +132,8 @@ def make_material(spec, name: str) -> bpy.types.Material:
     (layer ``UV_LAYER``) and its bands painted over both in object-space z.
 
     ``pattern_scale`` (1/m) drives a noise print on every band, and on the base colour of
-    cardboard and wood, as pipeline.core.materials documents; the label is printed clean.
+    cardboard, wood and a full jar's or bottle's opaque content, as pipeline.core.materials
+    documents; the label is printed clean.
 
     Args:
         spec: pipeline.core.materials.MaterialSpec; with ``spec.own`` set, the mesh file's
@@ -150,7 +151,7 @@ def make_material(spec, name: str) -> bpy.types.Material:
         coord = nodes.new("ShaderNodeTexCoord")
         links.new(coord.outputs["Object"], noise.inputs["Vector"])
     shader = _principled(nodes, spec.base_color, spec.metallic, spec.roughness, spec.transmission, spec.ior)
-    if noise is not None and spec.kind in ("cardboard", "wood"):
+    if noise is not None and (spec.kind in ("cardboard", "wood") or spec.filled):
         _print_colour(nodes, links, noise, shader, spec.base_color)
     label = getattr(spec, "label", None)
     if label is not None:

@@ -99,12 +99,15 @@ class MaterialSpec:
         bands: printed regions over the base, bottom to top.
         pattern_scale: frequency of a procedural noise print, 1/m in object coordinates
             (Blender's Noise Texture ``Scale`` on object coordinates in metres); it modulates
-            every band's colour, and the base colour when ``kind`` is cardboard or wood.
-            0 = none.
+            every band's colour, and the base colour when ``kind`` is cardboard or wood or
+            the spec is ``filled``. 0 = none.
         own: the mesh file's own :class:`~.looks.SurfaceLook` (kind ``own`` or ``metal``);
             the Blender layer then builds its textures, PBR factors or vertex colours
             instead of the fields above.
         label: the printed :class:`LabelSpec` over the base, under the bands; or None.
+        filled: the base colour is an opaque content seen through a clear wall (a full jar
+            or bottle: food or a drink under the glass's or PET's gloss); ``pattern_scale``
+            then varies it too.
     """
 
     kind: str
@@ -117,6 +120,7 @@ class MaterialSpec:
     pattern_scale: float = 0.0
     own: object = None
     label: LabelSpec | None = None
+    filled: bool = False
 
     def __post_init__(self):
         if self.kind not in MATERIAL_SPEC_KINDS:
@@ -171,6 +175,43 @@ def _can(asset, rng) -> MaterialSpec:
                         _u(rng, 0.15, 0.35), bands=bands, pattern_scale=_u(rng, 30.0, 150.0))
 
 
+# What fills a jar or a PET bottle: (share, display-space HSV ranges, transmission), or None
+# for a clear content (water, a clear soft drink, brine) that keeps the wall's own tint. An
+# opaque content (transmission 0) shows as a diffuse colour under the wall's clear gloss; a
+# coloured clear one (honey, oil, cola) tints the light through it.
+_FOODS = ((0.25, ((0.99, 1.04), (0.7, 0.9), (0.4, 0.7)), 0.0),     # tomato sauce, salsa
+          (0.15, ((0.9, 0.99), (0.6, 0.9), (0.2, 0.45)), 0.0),     # jam
+          (0.15, ((0.05, 0.1), (0.5, 0.8), (0.25, 0.5)), 0.0),     # spread, peanut butter
+          (0.1, ((0.1, 0.15), (0.08, 0.25), (0.85, 0.95)), 0.0),   # mayonnaise, yoghurt
+          (0.15, ((0.15, 0.25), (0.4, 0.7), (0.3, 0.55)), 0.0),    # pickles, pesto
+          (0.12, ((0.08, 0.14), (0.5, 0.95), (0.6, 0.9)), 1.0),    # honey, oil
+          (0.08, None, 1.0))                                       # brine
+_DRINKS = ((0.5, None, 1.0),                                       # water, a clear soft drink
+           (0.18, ((0.05, 0.09), (0.6, 0.9), (0.12, 0.3)), 1.0),   # cola, iced tea
+           (0.12, ((0.0, 1.0), (0.5, 0.9), (0.6, 0.9)), 1.0),      # sports drink, lemonade
+           (0.12, ((0.06, 0.14), (0.6, 0.95), (0.7, 0.95)), 0.0),  # orange juice, smoothie
+           (0.08, ((0.1, 0.15), (0.0, 0.08), (0.88, 0.97)), 0.0))  # milk, drinking yoghurt
+_CONTENTS_STREAM = 2  # the contents' seed stream beside the model's print seed (labels use the seed itself)
+
+
+def _filled(spec: MaterialSpec, asset, table) -> MaterialSpec:
+    """``spec`` (a clear jar or bottle) full of its model's content from ``table``.
+
+    Every instance of a model holds the same content, as products of one kind do. It is
+    drawn from the model's print seed, not from the instance's stream, so the instance's
+    other draws (its density among them) stay as they were.
+    """
+    if asset.print_seed is None:
+        return spec
+    rng = np.random.default_rng([asset.print_seed, _CONTENTS_STREAM])
+    shares = np.array([row[0] for row in table])
+    _, hsv, transmission = table[int(rng.choice(len(table), p=shares / shares.sum()))]
+    if hsv is None:
+        return spec
+    return dataclasses.replace(spec, base_color=_hsv(rng, *hsv), transmission=transmission,
+                               filled=transmission == 0.0)
+
+
 def _bottle(asset, rng) -> MaterialSpec:
     bands = (_label(rng, _span(asset, "label", (0.1, 0.6))),
              _label(rng, _span(asset, "cap", (0.88, 1.0)), roughness=(0.3, 0.6)))
@@ -180,9 +221,11 @@ def _bottle(asset, rng) -> MaterialSpec:
         return MaterialSpec("glass", _hsv(rng, *tint), 0.0, _u(rng, 0.0, 0.05), 1.0, 1.5, bands,
                             _u(rng, 40.0, 160.0))
     if u < 0.7:
-        # PET: clear or lightly tinted.
-        return MaterialSpec("plastic", _hsv(rng, (0.0, 1.0), (0.0, 0.25), (0.9, 1.0)), 0.0,
+        # PET, full: water or a clear soft drink (clear or lightly tinted), or the model's drink
+        # of its own colour seen through the clear wall.
+        spec = MaterialSpec("plastic", _hsv(rng, (0.0, 1.0), (0.0, 0.25), (0.9, 1.0)), 0.0,
                             _u(rng, 0.02, 0.12), _u(rng, 0.85, 1.0), 1.57, bands, _u(rng, 40.0, 160.0))
+        return _filled(spec, asset, _DRINKS)
     return MaterialSpec("plastic", _print_color(rng), 0.0, _u(rng, 0.25, 0.5), 0.0, 1.5, bands,
                         _u(rng, 40.0, 160.0))
 
@@ -209,8 +252,9 @@ def _jar(asset, rng) -> MaterialSpec:
         lid_color, lid_metal = _hsv(rng, *hsv), 1.0
     lid = Band(*_span(asset, "lid", (0.85, 1.0)), lid_color, lid_metal, _u(rng, 0.2, 0.4))
     bands = (_label(rng, _span(asset, "label", (0.15, 0.7))), lid)
-    return MaterialSpec("glass", _hsv(rng, (0.2, 0.5), (0.0, 0.08), (0.92, 1.0)), 0.0,
+    spec = MaterialSpec("glass", _hsv(rng, (0.2, 0.5), (0.0, 0.08), (0.92, 1.0)), 0.0,
                         _u(rng, 0.0, 0.04), 1.0, 1.5, bands, _u(rng, 40.0, 160.0))
+    return _filled(spec, asset, _FOODS)
 
 
 def _ceramic(asset, rng) -> MaterialSpec:

@@ -62,6 +62,32 @@ def test_instances_differ_and_seeds_repeat():
     assert sample_material(asset, np.random.default_rng(5)) == sample_material(asset, np.random.default_rng(5))
 
 
+def test_jars_and_pet_bottles_are_full_of_their_models_content_without_taking_instance_draws():
+    import dataclasses
+
+    lib = build_library(ObjectsConfig(families=("jar", "bottle"), models_per_family=40), 0, "train")
+    jars = [a for a in lib if a.family == "jar"]
+    filled = []
+    for asset in jars:
+        specs = [sample_material(asset, np.random.default_rng(s)) for s in range(6)]
+        # One content per model: every instance is full of the same food (the lid may differ;
+        # a clear brine keeps each jar's own glass tint).
+        spec = specs[0]
+        assert len({(s.transmission, s.filled) for s in specs}) == 1
+        assert not spec.filled or len({s.base_color for s in specs}) == 1
+        assert spec.filled == (spec.transmission == 0.0)
+        filled.append(spec.filled)
+        # The content comes from the model's seed: the instance's stream is drawn as far as
+        # for an empty jar, so its density and every later draw are unchanged.
+        a, b = np.random.default_rng(7), np.random.default_rng(7)
+        sample_material(asset, a)
+        empty = sample_material(dataclasses.replace(asset, print_seed=None), b, labels=False)
+        assert a.random() == b.random() and empty.transmission == 1.0 and not empty.filled
+    assert 0.6 < np.mean(filled) < 0.95  # mostly an opaque food, some honey, oil or brine
+    pet = [sample_material(a, np.random.default_rng(k)) for k, a in enumerate(lib) if a.family == "bottle"]
+    assert any(s.filled and s.kind == "plastic" for s in pet) and any(s.transmission > 0.8 for s in pet)
+
+
 def test_user_meshes_are_plastic_metal_or_rubber():
     user = build_library(ObjectsConfig(models_per_family=1), 0, "train")[0]
     user = type(user)(name="user_x", family="user", split="train", mesh=user.mesh, concave=False)
