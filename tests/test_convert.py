@@ -410,6 +410,8 @@ def test_convert_cli(quick_dataset, tmp_path):
         ((quick_dataset, "--to", "c2f-cocoa", "--out", tmp_path / "a b"), "cannot carry"),
         ((quick_dataset, "--to", "c2f-cocoa", "--out", tmp_path / "a", "--list-root", "rel"), "must be an absolute path"),
         ((broken, "--to", "kins", "--out", tmp_path / "a"), "visible_mask does not decode"),
+        ((broken, "--to", "yolo-seg", "--out", tmp_path / "new" / "deeper" / "a"), "does not decode"),
+        ((quick_dataset, "--to", "kins", "--out", tmp_path / "file.txt" / "a"), "file.txt is not a folder"),
     ]
     for args, message in cases:
         proc = cli(*args)
@@ -417,6 +419,9 @@ def test_convert_cli(quick_dataset, tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert sorted(os.listdir(tmp_path)) == ["KINS", "broken", "file.txt"], "bad input writes nothing"
     assert not (quick_dataset / "kins").exists()
+    deep = tmp_path / "exports" / "2026" / "KINS"  # missing parents are made, as render.py's --out
+    proc = cli(quick_dataset, "--to", "c2f-kins", "--out", deep)
+    assert proc.returncode == 0 and (deep / "update_test_2020.json").is_file(), proc.stderr
 
 
 def test_kins_evaluation_files_from_ground_truth(quick_dataset, tmp_path):

@@ -221,8 +221,11 @@ def _check_out(root: str, out: str, force: bool) -> None:
         raise BadInput(f"--out {out} exists and is not a folder")
     if os.path.isdir(out) and os.listdir(out) and not force:
         raise BadInput(f"--out {out} exists and is not empty; pass --force to replace it")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
-        raise BadInput(f"--out {out}: its parent folder does not exist")
+    above = os.path.dirname(os.path.abspath(out))
+    while not os.path.lexists(above):  # missing parents are made (and removed again on failure)
+        above = os.path.dirname(above)
+    if not os.path.isdir(above):
+        raise BadInput(f"--out {out}: {above} is not a folder")
 
 
 def _list_root(target: Target, out: str, list_root: str | None) -> str | None:
@@ -414,7 +417,12 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
     plan, links = ({}, []) if t.writer else _plan(view, t, chosen, lroot, warnings, log)
 
     parent, base = os.path.split(out)
-    tmp = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=parent)
+    made = _make_parents(parent)
+    try:
+        tmp = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=parent)
+    except BaseException:
+        _remove_empty(made)
+        raise
     folder = _Folder(tmp, images, out)
     try:
         os.chmod(tmp, 0o777 & ~_umask())
@@ -431,6 +439,7 @@ def convert_dataset(root: str, target: str, out: str, splits=None, images: str =
         _swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(made)
         raise
     return Converted(out=out, files=sorted(folder.files), images=folder.counts, warnings=warnings,
                      per_image=folder.per_image)
@@ -471,6 +480,26 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def _make_parents(folder: str) -> list[str]:
+    """Make ``folder`` and its missing parents; returns the folders made, outermost first."""
+    made = []
+    while not os.path.isdir(folder):
+        made.insert(0, folder)
+        folder = os.path.dirname(folder)
+    for path in made:
+        os.mkdir(path)
+    return made
+
+
+def _remove_empty(made: list[str]) -> None:
+    """Remove the folders ``_make_parents`` made, innermost first, where they are still empty."""
+    for path in reversed(made):
+        try:
+            os.rmdir(path)
+        except OSError:
+            return
 
 
 def _swap_into_place(tmp: str, out: str) -> None:
