@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="targets:\n" + "\n".join(f"  {t.name:14s} {t.summary}" for t in TARGETS.values()))
     p.add_argument("dataset", help="dataset folder written by pipeline/render.py")
     p.add_argument("--to", required=True, metavar="TARGET", help=f"one of {', '.join(TARGETS)} (below)")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder to write (must not exist or be empty; missing parent folders are made)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder to write (must not exist or be empty; missing parent folders are made)")
     p.add_argument("--split", action="append", metavar="NAME",
                    help="split to convert (repeatable; default: train and val, those with images)")
     p.add_argument("--images", default="link", choices=IMAGE_MODES,
