@@ -49,6 +49,16 @@ def dataset_files(root) -> dict:
     return out
 
 
+def until_stopped(stop_file, before: str = "", bound_s: float = 120.0) -> str:
+    """Python source of a stand-in for a long job: after ``before`` it runs until ``stop_file``
+    exists, which the test writes when it is done (so the job has no length of its own to
+    wait out). ``bound_s`` only ends an orphan whose stop under test failed before the test
+    could write the file; tests stop the job themselves and wait on its state."""
+    return (f"import os, time\n{before}\ndeadline = time.monotonic() + {bound_s}\n"
+            f"while not os.path.exists({str(stop_file)!r}) and time.monotonic() < deadline:\n"
+            f"    time.sleep(0.05)\n")
+
+
 def process_alive(pid: int) -> bool:
     """The process ``pid`` exists and has not exited (a zombie has)."""
     try:

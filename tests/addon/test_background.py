@@ -6,7 +6,7 @@ import sys
 import time
 
 import pytest
-from support import process_alive
+from support import process_alive, until_stopped
 
 
 def _job(addon, code: str):
@@ -60,35 +60,43 @@ def test_running_jobs_are_stopped_and_reaped_when_the_addon_goes_or_a_file_loads
     bg = addon.background
     tmp = tmp_path / "job-folder"
     tmp.mkdir()
-    run = bg.Run(bg.DATASET, _job(addon, "import time; print('[0/3] x', flush=True); time.sleep(120)"), str(tmp))
-    bg.start(run)
-    assert run.job.running
-    if how == "unregister":
-        addon.unregister()
-        addon.register()  # for the fixture, which unregisters again
-    else:
-        bpy_module.ops.wm.read_factory_settings(use_empty=True)
-    assert _reaped(run.job) and not tmp.exists() and bg.running(bg.DATASET) is None
-    assert run.job.state == "cancelled"
-    assert not bpy_module.context.window_manager.amodal_job.running
+    stop = tmp_path / "stop"
+    run = bg.Run(bg.DATASET, _job(addon, until_stopped(stop, "print('[0/3] x', flush=True)")), str(tmp))
+    try:
+        bg.start(run)
+        assert run.job.running
+        if how == "unregister":
+            addon.unregister()
+            addon.register()  # for the fixture, which unregisters again
+        else:
+            bpy_module.ops.wm.read_factory_settings(use_empty=True)
+        assert _reaped(run.job) and not tmp.exists() and bg.running(bg.DATASET) is None
+        assert run.job.state == "cancelled"
+        assert not bpy_module.context.window_manager.amodal_job.running
+    finally:
+        stop.touch()  # ends the job where the stop under test failed
 
 
 def test_quitting_with_a_job_running_stops_its_process(tmp_path):
     """Blender calls no unregister when it quits; the job's process must not outlive it."""
     script = tmp_path / "quit.py"
+    stop = tmp_path / "stop"
     script.write_text(
         "import sys, bpy, blender_addon\n"
         "blender_addon.register()\n"
         "bg, jobs = blender_addon.background, blender_addon.jobs\n"
-        "job = jobs.DatasetJob([sys.executable, '-c', 'import time; time.sleep(120)'])\n"
+        f"job = jobs.DatasetJob([sys.executable, '-c', {until_stopped(stop)!r}])\n"
         "bg.start(bg.Run(bg.DATASET, job, None))\n"
         "print(job.pid, flush=True)\n")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True, timeout=300,
-                          env=dict(os.environ, PYTHONPATH=root))
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    pid = int(proc.stdout.split()[-1])
-    deadline = time.monotonic() + 30  # stopped at exit; then reaped by init (or a zombie where init does not)
-    while process_alive(pid) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not process_alive(pid), "the job's process outlived the Blender that started it"
+    try:
+        proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True, timeout=300,
+                              env=dict(os.environ, PYTHONPATH=root))
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        pid = int(proc.stdout.split()[-1])
+        deadline = time.monotonic() + 30  # stopped at exit; then reaped by init (or a zombie where init does not)
+        while process_alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not process_alive(pid), "the job's process outlived the Blender that started it"
+    finally:
+        stop.touch()

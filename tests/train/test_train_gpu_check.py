@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from support import until_stopped
 from train.device import precision_note
 
 REPO = Path(__file__).resolve().parents[2]
@@ -83,21 +84,25 @@ def test_a_step_past_its_limit_is_killed_with_its_children(tmp_path):
                             experiment_sets=[], limits={"input": 2}, budget_s=60)
     (tmp_path / "logs").mkdir()
     c = gpu_check.Check(tmp_path, "dry-run", sizes, 60)
-    pid_file = tmp_path / "child.pid"
-    # a parent that starts a child, both sleeping: the whole process group must go
-    code = (f"import subprocess, sys, time; p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)']); "
-            f"open({str(pid_file)!r}, 'w').write(str(p.pid)); time.sleep(120)")
-    t0 = time.time()
-    entry = c.run("input", [sys.executable, "-c", code])
-    assert entry["status"] == "timed out after 2 s" and time.time() - t0 < 30
-    child = int(pid_file.read_text())
-    deadline = time.time() + 10
-    while Path(f"/proc/{child}").exists() and time.time() < deadline:
-        state = Path(f"/proc/{child}/stat").read_text().split()[2] if Path(f"/proc/{child}/stat").exists() else "X"
-        if state == "Z":
-            break
-        time.sleep(0.05)
-    stat = Path(f"/proc/{child}/stat")
-    assert not stat.exists() or stat.read_text().split()[2] == "Z"  # gone (or a zombie awaiting its reaper)
-    c.budget_s = 0
-    assert c.run("input", [sys.executable, "-c", "pass"])["status"] == "not run"
+    pid_file, stop = tmp_path / "child.pid", tmp_path / "stop"
+    # a parent that starts a child, both running until stopped: the whole process group must go
+    child_code = until_stopped(stop)
+    code = until_stopped(stop, f"import subprocess, sys; p = subprocess.Popen([sys.executable, '-c', {child_code!r}]); "
+                               f"open({str(pid_file)!r}, 'w').write(str(p.pid))")
+    try:
+        t0 = time.time()
+        entry = c.run("input", [sys.executable, "-c", code])
+        assert entry["status"] == "timed out after 2 s" and time.time() - t0 < 30
+        child = int(pid_file.read_text())
+        deadline = time.time() + 10
+        while Path(f"/proc/{child}").exists() and time.time() < deadline:
+            state = Path(f"/proc/{child}/stat").read_text().split()[2] if Path(f"/proc/{child}/stat").exists() else "X"
+            if state == "Z":
+                break
+            time.sleep(0.05)
+        stat = Path(f"/proc/{child}/stat")
+        assert not stat.exists() or stat.read_text().split()[2] == "Z"  # gone (or a zombie awaiting its reaper)
+        c.budget_s = 0
+        assert c.run("input", [sys.executable, "-c", "pass"])["status"] == "not run"
+    finally:
+        stop.touch()  # ends whichever process the kill under test missed
