@@ -395,17 +395,22 @@ def load_user_meshes(folder: str, units: str = "m", size_range: Range | None = N
     return out
 
 
+# What trimesh drops without a word, checked in the file itself: an OBJ's .mtl and maps, a
+# glTF's texture images.
+_LOOK_FILE_CHECKS = {".obj": missing_material_files, ".glb": undecodable_gltf_texture,
+                     ".gltf": undecodable_gltf_texture}
+
+
 def _load_one(path, rel, bop_id, units, size_range, seed, max_faces, looks) -> UserMesh:
     if os.path.getsize(path) == 0:
         raise ValueError("empty file")
     raw, normals = _read(path)
     look, note = extract_look(raw, path) if looks else (None, "")
-    missing = ""
-    if looks and path.lower().endswith((".obj", ".glb", ".gltf")):
-        missing = missing_material_files(path) if path.lower().endswith(".obj") else undecodable_gltf_texture(path)
-        if missing:
-            _warn(f"{path}: {missing}; it gets a random look", MeshLookWarning)
-            look = None if look is None or look.vertex_colors is None else look
+    check = _LOOK_FILE_CHECKS.get(os.path.splitext(path)[1].lower()) if looks else None
+    missing = check(path) if check else ""
+    if missing:
+        _warn(f"{path}: {missing}; it gets a random look", MeshLookWarning)
+        look = None if look is None or look.vertex_colors is None else look
     if note and not missing:  # one warning per file: the .mtl's own account names the texture
         _warn(f"{path}: {note}", MeshLookWarning)
     verts = np.asarray(raw.vertices, np.float64)
