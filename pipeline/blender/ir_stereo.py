@@ -190,6 +190,11 @@ def _configure_ir(scene, render_cfg, samples: int, width: int, height: int) -> N
     c.diffuse_bounces, c.glossy_bounces, c.transmission_bounces = 1, 4, 8
     c.transparent_max_bounces, c.volume_bounces = 8, 0
     c.caustics_reflective = c.caustics_refractive = True
+    # Every photon of the pattern counts: Cycles' default light threshold (0.01) drops a dim light
+    # sample at random and lifts the kept ones to the threshold, unbiased on average but, on a dark
+    # floor whose dots fall below it, a speckle of equal bright samples that no real IR camera
+    # sees (and the matcher finds depth in).
+    c.light_sampling_threshold = 0.0
     vs = scene.view_settings
     vs.view_transform, vs.look, vs.exposure, vs.gamma = "Standard", "None", 0.0, 1.0
     r = scene.render
