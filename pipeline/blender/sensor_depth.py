@@ -19,7 +19,7 @@ from ..core.depth_profiles import profile_for
 from ..core.sampling import depth_sensor_rng
 from ..core.tof import DIELECTRIC_F0, ToFSurfaces, simulate_tof
 from .amodal import AnnotationRender
-from .render_result import render_to_arrays
+from .render_result import render_to_arrays, set_border
 
 __all__ = ["wants_sensor_passes", "render_sensor_depth", "tof_surfaces"]
 
@@ -76,8 +76,10 @@ def _clear_objects(built, spec) -> list:
             if o.pass_index in built.objects and o.material.transmission > 0 and not o.material.filled]
 
 
-def _render_behind(built, spec, cfg, objects: list) -> dict:
-    """Depth, Object Index and the data passes with ``objects`` hidden from the camera (1 sample)."""
+def _render_behind(built, spec, cfg, objects: list, box) -> dict:
+    """Depth, Object Index and the data passes with ``objects`` hidden from the camera (1 sample),
+    rendered only over inclusive pixel box ``box`` (x0, y0, x1, y1) and pasted into full frames
+    (no surface outside it: the model reads the pass only where the view is clear)."""
     scene = built.scene
     vl = scene.view_layers[0]
     names = ("use_pass_z", "use_pass_object_index", "use_pass_combined", "use_pass_normal",
@@ -90,13 +92,30 @@ def _render_behind(built, spec, cfg, objects: list) -> dict:
                 setattr(vl, k, k != "use_pass_combined" and k != "use_pass_transmission_color")
             for ob, _ in seen:
                 ob.visible_camera = False
-            ch, _ = render_to_arrays(scene, tmp, "behind_clear")
+            set_border(scene, box)  # AnnotationRender puts the border back
+            crop, _ = render_to_arrays(scene, tmp, "behind_clear")
     finally:
         for ob, v in seen:
             ob.visible_camera = v
         for k, v in saved.items():
             setattr(vl, k, v)
+    r = scene.render
+    x0, y0, x1, y1 = box
+    ch = {}
+    for key, a in crop.items():
+        if a.shape != (y1 - y0 + 1, x1 - x0 + 1):
+            raise RuntimeError(f"the pass behind clear objects came back {a.shape[1]}x{a.shape[0]} px, expected "
+                               f"the {x1 - x0 + 1}x{y1 - y0 + 1} px border {box}")
+        full = np.full((r.resolution_y, r.resolution_x), np.inf if key == "Depth.Z" else 0.0, a.dtype)
+        full[y0:y1 + 1, x0:x1 + 1] = a
+        ch[key] = full
     return ch
+
+
+def _clear_box(clear: np.ndarray):
+    """Inclusive pixel box (x0, y0, x1, y1) of every pixel that shows any clear surface (clear > 0)."""
+    ys, xs = np.nonzero(clear > 0)
+    return int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())
 
 
 def _render_tof(built, spec, cfg, profile, seed: int, passes: dict) -> np.ndarray:
@@ -105,7 +124,8 @@ def _render_tof(built, spec, cfg, profile, seed: int, passes: dict) -> np.ndarra
     behind = None
     clear_objects = _clear_objects(built, spec)
     if clear_objects and first.clear is not None and float(first.clear.max()) > 0.01:
-        behind = tof_surfaces(_render_behind(built, spec, cfg, clear_objects), spec, with_clear=False)
+        ch = _render_behind(built, spec, cfg, clear_objects, _clear_box(first.clear))
+        behind = tof_surfaces(ch, spec, with_clear=False)
     return simulate_tof(profile, first, K, depth_sensor_rng(seed), behind, cfg.depth_sensor.ambient_light)
 
 
