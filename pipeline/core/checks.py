@@ -24,7 +24,7 @@ import numpy as np
 from .annotations import ANNOTATION_KEYS
 from .dataset import DatasetView, load_dataset, read_dataset_config
 from .depth_sensor_checks import check_depth_sensor
-from .fileio import sha256_file
+from .fileio import U16_MODES, read_image_checked, sha256_file
 from .geometry import DIST_LENGTHS
 from .geometry_checks import check_geometry, check_reprojection
 from .occlusion import OCCLUSION_BINS, dataset_bin, rate
@@ -533,31 +533,18 @@ def check_numbers(view: DatasetView) -> list[str]:
 
 def check_images_decode(view: DatasetView) -> list[str]:
     """Every RGB image and depth file decodes whole, at its entry's size (RGB 8-bit; depth 16-bit)."""
-    from PIL import Image
-
     out = []
     for split in view.splits:
         for im in view.images(split):
             for key, modes, what in (("file_name", ("RGB",), "an 8-bit RGB image"),
-                                     ("depth_file", ("I;16", "I;16B", "I;16L", "I"), "a 16-bit depth image")):
+                                     ("depth_file", U16_MODES, "a 16-bit depth image")):
                 rel = im.get(key)
                 if not isinstance(rel, str) or not rel:
                     continue  # check_files names it
                 path = os.path.join(view.root, rel)
                 if not os.path.isfile(path):
                     continue  # check_files names it
-                try:
-                    with Image.open(path) as pic:
-                        pic.load()
-                        size, mode = pic.size, pic.mode
-                except Exception as exc:  # PIL raises many kinds for damaged files
-                    out.append(f"{rel}: does not decode as an image ({type(exc).__name__}: {exc})")
-                    continue
-                if mode not in modes:
-                    out.append(f"{rel}: is a {mode} image, expected {what}")
-                if size != (im.get("width"), im.get("height")):
-                    out.append(f"{rel}: is {size[0]}x{size[1]} px, its image entry says "
-                               f"{im.get('width')}x{im.get('height')}")
+                out += read_image_checked(path, rel, modes, what, (im.get("width"), im.get("height")))[0]
     return out
 
 

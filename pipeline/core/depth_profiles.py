@@ -20,7 +20,7 @@ import math
 import os
 from dataclasses import dataclass, field
 
-from .strict_toml import ConfigError, check_number, read_toml
+from .strict_toml import ConfigError, check_number, field_values, read_toml
 
 __all__ = ["DepthSensorProfile", "BUILTIN_PROFILES", "DEFAULT_PROFILE", "SENSOR_KINDS", "AVAILABLE_KINDS",
            "load_profile", "profile_for", "is_profile_path", "profile_record", "profile_docs"]
@@ -138,17 +138,17 @@ def is_profile_path(value: str) -> bool:
     return value.endswith(".toml") or "/" in value or os.sep in value
 
 
-def _typed(key: str, value, default, meta, where: str):
-    """One user-profile value checked against its field's type and bounds."""
-    if isinstance(default, str):
+def _profile_value(value, hint, fld, where: str, section: str, key: str):
+    """One user-profile value checked against its field's type and bounds (``strict_toml.field_values``)."""
+    if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: {key}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
         return value
-    if isinstance(default, tuple):
+    if hint is tuple:
         if not (isinstance(value, list) and len(value) == 3):
-            raise ConfigError(f"{where}: {key}: expected [x, y, z] in metres, got {value!r}")
-        return tuple(check_number(v, False, f"{where}: {key}") for v in value)
-    return check_number(value, isinstance(default, int), f"{where}: {key}", meta["lo"], meta["hi"])
+            raise ConfigError(f"{where}: expected [x, y, z] in metres, got {value!r}")
+        return tuple(check_number(v, False, where) for v in value)
+    return check_number(value, hint is int, where, fld.metadata["lo"], fld.metadata["hi"])
 
 
 def _check(profile: DepthSensorProfile, where: str) -> DepthSensorProfile:
@@ -176,14 +176,9 @@ def _check(profile: DepthSensorProfile, where: str) -> DepthSensorProfile:
 
 def _read_user_profile(path: str, where: str) -> DepthSensorProfile:
     data = read_toml(path, "depth-sensor profile")
-    defaults = {f.name: f for f in dataclasses.fields(DepthSensorProfile)}
-    unknown = sorted(set(data) - set(defaults))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} "
-                          f"(known: {', '.join(defaults)})")
-    if "kind" not in data:
+    values = field_values(data, DepthSensorProfile, lambda key: f"{where}: {key}", _profile_value)
+    if "kind" not in values:
         raise ConfigError(f"{where}: no kind (tof or active_stereo)")
-    values = {k: _typed(k, v, defaults[k].default, defaults[k].metadata, where) for k, v in data.items()}
     values.setdefault("name", os.path.splitext(os.path.basename(path))[0])
     return DepthSensorProfile(**values)
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from .dataset import DatasetView, read_dataset_config
 from .depth_sensor import VALID_SHARE_MIN
+from .fileio import U16_MODES, read_image_checked
 
 __all__ = ["check_depth_sensor", "REGISTRATION_TOL_M"]
 
@@ -26,20 +27,10 @@ __all__ = ["check_depth_sensor", "REGISTRATION_TOL_M"]
 REGISTRATION_TOL_M = 0.02
 
 
-def _read_u16(path: str):
-    """(array, problem): a 16-bit PNG's values, or None and why not."""
-    from PIL import Image
-
-    try:
-        with Image.open(path) as pic:
-            pic.load()
-            mode = pic.mode
-            arr = np.array(pic)
-    except Exception as exc:  # PIL raises many kinds for damaged files
-        return None, f"does not decode as an image ({type(exc).__name__}: {exc})"
-    if mode not in ("I;16", "I;16B", "I;16L", "I"):
-        return None, f"is a {mode} image, expected a 16-bit depth image"
-    return arr.astype(np.int64), ""
+def _read_u16(path: str, rel: str, size: tuple | None = None):
+    """(values, problems): a 16-bit PNG's values as int64, or None and what is wrong with it."""
+    problems, _, arr = read_image_checked(path, rel, U16_MODES, "a 16-bit depth image", size, pixels=True)
+    return (None if problems else arr.astype(np.int64)), problems
 
 
 def _sensor_config(view: DatasetView):
@@ -54,8 +45,6 @@ def _sensor_config(view: DatasetView):
 def _check_ir_pair(root: str, split: str, im: dict, wanted: bool | None) -> list[str]:
     """An active-stereo image's IR pair (``depth_sensor.write_ir_pair``): two 8-bit grey images of one
     size, hashed, with their 3x3 intrinsics and baseline; none where the preset writes none."""
-    from PIL import Image
-
     where = f"{split} image {im.get('id')}"
     files = im.get("ir_files")
     if files is None:
@@ -76,16 +65,10 @@ def _check_ir_pair(root: str, split: str, im: dict, wanted: bool | None) -> list
         if not os.path.isfile(path):
             out.append(f"{where}: IR image {rel} is missing")
             continue
-        try:
-            with Image.open(path) as pic:
-                pic.load()
-                mode, size = pic.mode, pic.size
-        except Exception as exc:  # PIL raises many kinds for damaged files
-            out.append(f"{rel}: does not decode as an image ({type(exc).__name__}: {exc})")
-            continue
-        if mode != "L":
-            out.append(f"{rel}: is a {mode} image, expected an 8-bit grey IR image")
-        sizes.append(size)
+        problems, size, _ = read_image_checked(path, rel, ("L",), "an 8-bit grey IR image")
+        out += problems
+        if size is not None:
+            sizes.append(size)
     if len(sizes) == 2 and sizes[0] != sizes[1]:
         out.append(f"{where}: the IR images are {sizes[0]} and {sizes[1]} px, not one size")
     return out
@@ -111,12 +94,9 @@ def _check_image(root: str, split: str, im: dict, kind: str | None) -> list[str]
     path = os.path.join(root, rel)
     if not os.path.isfile(path):
         return out + [f"{where}: depth_sensor_file {rel} is missing"]
-    values, why = _read_u16(path)
-    if values is None:
-        return out + [f"{rel}: {why}"]
-    if values.shape != (im.get("height"), im.get("width")):
-        return out + [f"{rel}: is {values.shape[1]}x{values.shape[0]} px, its image entry says "
-                      f"{im.get('width')}x{im.get('height')}"]
+    values, problems = _read_u16(path, rel, (im.get("width"), im.get("height")))
+    if problems:
+        return out + problems
     valid = values > 0
     share = float(valid.mean())
     if share < VALID_SHARE_MIN:
@@ -125,7 +105,7 @@ def _check_image(root: str, split: str, im: dict, kind: str | None) -> list[str]
     ideal_rel, scale = im.get("depth_file"), im.get("depth_scale_mm")
     ideal_path = os.path.join(root, ideal_rel) if isinstance(ideal_rel, str) else ""
     if os.path.isfile(ideal_path) and isinstance(scale, (int, float)) and scale > 0:
-        ideal, _ = _read_u16(ideal_path)
+        ideal, _ = _read_u16(ideal_path, ideal_rel)
         if ideal is not None and ideal.shape == values.shape:
             both = valid & (ideal > 0)
             if both.any():

@@ -19,7 +19,7 @@ import typing
 from .runner import BadInput
 
 __all__ = ["ConfigError", "read_toml", "parse_value", "parse_set", "apply_sets", "check_number", "sections",
-           "tables_to_dataclasses", "toml_value", "dump_tables"]
+           "field_values", "tables_to_dataclasses", "toml_value", "dump_tables"]
 
 
 class ConfigError(BadInput):
@@ -118,12 +118,24 @@ def _field_value(top_cls, section: str, key: str, value, source: str, convert_fi
     if section not in sections:
         raise ConfigError(f"{source}{sep}{section}.{key}: unknown section [{section}] "
                           f"(expected one of {', '.join(sections)})")
-    cls = sections[section]
-    fields = {f.name: f for f in dataclasses.fields(cls)}
     where = f"{source}{sep}{section}.{key}"
-    if key not in fields:
-        raise ConfigError(f"{where}: unknown key (expected one of {', '.join(fields)})")
-    return convert_field(value, typing.get_type_hints(cls)[key], fields[key], where, section, key)
+    return field_values({key: value}, sections[section], lambda _: where, convert_field, section)[key]
+
+
+def field_values(values: dict, cls, where_key, convert_field, section: str = "") -> dict:
+    """``{key: typed value}`` of one table for dataclass ``cls`` (a preset's section, a flat file
+    such as a depth-sensor profile): every key must be a field of ``cls`` and every value pass
+    ``convert_field`` (as for :func:`tables_to_dataclasses`); ``where_key(key)`` names a key in
+    the errors, which read ``{where_key(key)}: ...``."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for key, value in values.items():
+        where = where_key(key)
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown key (expected one of {', '.join(fields)})")
+        out[key] = convert_field(value, hints[key], fields[key], where, section, key)
+    return out
 
 
 def tables_to_dataclasses(data, top_cls, source: str, convert_field):

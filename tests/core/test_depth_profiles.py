@@ -53,7 +53,7 @@ def test_user_profile_is_read_relative_to_the_preset(tmp_path):
 
 
 @pytest.mark.parametrize("profile_text, expected", [
-    ('kind = "tof"\ncolour = 3\n', "unknown key colour"),
+    ('kind = "tof"\ncolour = 3\n', "colour: unknown key"),
     ('kind = "tof"\nwidth_px = "wide"\n', "width_px: expected a number"),
     ('kind = "tof"\nmin_depth_m = 3.0\nmax_depth_m = 1.0\n', "min_depth_m 3.0 is not below"),
     ('kind = "sonar"\n', "kind: 'sonar' is not one of"),
