@@ -55,9 +55,12 @@ def published_rms_m(profile, d: float) -> float | None:
     return None
 
 
-def sensor_profiles() -> list:
-    from pipeline.core.depth_profiles import AVAILABLE_KINDS, BUILTIN_PROFILES
+def sensor_profiles(names: str = "") -> list:
+    """The built-in profiles this build simulates, or those of the comma-separated ``names``."""
+    from pipeline.core.depth_profiles import AVAILABLE_KINDS, BUILTIN_PROFILES, load_profile
 
+    if names:
+        return [load_profile(n, ROOT) for n in names.split(",") if n]
     return [p for p in BUILTIN_PROFILES.values() if p.kind in AVAILABLE_KINDS]
 
 
@@ -169,11 +172,12 @@ def _material_classes(result) -> dict:
     stack = np.stack([pad[y:y + d.shape[0], x:x + d.shape[1]] for y in range(3) for x in range(3)])
     with np.errstate(invalid="ignore"):
         out["depth edges"] = (np.nanmax(stack, 0) - np.nanmin(stack, 0)) > 0.01
+    out["bin and ground"] = (ids == 0) & np.isfinite(d)
     out["all pixels"] = np.isfinite(d)
     return out
 
 
-def run_bin(images: int, preset: str, sets: list, picture: str = "") -> bool:
+def run_bin(images: int, preset: str, sets: list, picture: str = "", profiles: str = "", rounds: int = 1) -> bool:
     import bpy
 
     # The empty factory scene pipeline/render.py renders in: the startup file's cube, light and
@@ -185,25 +189,26 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "") -> bool:
     from pipeline.generate import load_libraries, render_drop
 
     base = preset_config(preset, sets)
+    chosen = sensor_profiles(profiles)
     configs = [("ideal", base)] + [(p.name, base.replace(depth_sensor={"kind": p.kind, "profile": p.name}))
-                                   for p in sensor_profiles()]
+                                   for p in chosen]
     jobs = plan_images(base)[:images]
     libraries = load_libraries(base)
     counts = {name: {} for name, _ in configs}
     seconds = {name: [] for name, _ in configs}
     firsts = []
-    for i, job in enumerate(jobs):
-        # Interleaved: each image by every sensor before the next image, the order turned each image
-        # (a process's first render pays its warm-up).
+    # Interleaved rounds: each image by every sensor before the next image, the order turned each
+    # time (a process's first render pays its warm-up); a round renders every image once more.
+    for i, job in enumerate(j for _ in range(rounds) for j in jobs):
         for name, cfg in (configs if i % 2 == 0 else configs[::-1]):
             t, c = time.perf_counter(), time.process_time()
             (result,) = list(render_drop(cfg, libraries, [job], bpy.context.scene))
             seconds[name].append((time.perf_counter() - t, time.process_time() - c, result.seconds))
-            if job is jobs[0]:
+            if i == 0:
                 firsts.append((name, result))
             ideal = np.where(np.isfinite(result.passes.depth) & (result.passes.depth < 1e9), result.passes.depth, 0)
             sensor = result.passes.sensor_depth if result.passes.sensor_depth is not None else ideal
-            for row, mask in _material_classes(result).items():
+            for row, mask in (_material_classes(result).items() if i < len(jobs) else ()):
                 c = counts[name].setdefault(row, np.zeros(3))
                 invalid = mask & (sensor <= 0)
                 wrong = mask & (sensor > 0) & (np.abs(sensor - ideal) > 0.01)
@@ -212,7 +217,7 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "") -> bool:
                   f"{seconds[name][-1][1]:.1f} s CPU", flush=True)
     rows = list(counts["ideal"])
     names = [n for n, _ in configs]
-    print(f"\n{len(jobs)} images of {preset}; per row: share of the pixels invalid / more than 1 cm wrong, %")
+    print(f"\n{len(jobs)} images of {preset} ({rounds} rounds); per row: share of the pixels invalid / more than 1 cm wrong, %")
     print(f"{'pixels showing':20s} {'share %':>8s}  " + "  ".join(f"{n:>27s}" for n in names))
     for row in rows:
         total = counts["ideal"][row][0]
@@ -234,12 +239,12 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "") -> bool:
         photo = np.mean([st["photoreal"] for _, _, st in seconds[n]]) / np.mean(
             [st["photoreal"] for _, _, st in seconds["ideal"]])
         extra = cpu / cpu_i - 1
-        kind = next(p.kind for p in sensor_profiles() if p.name == n)
+        kind = next(p.kind for p in chosen if p.name == n)
         target = TOF_SHARE_TARGET if kind == "tof" else 0.5
         good = extra <= target
         ok &= good
-        print(f"  {n}: {wall:.1f} s wall ({100 * (wall / wall_i - 1):+.1f} %), {cpu:.1f} s CPU "
-              f"({100 * extra:+.1f} %, target <= {100 * target:.0f} %: {'ok' if good else 'FAIL'}); sensor stage "
+        print(f"  {n}: {wall:.1f} s wall ({100 * (wall / wall_i - 1):+.1f} %), {cpu:.1f} s CPU: x{cpu / cpu_i:.3f} "
+              f"the ideal image ({100 * extra:+.1f} %, target <= x{1 + target:.2f}: {'ok' if good else 'FAIL'}); sensor stage "
               f"{stage:.2f} s wall ({100 * stage / wall_i:.1f} % of the ideal image), photoreal render x{photo:.3f}")
     if picture:
         draw_picture(picture, firsts, jobs[0], preset)
@@ -320,6 +325,10 @@ def main(argv=None) -> int:
     sub.add_parser("plane", help="matte plane at 0.4-1.0 m against the published figures")
     b = sub.add_parser("bin", help="invalid / wrong shares per material on the default bin, and the time")
     b.add_argument("--images", type=int, default=4)
+    b.add_argument("--rounds", type=int, default=1, help="render the images this many times (interleaved rounds: "
+                                                         "the time ratios steady on a loaded machine; the table "
+                                                         "counts the first round)")
+    b.add_argument("--profiles", default="", help="comma-separated profiles (default: every built-in one)")
     b.add_argument("--picture", default="", help="also draw the first image's picture (as `picture` does) here")
     pic = sub.add_parser("picture", help="RGB / ideal / sensor / error per profile")
     pic.add_argument("--out", default=os.path.join(ROOT, "docs", "depth_sensors.png"))
@@ -330,7 +339,7 @@ def main(argv=None) -> int:
     if args.what == "plane":
         return 0 if run_plane() else 1
     if args.what == "bin":
-        return 0 if run_bin(args.images, args.preset, args.set, args.picture) else 1
+        return 0 if run_bin(args.images, args.preset, args.set, args.picture, args.profiles, args.rounds) else 1
     run_picture(args.out, args.preset, args.set)
     return 0
 
