@@ -3,6 +3,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 
@@ -30,6 +31,33 @@ def test_toy_export_reads_through_pycocotools(tiny_root):
     assert not (visible & ~amodal).any()
     assert abs(ann["occlude_rate"] - (amodal & ~visible).sum() / amodal.sum()) < 1e-9
     assert (tiny_root / coco.imgs[ann["image_id"]]["file_name"]).is_file()
+
+
+def test_a_toy_write_that_fails_part_way_leaves_no_partial_or_stale_split_file(tmp_path, monkeypatch):
+    """The serializer fails on the last split's last instance, after every image was replaced: no
+    half-written file, no temporary, and no split file beside images it does not describe."""
+    from pipeline.core.fileio import TMP_PREFIX, read_json
+    from train.data import toy
+
+    out = toy.export_toy_dataset(tmp_path / "set", {"train": 3, "val": 2}, seed=1, size=32)
+    old_val = (out / "annotations" / "val.json").read_bytes()
+    real, calls = toy.mask_fields, []
+
+    def unserialisable_at_the_end(amodal, visible):
+        calls.append(1)
+        fields = real(amodal, visible)
+        return {**fields, "area": object()} if len(calls) == total else fields
+
+    total = sum(len(read_json(str(out / "annotations" / f"{s}.json"))["annotations"]) for s in ("train", "val"))
+    monkeypatch.setattr(toy, "mask_fields", unserialisable_at_the_end)
+    with pytest.raises(TypeError, match="not JSON serializable"):
+        toy.export_toy_dataset(out, {"train": 3, "val": 2}, seed=1, size=32)
+    assert not [p for p in out.rglob("*") if p.name.startswith(TMP_PREFIX)]
+    assert not (out / "annotations" / "val.json").exists()  # the old one went before its images were replaced
+    read_json(str(out / "annotations" / "train.json"))  # whole: written before the failure
+    monkeypatch.undo()
+    again = toy.export_toy_dataset(out, {"train": 3, "val": 2}, seed=1, size=32)
+    assert (again / "annotations" / "val.json").read_bytes() == old_val
 
 
 def test_train_never_imports_bpy():

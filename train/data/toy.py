@@ -15,17 +15,22 @@ random, millimetre noise). That stand-in exercises the trainer's ``sensor`` path
 real sensor depth comes from the renderer's ``[depth_sensor]`` models. The RGB and masks are
 the same with or without depth (the depth draws from its own generator).
 
+Every file goes through ``fileio.atomic_write``, and a split's old annotation file is removed
+before any of its images is replaced: a write that fails or is killed part-way leaves whole
+files only, and never an annotation file beside images it does not describe.
+
     python -m train.data.toy --out /tmp/toy --train 300 --val 60 [--depth]
 """
 
 from __future__ import annotations
 
-import json
+import io
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from pipeline.core.fileio import atomic_write, read_json, write_json
 from pipeline.core.occlusion import mask_fields
 from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, command
 
@@ -116,8 +121,13 @@ def toy_depth(amodal: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray,
 
 def _depth_png(depth_m: np.ndarray, path: Path) -> None:
     """uint16 PNG of metres as the renderer writes it (value * DEPTH_SCALE_MM = mm, 0 = invalid)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.round(depth_m * 1000.0 / DEPTH_SCALE_MM).astype(np.uint16)).save(path)
+    _save_png(Image.fromarray(np.round(depth_m * 1000.0 / DEPTH_SCALE_MM).astype(np.uint16)), path)
+
+
+def _save_png(image: Image.Image, path: Path) -> None:
+    buf = io.BytesIO()
+    image.save(buf, format="PNG")
+    atomic_write(str(path), buf.getvalue())
 
 
 def visible_masks(amodal: np.ndarray) -> np.ndarray:
@@ -158,6 +168,8 @@ def export_toy_dataset(
     """
     out = Path(out_dir)
     (out / "annotations").mkdir(parents=True, exist_ok=True)
+    for split in splits:  # an earlier set's split file must not outlive the images it describes
+        (out / "annotations" / f"{split}.json").unlink(missing_ok=True)
     streams = np.random.SeedSequence(seed).spawn(len(splits))
     image_id = 0
     for (split, n_images), stream in zip(splits.items(), streams):
@@ -169,7 +181,7 @@ def export_toy_dataset(
             rgb, amodal, kinds = make_toy_scene(rng, size, size)
             visible = visible_masks(amodal)
             file_name = f"images/{split}/{image_id:06d}.png"
-            Image.fromarray(rgb).save(out / file_name)
+            _save_png(Image.fromarray(rgb), out / file_name)
             entry = {"id": image_id, "file_name": file_name, "width": size, "height": size}
             if depth:
                 ideal, sensor = toy_depth(amodal, np.random.default_rng([seed, image_id]))
@@ -188,15 +200,12 @@ def export_toy_dataset(
             "images": images,
             "annotations": anns,
         }
-        with open(out / "annotations" / f"{split}.json", "w") as f:
-            json.dump(coco, f)
+        write_json(str(out / "annotations" / f"{split}.json"), coco)
     return out
 
 
 def is_toy_set(path) -> bool:
     """Whether dataset folder ``path`` is a toy set this module wrote (it may be written again)."""
-    from pipeline.core.fileio import read_json
-
     try:
         info = read_json(str(Path(path) / "annotations" / "train.json")).get("info", {})
     except (ValueError, AttributeError):
@@ -223,8 +232,7 @@ def main(argv: list[str] | None = None) -> None:
         raise BadInput(f"--size: expected at most {MAX_SIDE} (the trainer's picture limit), got {a.size}")
     out = export_toy_dataset(a.out, {"train": a.train, "val": a.val}, seed=a.seed, size=a.size, depth=a.depth)
     for split in ("train", "val"):
-        with open(out / "annotations" / f"{split}.json") as f:
-            d = json.load(f)
+        d = read_json(str(out / "annotations" / f"{split}.json"))
         print(f"{split}: {len(d['images'])} images, {len(d['annotations'])} instances -> {out / 'annotations' / (split + '.json')}")
 
 
