@@ -20,9 +20,13 @@ if ROOT not in sys.path:
 
 def render_cli(out_dir, *args, preset="presets/quick.toml", timeout=900) -> subprocess.CompletedProcess:
     """Run ``python pipeline/render.py`` in a fresh process, as a batch user would."""
-    cmd = [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
-           os.path.join(ROOT, preset) if not os.path.isabs(preset) else preset, "--out", str(out_dir), *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    return subprocess.run(_render_argv(out_dir, args, preset), capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)
+
+
+def _render_argv(out_dir, args, preset: str) -> list:
+    return [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
+            os.path.join(ROOT, preset) if not os.path.isabs(preset) else preset, "--out", str(out_dir), *args]
 
 
 def render_killed_after(out_dir, prefix: str, *args, preset="presets/quick.toml") -> int:
@@ -31,9 +35,8 @@ def render_killed_after(out_dir, prefix: str, *args, preset="presets/quick.toml"
     flight); returns the exit status (``-SIGKILL`` when the kill landed)."""
     import signal
 
-    cmd = [sys.executable, os.path.join(ROOT, "pipeline", "render.py"), "--preset",
-           os.path.join(ROOT, preset) if not os.path.isabs(preset) else preset, "--out", str(out_dir), *args]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(_render_argv(out_dir, args, preset), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
     try:
         for line in proc.stdout:
             if line.startswith(prefix):

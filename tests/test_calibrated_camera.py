@@ -15,8 +15,8 @@ import trimesh
 from PIL import Image
 
 from support import ROOT, dataset_files, render_cli
-from pipeline.core.geometry import project, rasterize_silhouette, record_distortion
-from pipeline.core.rle import decode_rle
+from benchmarks.calibrated_camera import mesh_ious
+from pipeline.core.geometry import project, record_distortion
 
 # A strongly distorted (about 8 px of barrel at the corners), off-centre (8 px left, 7 px down) camera
 # with fx != fy, as OpenCV's calibration sample writes it.
@@ -127,28 +127,6 @@ def test_a_rendered_point_lands_where_K_says(bpy_module, dist):
     assert len(errors) >= 10 and errors.mean() < 0.2 and errors.max() < 0.5, errors
 
 
-def _iou(a, b):
-    return (a & b).sum() / max(int((a | b).sum()), 1)
-
-
-def _mesh_ious(root, dist_of):
-    out = []
-    for split in ("train", "val"):
-        with open(os.path.join(root, "annotations", f"{split}.json")) as fh:
-            data = json.load(fh)
-        for im in data["images"]:
-            for a in (a for a in data["annotations"] if a["image_id"] == im["id"]):
-                amodal = decode_rle(a["segmentation"])
-                if amodal.sum() < 400:
-                    continue
-                mesh = trimesh.load(os.path.join(root, a["mesh_file"]), process=False, force="mesh")
-                v = mesh.vertices @ np.array(a["pose"]["R_cam"]).T + np.array(a["pose"]["t_cam"])
-                drawn = rasterize_silhouette(v, mesh.faces, np.array(im["K"]), im["height"], im["width"],
-                                             dist=dist_of(im))
-                out.append(_iou(drawn, amodal))
-    return np.array(out)
-
-
 @pytest.mark.slow  # guards the README's camera.calibration promise; about 50 s (three renders)
 def test_a_distorted_off_centre_calibration_renders_and_the_meshes_find_the_amodal_masks(tmp_path):
     preset = _preset(str(tmp_path / "in"))
@@ -163,10 +141,10 @@ def test_a_distorted_off_centre_calibration_renders_and_the_meshes_find_the_amod
         assert (im["width"], im["height"]) == (160, 120) and im["calibration_file"] == "cal.yaml"
         for key in ("file_name", "depth_file"):
             assert Image.open(out / im[key]).size == (160, 120)
-    ious = _mesh_ious(out, record_distortion)
+    ious = mesh_ious(str(out))
     assert len(ious) >= 8 and ious.min() >= 0.95, ious
     # The same meshes through a pinhole with the same K miss: the distortion is in the masks.
-    assert _mesh_ious(out, lambda im: None).min() < 0.85
+    assert mesh_ious(str(out), use_distortion=False).min() < 0.85
     check = subprocess.run([sys.executable, "-m", "pipeline.check", str(out), "--no-pictures"], capture_output=True,
                            text=True, cwd=ROOT, timeout=300)
     assert check.returncode == 0 and "reprojection" in check.stdout, check.stdout[-2000:] + check.stderr[-1000:]
@@ -189,7 +167,7 @@ def test_undistorted_images_keep_the_file_K_and_say_so(tmp_path):
         im = json.load(fh)["images"][0]
     assert im["distortion_applied"] is False and im["dist_coeffs"] == [-0.9, 0.7, 0.004, -0.006, 0.0]
     assert record_distortion(im) is None
-    ious = _mesh_ious(out, record_distortion)
+    ious = mesh_ious(str(out))  # the record's distortion: none, as the images are undistorted
     assert len(ious) >= 3 and ious.min() >= 0.95, ious
 
 

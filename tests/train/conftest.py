@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 
 from train.data.toy import export_toy_dataset
@@ -39,3 +41,12 @@ def micro_checkpoint(tiny_root, tmp_path_factory):
     (out / "c.toml").write_text(dump_toml(sections))
     fit.main(["--config", str(out / "c.toml")])
     return out / "run" / "last.pt"
+
+
+@pytest.fixture
+def tiny_copy(tiny_root, tmp_path):
+    """A private copy of ``tiny_root`` at ``tmp_path / "data"``, for a test that edits the set or
+    writes next to it."""
+    dst = tmp_path / "data"
+    shutil.copytree(tiny_root, dst)
+    return dst

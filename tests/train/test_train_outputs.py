@@ -35,14 +35,6 @@ def snapshot(*paths) -> dict:
 
 
 @pytest.fixture
-def data(tiny_root, tmp_path):
-    """A private copy of the tiny toy set (a dataset folder: annotations/, images/)."""
-    dst = tmp_path / "data"
-    shutil.copytree(tiny_root, dst)
-    return dst
-
-
-@pytest.fixture
 def ckpt(micro_checkpoint, tmp_path):
     dst = tmp_path / "ck.pt"
     shutil.copyfile(micro_checkpoint, dst)
@@ -73,11 +65,11 @@ def test_export_refuses_another_checkpoint_as_out(ckpt, micro_checkpoint, tmp_pa
     assert snapshot(other, legacy) == before
 
 
-def test_predict_refuses_its_checkpoint_and_the_datasets_split_file(ckpt, data, tmp_path, capsys):
-    val = data / "annotations" / "val.json"
-    image = data / json.loads(val.read_text())["images"][0]["file_name"]
+def test_predict_refuses_its_checkpoint_and_the_datasets_split_file(ckpt, tiny_copy, tmp_path, capsys):
+    val = tiny_copy / "annotations" / "val.json"
+    image = tiny_copy / json.loads(val.read_text())["images"][0]["file_name"]
     before = snapshot(ckpt, val, image)
-    common = ["--checkpoint", ckpt, "--data", data, "--device", "cpu"]
+    common = ["--checkpoint", ckpt, "--data", tiny_copy, "--device", "cpu"]
     line = refused(capsys, predict.main, *common, "--out", ckpt)
     assert f"--out {ckpt}: is the --checkpoint input" in line
     line = refused(capsys, predict.main, *common, "--out", val)
@@ -85,24 +77,24 @@ def test_predict_refuses_its_checkpoint_and_the_datasets_split_file(ckpt, data, 
     line = refused(capsys, predict.main, *common, "--split", "train", "--out", val)
     assert "holds a COCO annotation file, which this command did not write" in line  # a split it does not read
     line = refused(capsys, predict.main, *common, "--out", image)
-    assert f"is part of the dataset folder {data}" in line
+    assert f"is part of the dataset folder {tiny_copy}" in line
     assert snapshot(ckpt, val, image) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.pt", "data"]
 
 
-def test_predict_refuses_its_segmenter_file_and_replaces_its_own_results(ckpt, data, tmp_path, capsys):
-    val = data / "annotations" / "val.json"
+def test_predict_refuses_its_segmenter_file_and_replaces_its_own_results(ckpt, tiny_copy, tmp_path, capsys):
+    val = tiny_copy / "annotations" / "val.json"
     dets = [{"image_id": a["image_id"], "category_id": a["category_id"], "segmentation": a["visible_mask"],
              "score": 0.5} for a in json.loads(val.read_text())["annotations"]]
     visible = tmp_path / "segmenter.json"
     visible.write_text(json.dumps(dets))
     before = snapshot(visible)
-    common = ["--checkpoint", ckpt, "--ann", val, "--images", data, "--device", "cpu", "--visible", visible]
+    common = ["--checkpoint", ckpt, "--ann", val, "--images", tiny_copy, "--device", "cpu", "--visible", visible]
     line = refused(capsys, predict.main, *common, "--out", visible)
     assert "is the --visible input" in line
     assert snapshot(visible) == before
     # a results file inside the dataset's annotations/ folder is this command's own kind: rewritten
-    out = data / "annotations" / "val_amodal.json"
+    out = tiny_copy / "annotations" / "val_amodal.json"
     for _ in range(2):
         assert run(predict.main, [str(a) for a in common] + ["--out", str(out)]) == 0, capsys.readouterr().err
     assert len(json.loads(out.read_text())) == len(dets)
@@ -110,23 +102,23 @@ def test_predict_refuses_its_segmenter_file_and_replaces_its_own_results(ckpt, d
     assert snapshot(visible) != before
 
 
-def test_predict_refuses_one_of_its_yolo_label_files(ckpt, data, tmp_path, capsys):
+def test_predict_refuses_one_of_its_yolo_label_files(ckpt, tiny_copy, tmp_path, capsys):
     labels = tmp_path / "labels"
     labels.mkdir()
-    im = json.loads((data / "annotations" / "val.json").read_text())["images"][0]
+    im = json.loads((tiny_copy / "annotations" / "val.json").read_text())["images"][0]
     txt = labels / (os.path.splitext(os.path.basename(im["file_name"]))[0] + ".txt")
     txt.write_text("0 0.1 0.1 0.5 0.1 0.5 0.5 0.9\n")
-    line = refused(capsys, predict.main, "--checkpoint", ckpt, "--data", data, "--yolo", labels,
+    line = refused(capsys, predict.main, "--checkpoint", ckpt, "--data", tiny_copy, "--yolo", labels,
                    "--device", "cpu", "--out", txt)
     assert f"--out {txt}: is the --yolo input" in line
     assert txt.read_text() == "0 0.1 0.1 0.5 0.1 0.5 0.5 0.9\n"
 
 
-def test_evaluate_refuses_a_split_file_and_a_checkpoint_as_its_report(ckpt, data, capsys):
-    train_split = data / "annotations" / "train.json"
+def test_evaluate_refuses_a_split_file_and_a_checkpoint_as_its_report(ckpt, tiny_copy, capsys):
+    train_split = tiny_copy / "annotations" / "train.json"
     before = snapshot(ckpt, train_split)
     for out, says in ((train_split, "holds a COCO annotation file"), (ckpt, "is the --checkpoint input")):
-        line = refused(capsys, evaluate.main, "--checkpoint", ckpt, "--data", data, "--device", "cpu", "--out", out)
+        line = refused(capsys, evaluate.main, "--checkpoint", ckpt, "--data", tiny_copy, "--device", "cpu", "--out", out)
         assert says in line
         assert "mIoU" not in capsys.readouterr().out
     assert snapshot(ckpt, train_split) == before
@@ -142,38 +134,38 @@ def _cfg(path, root, out, **model) -> str:
     return str(path)
 
 
-def test_fit_refuses_a_run_folder_over_its_dataset_or_its_inputs(ckpt, data, tmp_path, capsys):
-    before = snapshot(*sorted(p for p in data.rglob("*") if p.is_file()))
-    line = refused(capsys, fit.main, "--config", _cfg(tmp_path / "c.toml", data, data))
-    assert f"train.out_dir {data}: is the data.root input" in line
-    sub = data / "annotations"
-    line = refused(capsys, fit.main, "--config", _cfg(tmp_path / "c.toml", data, sub))
-    assert f"is part of the dataset folder {data}" in line
-    assert snapshot(*sorted(p for p in data.rglob("*") if p.is_file())) == before
+def test_fit_refuses_a_run_folder_over_its_dataset_or_its_inputs(ckpt, tiny_copy, tmp_path, capsys):
+    before = snapshot(*sorted(p for p in tiny_copy.rglob("*") if p.is_file()))
+    line = refused(capsys, fit.main, "--config", _cfg(tmp_path / "c.toml", tiny_copy, tiny_copy))
+    assert f"train.out_dir {tiny_copy}: is the data.root input" in line
+    sub = tiny_copy / "annotations"
+    line = refused(capsys, fit.main, "--config", _cfg(tmp_path / "c.toml", tiny_copy, sub))
+    assert f"is part of the dataset folder {tiny_copy}" in line
+    assert snapshot(*sorted(p for p in tiny_copy.rglob("*") if p.is_file())) == before
     # the initial weights are where the run would write its own checkpoint
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)
     init = run_dir / "checkpoints" / "cocoa.pt"
     shutil.copyfile(ckpt, init)
-    line = refused(capsys, fit.main, "--config", _cfg(tmp_path / "c.toml", data, run_dir), "--init-from", init)
+    line = refused(capsys, fit.main, "--config", _cfg(tmp_path / "c.toml", tiny_copy, run_dir), "--init-from", init)
     assert f"would write in {run_dir / 'checkpoints'}, which holds the model.init_from input" in line
     # a new run's config.toml over the config it reads
-    cfg = _cfg(run_dir / "config.toml", data, run_dir)
+    cfg = _cfg(run_dir / "config.toml", tiny_copy, run_dir)
     text = open(cfg).read()
     line = refused(capsys, fit.main, "--config", cfg)
     assert "would replace" in line and "config.toml, which is the --config input" in line
     assert open(cfg).read() == text and not (run_dir / "last.pt").exists()
 
 
-def test_experiment_refuses_its_dataset_as_out(data, tmp_path, capsys):
-    cfg = _cfg(tmp_path / "c.toml", data, tmp_path / "run")
-    line = refused(capsys, experiment.main, "--dataset", data, "--train-config", cfg, "--out", data)
-    assert f"--out {data}: is the --dataset input" in line
-    assert not (data / "experiment.json").exists()
+def test_experiment_refuses_its_dataset_as_out(tiny_copy, tmp_path, capsys):
+    cfg = _cfg(tmp_path / "c.toml", tiny_copy, tmp_path / "run")
+    line = refused(capsys, experiment.main, "--dataset", tiny_copy, "--train-config", cfg, "--out", tiny_copy)
+    assert f"--out {tiny_copy}: is the --dataset input" in line
+    assert not (tiny_copy / "experiment.json").exists()
 
 
-def test_toy_refuses_a_dataset_it_did_not_make_and_rewrites_its_own(data, tmp_path, capsys):
-    assert run(toy.main, ["--out", str(data), "--train", "2", "--val", "1", "--size", "32"]) == 0  # a toy set
+def test_toy_refuses_a_dataset_it_did_not_make_and_rewrites_its_own(tiny_copy, tmp_path, capsys):
+    assert run(toy.main, ["--out", str(tiny_copy), "--train", "2", "--val", "1", "--size", "32"]) == 0  # a toy set
     rendered = tmp_path / "rendered"
     (rendered / "records" / "train").mkdir(parents=True)
     (rendered / "config.toml").write_text("# a rendered dataset's preset\n")

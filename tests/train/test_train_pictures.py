@@ -3,7 +3,6 @@ clipped; a mode with no 8-bit scale and a picture over the size limit are refuse
 file (issue 35)."""
 
 import json
-import shutil
 import struct
 import zlib
 
@@ -73,39 +72,32 @@ def test_a_mode_without_an_8_bit_scale_is_refused_naming_the_file(array, says, t
     assert str(path) in str(err.value) and says in str(err.value)
 
 
-@pytest.fixture
-def data(tiny_root, tmp_path):
-    dst = tmp_path / "data"
-    shutil.copytree(tiny_root, dst)
-    return dst
-
-
-def test_predict_on_a_16_bit_frame_equals_predict_on_its_8_bit_copy(micro_checkpoint, data, tmp_path):
-    val = json.loads((data / "annotations" / "val.json").read_text())
+def test_predict_on_a_16_bit_frame_equals_predict_on_its_8_bit_copy(micro_checkpoint, tiny_copy, tmp_path):
+    val = json.loads((tiny_copy / "annotations" / "val.json").read_text())
     results = {}
     for depth in (8, 16):
         for im in val["images"]:
-            grey8 = np.asarray(Image.open(data / im["file_name"]).convert("L"))
+            grey8 = np.asarray(Image.open(tiny_copy / im["file_name"]).convert("L"))
             pic = Image.fromarray(grey8) if depth == 8 else Image.fromarray(grey8.astype(np.uint16) * 257)
-            pic.save(data / im["file_name"])
+            pic.save(tiny_copy / im["file_name"])
         out = tmp_path / f"p{depth}.json"
-        assert run(predict.main, ["--checkpoint", str(micro_checkpoint), "--data", str(data), "--device", "cpu",
+        assert run(predict.main, ["--checkpoint", str(micro_checkpoint), "--data", str(tiny_copy), "--device", "cpu",
                                   "--out", str(out)]) == 0
         results[depth] = json.loads(out.read_text())
-    assert Image.open(data / val["images"][0]["file_name"]).mode == "I;16"
+    assert Image.open(tiny_copy / val["images"][0]["file_name"]).mode == "I;16"
     assert results[16] == results[8]
 
 
 @pytest.mark.parametrize("width, height", [(15000, 12000), (MAX_SIDE + 1, MAX_SIDE)])
-def test_a_picture_over_the_size_limit_is_one_line_naming_it_and_its_size(width, height, micro_checkpoint, data,
+def test_a_picture_over_the_size_limit_is_one_line_naming_it_and_its_size(width, height, micro_checkpoint, tiny_copy,
                                                                           tmp_path, capsys):
     assert width * height > MAX_PIXELS
-    val = data / "annotations" / "val.json"
+    val = tiny_copy / "annotations" / "val.json"
     coco = json.loads(val.read_text())
-    big = data / coco["images"][0]["file_name"]
+    big = tiny_copy / coco["images"][0]["file_name"]
     png_header_only(big, width, height)  # its entry still says 64x64: the size limit is said first
     for main, args in ((predict.main, ["--out", str(tmp_path / "p.json")]), (evaluate.main, [])):
-        code = run(main, ["--checkpoint", str(micro_checkpoint), "--data", str(data), "--device", "cpu", *args])
+        code = run(main, ["--checkpoint", str(micro_checkpoint), "--data", str(tiny_copy), "--device", "cpu", *args])
         err = capsys.readouterr().err
         assert code == 2, err[-2000:]
         line = one_error_line(err)
@@ -135,16 +127,16 @@ def test_a_depth_picture_over_the_size_limit_is_named_not_a_traceback(tmp_path):
 
 @pytest.mark.parametrize("width, height", [(100000, 100000), (MAX_SIDE + 1, MAX_SIDE)])
 def test_an_image_entry_stating_an_impossible_size_is_refused_before_masks_are_decoded(width, height, micro_checkpoint,
-                                                                                       data, tmp_path, capsys):
-    val = data / "annotations" / "val.json"
+                                                                                       tiny_copy, tmp_path, capsys):
+    val = tiny_copy / "annotations" / "val.json"
     coco = json.loads(val.read_text())
     coco["images"][0].update(width=width, height=height)
     val.write_text(json.dumps(coco))
     dets = tmp_path / "dets.json"
     dets.write_text(json.dumps([{"image_id": coco["images"][1]["id"], "segmentation": [[1, 1, 9, 1, 9, 9]]}]))
-    for main, args in ((evaluate.main, ["--data", str(data)]),
-                       (predict.main, ["--data", str(data), "--out", str(tmp_path / "p.json")]),
-                       (predict.main, ["--ann", str(val), "--images", str(data), "--visible", str(dets),
+    for main, args in ((evaluate.main, ["--data", str(tiny_copy)]),
+                       (predict.main, ["--data", str(tiny_copy), "--out", str(tmp_path / "p.json")]),
+                       (predict.main, ["--ann", str(val), "--images", str(tiny_copy), "--visible", str(dets),
                                        "--out", str(tmp_path / "p.json")])):
         code = run(main, ["--checkpoint", str(micro_checkpoint), "--device", "cpu", *args])
         line = one_error_line(capsys.readouterr().err)
@@ -153,13 +145,13 @@ def test_an_image_entry_stating_an_impossible_size_is_refused_before_masks_are_d
     assert not (tmp_path / "p.json").exists()
 
 
-def test_an_image_entry_without_pixels_is_refused_by_the_annotation_reader(data):
+def test_an_image_entry_without_pixels_is_refused_by_the_annotation_reader(tiny_copy):
     from train.data import load_annotations
     from train.errors import InputError
 
-    val = data / "annotations" / "val.json"
+    val = tiny_copy / "annotations" / "val.json"
     coco = json.loads(val.read_text())
     coco["images"][0].update(width=0)
     val.write_text(json.dumps(coco))
     with pytest.raises(InputError, match=f"image {coco['images'][0]['id']}: the entry says 0x64 pixels"):
-        load_annotations(val, data)
+        load_annotations(val, tiny_copy)

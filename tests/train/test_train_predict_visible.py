@@ -13,8 +13,6 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 
 from pipeline.core.rle import encode_rle
-from train import fit
-from train.config import config_from_dict, dump_toml
 from train.errors import InputError
 from train.predict import read_image_list, read_visible_results, read_yolo_labels
 
@@ -24,19 +22,6 @@ REPO = Path(__file__).resolve().parents[2]
 def run(*args):
     return subprocess.run([sys.executable, "-m", "train.predict", *map(str, args)], cwd=REPO, capture_output=True,
                           text=True, timeout=300)
-
-
-@pytest.fixture(scope="module")
-def model(tiny_root, tmp_path_factory):
-    """A dual-head micro model after one step: the plumbing is under test, not the masks."""
-    out = tmp_path_factory.mktemp("predict")
-    sections = {"model": {"name": "vita_dual_micro"}, "data": {"root": str(tiny_root), "crop_size": 32, "num_workers": 0},
-                "optim": {"lr": 1e-3, "batch_size": 4, "warmup_steps": 1},
-                "train": {"out_dir": str(out / "run"), "max_steps": 1, "eval_every": -1, "threads": 1}}
-    config_from_dict(sections, "test")
-    (out / "c.toml").write_text(dump_toml(sections))
-    fit.main(["--config", str(out / "c.toml")])
-    return out / "run" / "last.pt"
 
 
 def segmenter_results(gt: COCO) -> list[dict]:
@@ -57,7 +42,7 @@ def decoded(segm, h, w) -> np.ndarray:
 
 
 @pytest.mark.slow  # make test-fast's 5-minute budget (README 'Tests'); make test runs it
-def test_visible_masks_from_a_results_file_in_amodal_results_out(model, tiny_root, tmp_path):
+def test_visible_masks_from_a_results_file_in_amodal_results_out(micro_checkpoint, tiny_root, tmp_path):
     ann = tiny_root / "annotations" / "val.json"
     gt = COCO(str(ann))
     # a robot's images file: images only, no annotations at all
@@ -67,7 +52,7 @@ def test_visible_masks_from_a_results_file_in_amodal_results_out(model, tiny_roo
     res_file = tmp_path / "segmenter.json"
     res_file.write_text(json.dumps(dets))
     out = tmp_path / "amodal.json"
-    proc = run("--checkpoint", model, "--ann", images_only, "--images", tiny_root, "--visible", res_file,
+    proc = run("--checkpoint", micro_checkpoint, "--ann", images_only, "--images", tiny_root, "--visible", res_file,
                "--score-threshold", "0.5", "--out", out, "--device", "cpu")
     assert proc.returncode == 0, proc.stderr
     kept = [n for n, d in enumerate(dets) if d["score"] >= 0.5]
@@ -90,7 +75,7 @@ def test_visible_masks_from_a_results_file_in_amodal_results_out(model, tiny_roo
 
 
 @pytest.mark.slow  # make test-fast's 5-minute budget (README 'Tests'); make test runs it
-def test_yolo_text_predictions_in(model, tiny_root, tmp_path):
+def test_yolo_text_predictions_in(micro_checkpoint, tiny_root, tmp_path):
     from pipeline.core.yolo import label_line, mask_to_yolo_polygon
 
     ann = tiny_root / "annotations" / "val.json"
@@ -108,7 +93,7 @@ def test_yolo_text_predictions_in(model, tiny_root, tmp_path):
             expected[(Path(im["file_name"]).stem + ".txt", len(lines))] = (im["id"], a["category_id"], vis)
         (labels / (Path(im["file_name"]).stem + ".txt")).write_text("\n".join(lines) + "\n")
     out = tmp_path / "amodal.json"
-    proc = run("--checkpoint", model, "--ann", ann, "--images", tiny_root, "--yolo", labels, "--out", out,
+    proc = run("--checkpoint", micro_checkpoint, "--ann", ann, "--images", tiny_root, "--yolo", labels, "--out", out,
                "--device", "cpu")
     assert proc.returncode == 0, proc.stderr
     results = json.loads(out.read_text())
@@ -180,12 +165,12 @@ def test_unusable_yolo_lines_are_refused_naming_them(line, message, tiny_root, t
         read_yolo_labels(labels, images, cats, 0.0)
 
 
-def test_the_command_exits_2_on_a_bad_entry_and_writes_nothing(model, tiny_root, tmp_path):
+def test_the_command_exits_2_on_a_bad_entry_and_writes_nothing(micro_checkpoint, tiny_root, tmp_path):
     ann = tiny_root / "annotations" / "val.json"
     res = tmp_path / "r.json"
     res.write_text(json.dumps([{"image_id": 123456, "segmentation": [[0, 0, 4, 0, 4, 4]]}]))
     out = tmp_path / "o.json"
-    proc = run("--checkpoint", model, "--ann", ann, "--images", tiny_root, "--visible", res, "--out", out)
+    proc = run("--checkpoint", micro_checkpoint, "--ann", ann, "--images", tiny_root, "--visible", res, "--out", out)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == f"error: {res}: entry 0: image_id 123456 is not an image of the annotation file"
     assert not out.exists()
@@ -233,11 +218,11 @@ def test_the_docs_lines_making_visible_masks_run(tiny_root, tmp_path, monkeypatc
 
 
 @pytest.mark.parametrize("threshold", ["1.5", "-0.1", "nan"])
-def test_a_score_threshold_outside_0_1_is_refused(threshold, model, tiny_root, tmp_path, capsys):
+def test_a_score_threshold_outside_0_1_is_refused(threshold, micro_checkpoint, tiny_root, tmp_path, capsys):
     from pipeline.core.runner import run as run_command
     from train import predict
 
-    code = run_command(predict.main, ["--checkpoint", str(model), "--data", str(tiny_root), "--score-threshold",
+    code = run_command(predict.main, ["--checkpoint", str(micro_checkpoint), "--data", str(tiny_root), "--score-threshold",
                                       threshold, "--out", str(tmp_path / "o.json")])
     err = capsys.readouterr().err
     assert code == 2 and f"error: --score-threshold: expected a score in [0, 1], got {float(threshold)}" in err
