@@ -280,8 +280,14 @@ def _interpret(data: dict, path: str) -> Calibration:
             bad(str(exc))
     if not all(np.isfinite(dist)):
         bad(f"{dname} holds a number that is not finite: {dist}")
+    if data.get("fisheye_model") not in (None, 0):  # OpenCV's sample writes its cv::fisheye result so
+        bad(f"fisheye_model is {data['fisheye_model']!r}: a fisheye (equidistant) calibration, whose "
+            f"coefficients k1-k4 are not the pinhole model's k1 k2 p1 p2; fisheye lenses are not modelled")
     model = data.get("distortion_model")
     if model is not None:
+        if dname is None:  # the model names coefficients the file lacks: a cut file, not "no distortion"
+            bad(f"distortion_model {model!r} but no distortion coefficients (looked for {', '.join(_D_KEYS[:3])}; "
+                f"an empty list means none)")
         if model not in _ROS_MODELS:
             bad(f"distortion_model {model!r} is not one of {', '.join(_ROS_MODELS)} (equidistant fisheye lenses "
                 f"are not modelled)")

@@ -100,6 +100,8 @@ def test_ros_camera_info_and_a_ros2_message_dump():
     assert parse_calibration_text(ros2, "info.yaml") == cal.__class__(**{**cal.__dict__, "path": "info.yaml"})
 
 
+with open(os.path.join(EXAMPLES, "opencv_calibrate_camera.yaml")) as _fh:
+    SHIPPED_OPENCV = _fh.read()
 BAD = [
     (ROS.replace("camera_matrix:", "camera_matrx:"), "no camera matrix"),
     (ROS.replace("data: [700.5", "data: [-700.5"), "focal lengths fx = -700.5"),
@@ -113,6 +115,10 @@ BAD = [
     (ROS.replace("image_height: 600\n", ""), "no image height"),
     (ROS.replace("0, 702.0, 310.5, 0, 0, 1]", "0, 702.0, 310.5, 0, 0]"), "says 3x3 but holds 8 numbers"),
     ("camera_matrix: [1, 2\n", "never closed"),
+    # OpenCV's calibration sample with its fisheye flag: k1-k4 of cv::fisheye would read as k1 k2 p1 p2
+    (SHIPPED_OPENCV.replace("fisheye_model: 0", "fisheye_model: 1"), "fisheye_model is 1: a fisheye"),
+    (ROS.replace("distortion_coefficients:", "distortion_coefficient:"),
+     "distortion_model 'plumb_bob' but no distortion coefficients"),
     ("just some text\n", "not 'key: value'"),
 ]
 
