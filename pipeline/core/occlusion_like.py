@@ -38,6 +38,7 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from .fileio import read_json, sha256_file
+from .rle import checked_rle
 from .strict_toml import ConfigError
 
 __all__ = ["OcclusionSource", "distribution_from_file", "rates_from_file", "shares_from_rates", "FORMATS"]
@@ -204,12 +205,15 @@ def _image_sizes(data: dict, path: str, what: str) -> dict:
 
 
 def _rle(segm, h: int, w: int):
-    """pycocotools RLE of polygons or an RLE; None for an empty polygon list."""
-    if isinstance(segm, dict) and "counts" in segm:
-        counts = segm["counts"]
-        if isinstance(counts, list):
-            return mask_utils.frPyObjects(segm, h, w)
-        return {"size": list(segm["size"]), "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
+    """pycocotools RLE of polygons or an RLE; None for an empty polygon list.
+
+    An RLE goes through ``rle.checked_rle`` first: pycocotools reads counts without bounds
+    checks (a garbage string hung it) and takes a mask of another size without a word."""
+    if isinstance(segm, dict):
+        rle, problem = checked_rle(segm, h, w)
+        if rle is None:
+            raise ValueError(f"an RLE that {problem}")
+        return rle
     if isinstance(segm, list):
         polys = [p for p in segm if isinstance(p, list) and len(p) >= 6]
         if not polys:
@@ -229,13 +233,15 @@ def _two_masks(amodal_key: str, visible_key: str):
             if ann.get("iscrowd"):
                 skipped += 1
                 continue
+            if visible_key not in ann:  # not a fully visible instance: a file that lost a field
+                raise ConfigError(f"{what} {path}: {where} has no {visible_key!r}")
             size = sizes.get(ann.get("image_id"))
             if size is None:
                 raise ConfigError(f"{what} {path}: {where} refers to image_id {ann.get('image_id')!r}, which has "
                                   f"no image entry with a size")
             try:
                 amodal = _rle(ann[amodal_key], *size)
-                visible = _rle(ann[visible_key], *size) if visible_key in ann else amodal
+                visible = _rle(ann[visible_key], *size)
             except (ValueError, TypeError, KeyError, AttributeError) as exc:
                 raise ConfigError(f"{what} {path}: {where}: {amodal_key} or {visible_key} is not a mask "
                                   f"({exc})") from None

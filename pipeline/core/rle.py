@@ -14,7 +14,7 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 __all__ = ["encode_rle", "decode_rle", "rle_area", "rle_bbox", "mask_bbox", "polygons_to_rle", "to_rle",
-           "encode_mask", "decode_mask", "decode_checked", "string_counts"]
+           "encode_mask", "decode_mask", "decode_checked", "checked_rle", "string_counts"]
 
 
 def encode_rle(mask: np.ndarray) -> dict:
@@ -134,6 +134,17 @@ def decode_checked(rle, height: int, width: int) -> tuple[np.ndarray | None, str
     Returns:
         ((H, W) bool mask, "") or (None, what is wrong).
     """
+    rle, problem = checked_rle(rle, height, width)
+    return (mask_utils.decode(rle).astype(bool), "") if rle is not None else (None, problem)
+
+
+def checked_rle(rle, height: int, width: int) -> tuple[dict | None, str]:
+    """One RLE read from disk, checked as :func:`decode_checked` checks it, in the form
+    pycocotools' area and merge take, for readers that count pixels without decoding.
+
+    Returns:
+        (RLE dict, "") or (None, what is wrong).
+    """
     if not isinstance(rle, dict) or "counts" not in rle or "size" not in rle:
         return None, f"is not an RLE dict with size and counts (got {type(rle).__name__})"
     size = rle["size"]
@@ -161,7 +172,7 @@ def decode_checked(rle, height: int, width: int) -> tuple[np.ndarray | None, str
         return None, f"does not decode ({exc})"
     if sum(runs) != height * width:
         return None, f"run lengths sum to {sum(runs)} pixels, image has {height * width}"
-    return mask_utils.decode(rle).astype(bool), ""
+    return rle, ""
 
 
 def mask_bbox(mask: np.ndarray) -> list:

@@ -155,3 +155,38 @@ def test_converted_folders_give_the_source_distribution_once(quick_dataset, tmp_
     got = distribution_from_file(out)
     assert got.instances == source.instances, (got.format, got.files)
     assert got.shares == pytest.approx(source.shares, abs=1e-9), got.describe()
+
+
+def _kins_file(tmp_path, name, change):
+    """A three-instance KINS file (20x10 image) with one annotation changed by ``change``."""
+    box = lambda x0, x1: [[x0, 0, x1, 0, x1, 10, x0, 10]]  # noqa: E731
+    data = {"images": [{"id": 1, "height": 10, "width": 20, "file_name": "a.png"}], "annotations": [
+        {"id": k + 1, "image_id": 1, "category_id": 1, "a_segm": box(*a), "i_segm": box(*v)}
+        for k, (a, v) in enumerate((((0, 10), (0, 9)), ((10, 20), (10, 20)), ((0, 10), (0, 1))))]}
+    change(data["annotations"][2])
+    return _write(tmp_path / f"{name}.json", data)
+
+
+@pytest.mark.parametrize("name,change,expected", [
+    # pycocotools read these counts without bounds checks and never returned
+    ("garbage_counts", lambda a: a.update(a_segm={"size": [10, 20], "counts": "zzzzzzzz"}),
+     "annotation 3: a_segm or i_segm is not a mask (an RLE that does not decode (character 'z'"),
+    # a 50x50 mask on a 20x10 image was counted as it came
+    ("other_size", lambda a: a.update(i_segm=mask_fields(np.ones((50, 50), bool), np.ones((50, 50), bool))
+                                       ["segmentation"]),
+     "annotation 3: a_segm or i_segm is not a mask (an RLE that has size [50, 50], image is 10x20"),
+    # a lost visible mask was counted as a fully visible instance (rate 0)
+    ("no_visible", lambda a: a.pop("i_segm"), "annotation 3 has no 'i_segm'"),
+], ids=["garbage_counts", "other_size", "no_visible"])
+def test_a_kins_mask_that_cannot_be_counted_is_refused_naming_it(tmp_path, name, change, expected):
+    import subprocess
+    import sys
+
+    path = _kins_file(tmp_path, name, change)
+    code = ("import sys; from pipeline.core.occlusion_like import distribution_from_file as d\n"
+            "from pipeline.core.strict_toml import ConfigError\n"
+            f"try: print('read', d({path!r}).shares)\n"
+            "except ConfigError as e: print(e)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    assert proc.returncode == 0 and f"--occlusion-like {path}: {expected}" in proc.stdout, proc.stdout + proc.stderr
