@@ -23,6 +23,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = "43.5,33.69,22.81"
+_PHYSICS = re.compile(r"^\[\d+/\d+\] .* s/image \(physics ([0-9.]+),", re.M)
 
 
 def _run(preset, out, num, seed, sets) -> tuple[float, str]:
@@ -52,15 +53,18 @@ def main(argv=None) -> int:
     target = f"occlusion.target=[{a.target}]"
     off_s = on_s = cal_s = 0.0
     judged = cal_n = 0
+    physics = {"off": [], "on": []}  # per rendered image, the progress line's physics seconds
     for r in range(a.rounds):
         seed = a.seed + r
         dirs = {k: os.path.join(a.work, f"{k}_s{seed}_n{a.num}") for k in ("off", "on")}
         for d in dirs.values():
             shutil.rmtree(d, ignore_errors=True)
-        dt, _ = _run(a.preset, dirs["off"], a.num, seed, [*a.set, "occlusion.target=[]"])
+        dt, log = _run(a.preset, dirs["off"], a.num, seed, [*a.set, "occlusion.target=[]"])
         off_s += dt
+        physics["off"] += [float(x) for x in _PHYSICS.findall(log)]
         dt, log = _run(a.preset, dirs["on"], a.num, seed, [*a.set, target])
         on_s += dt
+        physics["on"] += [float(x) for x in _PHYSICS.findall(log)]
         m = re.search(r"occlusion: (\d+) candidate drops judged", log)
         judged += int(m.group(1)) if m else 0
         cal = re.search(r"calibrated on (\d+) mask-only drops in (\d+) s", log)
@@ -72,6 +76,10 @@ def main(argv=None) -> int:
     print(f"\n{images} images each: {off_rate:.1f} images/h without a target, {on_rate:.1f} with it; "
           f"ratio {on_rate / off_rate:.2f}; {judged / images:.2f} candidate drops judged per kept image "
           f"(calibration included)")
+    if physics["off"] and physics["on"]:  # the kept drop's photoreal render takes over its judged settle
+        off_p, on_p = (sum(physics[k]) / len(physics[k]) for k in ("off", "on"))
+        print(f"physics before each photoreal render: {off_p:.2f} s per image without a target, {on_p:.2f} s with "
+              f"it (the kept candidate's settled drop, built again without simulating)")
     if cal_n:
         steady = 3600 * images / (on_s - cal_s)
         print(f"without the calibration ({cal_n} drops, {cal_s:.0f} s, once per dataset): {steady:.1f} images/h, "

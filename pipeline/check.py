@@ -5,7 +5,8 @@
 Prints the images and instances per split and the occlusion-rate distribution in the
 paper's bins (for a dataset rendered with ``occlusion.target``: target, reached and
 difference per bin, a miss flagged, and the choice's side effects against untargeted), writes overlays, a contact sheet and a histogram (default ``DIR/check/``),
-then lists every violation. Exit status: 0 clean, 1 violations, 2 bad input: no readable
+then lists every violation. Exit status: 0 clean, 1 violations or a whole dataset that misses
+its occlusion target by more than ``occlusion.tolerance`` (``MISSED``), 2 bad input: no readable
 folder, a folder that is no dataset of this studio (a BOP or YOLO folder is named as such),
 a bad flag, or pictures that cannot be written (the data's verdict is printed first). A folder
 ``pipeline.convert`` wrote is checked against its manifest instead (0 as written, 1 changed).
@@ -112,9 +113,10 @@ def format_report(report: Report) -> str:
     return "\n".join(lines)
 
 
-def _print_occlusion_target(root: str) -> None:
-    """The dataset's own occlusion target against what it reached (nothing without one; a
-    config.toml that does not read is a violation the checks name)."""
+def _print_occlusion_target(root: str) -> bool:
+    """Print the dataset's own occlusion target against what it reached (nothing without one; a
+    config.toml that does not read is a violation the checks name); returns whether the whole
+    dataset missed it."""
     from .core.config import ConfigError
     from .core.dataset import read_dataset_config
     from .core.occlusion_report import target_report
@@ -122,10 +124,11 @@ def _print_occlusion_target(root: str) -> None:
     try:
         cfg, _ = read_dataset_config(root, paths_must_exist=False)
     except ConfigError:
-        return
-    lines = target_report(load_dataset(root), cfg)
+        return False
+    lines, missed = target_report(load_dataset(root), cfg)
     if lines:
         print("\n" + "\n".join(lines))
+    return missed
 
 
 def main(argv=None) -> int:
@@ -180,7 +183,7 @@ def _check(argv) -> int:
     print(format_report(report))
     if target is not None:
         print(format_target(report, target))
-    _print_occlusion_target(root)
+    missed = _print_occlusion_target(root)
     pictures_failed = None
     if not args.no_pictures:
         from .core.pictures import write_pictures
@@ -206,6 +209,9 @@ def _check(argv) -> int:
             print("\nno violations in the data, but the pictures were not written (see the error)")
             print(pictures_failed, file=sys.stderr)
             return 2
+        if missed:
+            print("\nno violations in the data, but it misses its occlusion.target (MISSED above)")
+            return 1
         print("\nno violations")
         return 0
     vs = report.all_violations

@@ -86,19 +86,22 @@ def render_scene(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
     return next(render_drop(cfg, libraries, [job], scene, amodal_method))
 
 
-def render_drop(cfg: SceneConfig, libraries: dict, jobs: list, scene=None, amodal_method: str | None = None):
+def render_drop(cfg: SceneConfig, libraries: dict, jobs: list, scene=None, amodal_method: str | None = None,
+                settled=None):
     """Build and settle the drop of ``jobs`` (views of one drop) once, then render and
     annotate each view: yields one :class:`ImageResult` per job, in order.
 
     Physics is deterministic from the drop's seed, so a resumed run that needs only some
-    views of a drop settles it again to the same poses.
+    views of a drop settles it again to the same poses. ``settled`` (a
+    ``physics.SettledDrop`` of this drop, from an occlusion target's candidate judged in this
+    process) skips that simulation: the drop is built and put into the settled state.
     """
     from .blender.scene import place_camera
 
     if len({j.drop for j in jobs}) != 1:
         raise ValueError(f"render_drop: jobs of several drops {sorted({j.drop for j in jobs})}")
     t0 = time.perf_counter()
-    spec, built, settle = build_and_drop(cfg, libraries, jobs[0], scene)
+    spec, built, settle = build_and_drop(cfg, libraries, jobs[0], scene, settled=settled)
     physics = time.perf_counter() - t0
     for n, job in enumerate(jobs):
         if n:
@@ -302,7 +305,8 @@ def check_resumed(out_dir: str) -> None:
 
 
 def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, log=print,
-                     amodal_method: str | None = None, header: str | None = None) -> dict:
+                     amodal_method: str | None = None, header: str | None = None,
+                     reuse_settled: bool = True) -> dict:
     """Render every missing image of ``jobs`` (default: the whole plan) and rebuild the split files.
 
     Finished images (their record exists) are verified against the sha256 their records
@@ -312,6 +316,9 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
     refused, naming this one), and everything that can be refused (the folder, the
     inputs, the object models) is checked before anything is written.
     ``header`` is logged once the folder is held and accepted, so a refused run never announces itself.
+    With an occlusion target, the kept candidate's photoreal render starts from the state its
+    judging settled it in; ``reuse_settled=False`` simulates it again instead (the same
+    files, slower: the tests compare the two).
     Returns {split: (images, instances)} of the split files.
     """
     import bpy
@@ -337,12 +344,15 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
             log(f"resuming: {kept} of {len(jobs)} images already done")
         scene = bpy.context.scene
         t0 = time.perf_counter()
-        n = 0
+        n = reused = 0
         if chooser is not None:
             chooser.save(out_dir)
-        for drop in group_drops(todo) if chooser is None else chooser.chosen_drops(jobs, todo):
+        drops = ((d, None) for d in group_drops(todo)) if chooser is None else chooser.chosen_drops(jobs, todo)
+        for drop, settled in drops:
             t = time.perf_counter()
-            for job, result in zip(drop, render_drop(cfg, libraries, drop, scene, amodal_method)):
+            settled = settled if reuse_settled else None
+            reused += settled is not None
+            for job, result in zip(drop, render_drop(cfg, libraries, drop, scene, amodal_method, settled)):
                 so_far = chooser.note(result) if chooser is not None else None
                 write_image(out_dir, result, cfg.output.depth_scale_mm)
                 n += 1
@@ -367,5 +377,5 @@ def generate_dataset(cfg: SceneConfig, out_dir: str, jobs: list | None = None, l
     for split, (ni, na) in counts.items():
         log(f"{split}: {ni} images, {na} instances -> {os.path.join(out_dir, 'annotations', split + '.json')}")
     if chooser is not None:
-        chooser.report(out_dir, whole=len(jobs) == len(plan_images(cfg)))
+        chooser.report(out_dir, whole=len(jobs) == len(plan_images(cfg)), reused=reused)
     return counts

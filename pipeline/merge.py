@@ -6,7 +6,9 @@ union: files are hard-linked where the filesystem allows (copied otherwise), rec
 last, and the split files are rebuilt from the records as a single run would. Merging
 again after more shards finish is safe; it only adds what is new.
 
-Exit codes: 0 merged, 1 planned images are missing (unless ``--allow-partial``),
+Exit codes: 0 merged, 1 planned images are missing (unless ``--allow-partial``) or the whole
+merged dataset misses its ``occlusion.target`` by more than ``occlusion.tolerance`` (as one
+unsharded run would exit; target, reached and difference per bin are printed),
 2 bad input (not a dataset, configs or input fingerprints differ, conflicting ids, a damaged
 shard record, an output folder another run holds). Every shard record is read and checked
 before anything is written.
@@ -26,6 +28,7 @@ from .core.fileio import TMP_PREFIX, atomic_write, read_json, sha256_file
 from .core.fingerprint import fingerprint_changes, read_fingerprint
 from .core.layout import SPLITS, record_ids, record_path
 from .core.lock import hold_folder
+from .core.occlusion_report import report_reached
 from .core.plan import plan_images
 from .core.runner import ArgumentParser, Failed, run
 
@@ -229,6 +232,8 @@ def _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_parti
         if not allow_partial:
             raise IncompleteDataset(msg)
         log(f"warning: {msg}")
+    if cfg.occlusion.target:  # the shards only reported theirs: the merged dataset is judged as one run's
+        report_reached(cfg, out_dir, whole=not missing, log=log)
     return counts
 
 

@@ -20,12 +20,11 @@ import numpy as np
 
 from .core.config import ConfigError, SceneConfig, config_to_dict
 from .core.fileio import read_json, write_json
-from .core.layout import SPLITS, record_ids, record_path
+from .core.layout import record_path
 from .core.occlusion_effects import image_stats
-from .core.occlusion_target import (bin_counts, choose_group, format_comparison, largest_gap, miss_line,
-                                    predict, refusal, shares_of)
+from .core.occlusion_report import dataset_counts, report_reached
+from .core.occlusion_target import bin_counts, choose_group, largest_gap, predict, refusal, shares_of
 from .core.plan import calibration_drops, candidate_jobs, group_choices
-from .core.runner import Failed
 from .core.sampling import sample_view
 
 __all__ = ["CALIBRATION_NAME", "CandidateMasks", "evaluate_drop", "Chooser", "dataset_counts"]
@@ -41,21 +40,26 @@ class CandidateMasks:
         counts: (3,) instances per occlusion bin over all views of the drop.
         stats: per view, ``occlusion_effects.image_stats`` of its annotations.
         seconds: {"physics": s, "masks": s}.
+        settled: the drop's ``physics.SettledDrop``: a kept candidate's photoreal render
+            starts from it instead of simulating the drop again.
     """
 
     counts: np.ndarray
     stats: list
     seconds: dict
+    settled: object = None
 
 
 def evaluate_drop(cfg: SceneConfig, libraries: dict, jobs: list, scene=None) -> CandidateMasks:
     """Build, drop and settle ``jobs``' drop (its views), and annotate every view from its mask
     pass alone, with the same annotation code as a rendered image."""
+    from .blender.physics import settled_drop
     from .blender.scene import object_poses, place_camera
     from .views import annotate_view, build_and_drop, label_passes
 
     t0 = time.perf_counter()
-    spec, built, _ = build_and_drop(cfg, libraries, jobs[0], scene)
+    spec, built, settle = build_and_drop(cfg, libraries, jobs[0], scene)
+    settled = settled_drop(built, settle)  # before the label renders write evaluated matrices back
     t1 = time.perf_counter()
     rates, stats = [], []
     for n, job in enumerate(jobs):
@@ -68,7 +72,7 @@ def evaluate_drop(cfg: SceneConfig, libraries: dict, jobs: list, scene=None) -> 
         stats.append(image_stats(anns, np.asarray(spec.camera.R_world_from_cam), spec.camera.position))
     edges = (cfg.occlusion.edges.lo, cfg.occlusion.edges.hi)
     return CandidateMasks(counts=bin_counts(rates, edges), stats=stats,
-                          seconds={"physics": t1 - t0, "masks": time.perf_counter() - t1})
+                          seconds={"physics": t1 - t0, "masks": time.perf_counter() - t1}, settled=settled)
 
 
 def _calibration_key(cfg: SceneConfig) -> dict:
@@ -76,15 +80,6 @@ def _calibration_key(cfg: SceneConfig) -> dict:
     data = config_to_dict(cfg)
     data["output"] = {k: v for k, v in data["output"].items() if k not in ("num_train", "num_val")}
     return data
-
-
-def dataset_counts(out_dir: str, edges) -> np.ndarray:
-    """(3,) instances per bin over every finished image's record in ``out_dir``."""
-    rates = []
-    for split in SPLITS:
-        for image_id in sorted(record_ids(out_dir, split)):
-            rates += [a["occlude_rate"] for a in read_json(record_path(out_dir, split, image_id))["annotations"]]
-    return bin_counts(rates, edges)
 
 
 class Chooser:
@@ -139,10 +134,12 @@ class Chooser:
         return result
 
     def chosen_drops(self, jobs: list, todo: list):
-        """The kept candidate's jobs of every drop of ``todo``, a list per drop, in plan order.
+        """The kept candidate of every drop of ``todo``, in plan order: (its jobs of ``todo``,
+        its ``physics.SettledDrop``) per drop, so its photoreal render need not settle it again.
 
         Every drop of a group that holds a job of ``todo`` is judged (``jobs``, the run's
-        plan or shard, holds whole groups), so a resumed run chooses as the first run did.
+        plan or shard, holds whole groups), so a resumed run chooses as the first run did,
+        and the kept candidate was always judged in this process.
         """
         todo_ids = {j.image_id for j in todo}
         oc = self.cfg.occlusion
@@ -163,7 +160,7 @@ class Chooser:
                                                "untargeted": cands[0].stats[v]}
                 left = [job for job in candidate_jobs(drop, c) if job.image_id in todo_ids]
                 if left:
-                    yield left
+                    yield left, cands[c].settled
 
     def recorded_jobs(self, out_dir: str, jobs: list) -> list:
         """``jobs`` with each finished image's kept candidate (its record says which), so that
@@ -188,20 +185,15 @@ class Chooser:
         return (f"occlusion so far: {self._fmt(shares_of(self.so_far))} over {int(self.so_far.sum())} instances "
                 f"(target {self._fmt(self.target)})")
 
-    def report(self, out_dir: str, whole: bool) -> None:
-        """Print target, reached and difference per bin over the dataset folder; a whole
-        dataset that misses by more than the tolerance fails (exit 1), a shard only reports."""
-        oc = self.cfg.occlusion
-        counts = dataset_counts(out_dir, (oc.edges.lo, oc.edges.hi))
-        reached = shares_of(counts)
-        self.log(f"occlusion over {int(counts.sum())} instances ({'the dataset' if whole else 'this folder so far'}):")
-        for line in format_comparison(self.target, reached):
-            self.log(line)
+    def report(self, out_dir: str, whole: bool, reused: int = 0) -> None:
+        """Print target, reached and difference per bin over the dataset folder
+        (``occlusion_report.report_reached``: a whole dataset that misses by more than the
+        tolerance fails, exit 1; a shard only reports), and what judging cost.
+
+        Args:
+            reused: kept drops whose photoreal render started from their judged, settled state.
+        """
         self.log(f"occlusion: {self.evaluated} candidate drops judged by their masks "
-                 f"(physics {self.seconds['physics']:.0f} s, masks {self.seconds['masks']:.0f} s)")
-        missed = miss_line(self.target, reached, oc.tolerance, int(counts.sum()))
-        if missed and whole:
-            raise Failed(missed)
-        if missed:
-            self.log(f"occlusion: this shard alone is off the target by {largest_gap(reached, self.target):.1f} "
-                     f"points; the merged dataset is what counts")
+                 f"(physics {self.seconds['physics']:.0f} s, masks {self.seconds['masks']:.0f} s); "
+                 f"{reused} kept drops rendered from the state their judging settled, without a second physics run")
+        report_reached(self.cfg, out_dir, whole, self.log)

@@ -47,15 +47,21 @@ def lens_distort(cam, canvas: np.ndarray, mode: str = "nearest", fill=0, scale: 
     return distort_image(canvas, cam.K(), cam.dist, cam.width, cam.height, mode, fill, cam.distortion_applied, scale)
 
 
-def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None, pack_images: bool = False):
+def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None, pack_images: bool = False,
+                   settled=None):
     """Sample one image's drop, build it in ``scene`` seen from the image's camera and let the
     objects settle.
+
+    Args:
+        settled: the drop's ``physics.SettledDrop`` from an earlier settle of the same job's
+            drop in this process (an occlusion target's kept candidate): restored instead
+            of simulated again, to the same state.
 
     Returns (SceneSpec of the image, BuiltScene, SettleResult); the add-on's Build Scene
     stops here, with ``pack_images`` (the labels' pixels then stay in a saved .blend).
     """
     from .blender.cycles import configure_look
-    from .blender.physics import simulate_drop
+    from .blender.physics import restore_drop, simulate_drop
     from .blender.scene import build_scene, pack_generated_images
 
     spec = sample_view(cfg, libraries[job.split], job)
@@ -65,6 +71,8 @@ def build_and_drop(cfg: SceneConfig, libraries: dict, job: ImageJob, scene=None,
     # The photoreal render sets it again; here, so that an F12 render of the add-on's built
     # scene renders as the pipeline does.
     configure_look(built.scene, cfg.render)
+    if settled is not None:
+        return spec, built, restore_drop(built, settled, cfg.physics)
     return spec, built, simulate_drop(built, spec, cfg.physics)
 
 

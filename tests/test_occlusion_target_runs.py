@@ -66,6 +66,17 @@ def test_shards_merged_equal_the_unsharded_targeted_run(targeted, tmp_path):
     assert sorted(_records(tmp_path / "1")) == ["000001.json", "000002.json"]
     merged = python_module("pipeline.merge", str(tmp_path / "merged"), str(tmp_path / "1"), str(tmp_path / "2"))
     assert merged.returncode == 0, merged.stdout[-2000:] + merged.stderr[-2000:]
+    assert "occlusion over 13 instances (the dataset):" in merged.stdout  # the merged dataset is judged as a run's
+    # A shard alone misses a strict target without failing the check: the whole dataset is what counts.
+    import shutil
+
+    strict = tmp_path / "strict"
+    shutil.copytree(tmp_path / "1", strict)
+    (strict / "config.toml").write_text((strict / "config.toml").read_text().replace("tolerance = 100.0",
+                                                                                  "tolerance = 0.0"))
+    part = python_module("pipeline.check", str(strict), "--no-pictures", "--reproject-images", "0")
+    assert part.returncode == 0, part.stdout[-2000:] + part.stderr[-2000:]
+    assert "MISSED" not in part.stdout and "over the 2 of 3 planned images this folder holds" in part.stdout
     got, whole = dataset_files(tmp_path / "merged"), dataset_files(out)
     assert sorted(got) == sorted(whole)
     assert [rel for rel in whole if got[rel] != whole[rel]] == []
@@ -122,5 +133,83 @@ def test_the_checker_flags_a_dataset_that_misses_its_target(targeted, tmp_path):
     config = copy / "config.toml"
     config.write_text(config.read_text().replace("tolerance = 100.0", "tolerance = 0.0"))
     check = python_module("pipeline.check", str(copy), "--no-pictures", "--reproject-images", "0")
-    assert check.returncode == 0, check.stdout[-2000:] + check.stderr[-2000:]  # the data itself is sound
+    assert check.returncode == 1, check.stdout[-2000:] + check.stderr[-2000:]
     assert "MISSED: occlusion.target is off by" in check.stdout and "occlusion.tolerance 0" in check.stdout
+    assert "no violations in the data, but it misses its occlusion.target" in check.stdout  # the data is sound
+
+
+# A drop with two views, dropped in two waves over the middle of the bin, stopped by the frame
+# limit before it settles, one object thrown out of the bin: the state a kept candidate's
+# photoreal render takes over from its judging.
+SETTLED = ["--num", "4", "--set", "camera.width_px=64", "--set", "camera.height_px=48", "--set", "objects.count=[8,10]",
+           "--set", "lighting.hdris=[]", "--set", "occlusion.target=[60,25,15]", "--set", "occlusion.calibration_drops=4",
+           "--set", "occlusion.group=2", "--set", "occlusion.candidates=2", "--set", "occlusion.tolerance=100",
+           "--set", "camera.views_per_scene=2", "--set", "physics.drop_height_m=[0.1,0.3]", "--set",
+           "physics.spawn_spread=0.5", "--set", "physics.max_frames=60", "--set", "physics.waves=2"]
+
+# generate_dataset as render.py calls it, with the kept drops simulated a second time.
+RESIMULATED = """
+import sys
+sys.path.insert(0, {root!r})
+import bpy
+from pipeline.cli import build_parser, resolve_config
+from pipeline.generate import generate_dataset
+bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+args = build_parser().parse_args(sys.argv[1:])
+generate_dataset(resolve_config(args), args.out, reuse_settled=False)
+"""
+
+
+@pytest.mark.slow  # two renders of the same dataset
+def test_the_kept_drop_renders_from_its_judged_settle_the_files_a_second_simulation_renders(tmp_path):
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    preset = os.path.join(ROOT, "presets", "quick.toml")
+    reused = render_cli(tmp_path / "reused", *SETTLED)
+    assert reused.returncode == 0, reused.stdout[-2000:] + reused.stderr[-2000:]
+    assert "3 kept drops rendered from the state their judging settled" in reused.stdout
+    again = subprocess.run([sys.executable, "-c", RESIMULATED.format(root=ROOT), "--preset", preset,
+                            "--out", str(tmp_path / "again"), *SETTLED],
+                           capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert "0 kept drops rendered from the state" in again.stdout
+    images = [r["image"] for r in _records(tmp_path / "reused").values()]
+    # What the reuse must carry over is there: another candidate than 0, a second view, an
+    # unsettled drop, an object that left the bin.
+    assert any(im["occlusion"]["candidate"] for im in images) and any(im["view"] for im in images)
+    assert not all(im["settled"] for im in images) and any(im["removed_outside_bin"] for im in images)
+    got, want = dataset_files(tmp_path / "reused"), dataset_files(tmp_path / "again")
+    assert sorted(got) == sorted(want)
+    assert [rel for rel in want if got[rel] != want[rel]] == []
+
+
+# One image of at most 4 instances cannot be within 5 points of 58 / 28 / 14 % (its shares are
+# multiples of 1/4 or 1/3 or 1/2), while groups of 8 of the crowded little bin's calibration drops
+# are predicted within it: the run is not refused and ends short of its target.
+MISSING = ["--num", "1", "--set", "camera.width_px=64", "--set", "camera.height_px=48", "--set", "objects.count=[4,4]",
+           "--set", "lighting.hdris=[]", "--set", "bin.inner_length_m=[0.14,0.14]",
+           "--set", "bin.inner_width_m=[0.11,0.11]", "--set", "occlusion.target=[58,28,14]",
+           "--set", "occlusion.calibration_drops=8", "--set", "occlusion.candidates=3", "--set", "occlusion.tolerance=5"]
+
+
+def test_a_whole_run_short_of_its_target_exits_1_and_the_checker_says_missed(tmp_path):
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    out = tmp_path / "missed"
+    proc = render_cli(out, *MISSING)
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    predicted = next(line for line in proc.stdout.splitlines() if line.startswith("occlusion: target 58.0"))
+    shares = [float(x) for x in predicted.split("predicted ")[1].split(" %")[0].split(" / ")]
+    assert max(abs(a - b) for a, b in zip(shares, (58, 28, 14))) <= 5  # the calibration let it run
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "occlusion.target 58.0 / 28.0 / 14.0 % missed" in errors[0], proc.stderr
+    assert "render more images" in errors[0]
+    assert len(_records(out)) == 1 and (out / "annotations" / "train.json").is_file()  # the data is kept
+    check = python_module("pipeline.check", str(out), "--no-pictures", "--reproject-images", "0")
+    assert check.returncode == 1, check.stdout[-2000:] + check.stderr[-2000:]
+    assert "MISSED: occlusion.target is off by" in check.stdout and "over all 1 planned images" in check.stdout
+    # What the choice changed besides occlusion, the image against its own candidate 0.
+    effects = check.stdout.split("targeted against untargeted")[1].splitlines()
+    for name in ("instances per image", "visible px per instance", "camera height (m)", "camera tilt (deg)",
+                 "family ", "layer 1 (% of instances)"):
+        rows = [line for line in effects if line.strip().startswith(name)]
+        assert rows and all("targeted" in r and "untargeted" in r and "difference" in r for r in rows), name
+

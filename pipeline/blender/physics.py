@@ -11,7 +11,7 @@ from mathutils import Matrix
 from ..core.contacts import MeshProbe, bin_boxes, find_penetrations, ground_box
 from .scene import boxes_mesh
 
-__all__ = ["SettleResult", "simulate_drop", "repair_penetrations"]
+__all__ = ["SettleResult", "SettledDrop", "simulate_drop", "settled_drop", "restore_drop", "repair_penetrations"]
 
 
 @dataclass(frozen=True)
@@ -21,6 +21,24 @@ class SettleResult:
     removed: tuple  # pass indices of objects that ended outside the bin
     sunk: tuple = ()  # pass indices removed for lying deeper than max_penetration_m inside something
     rounds: int = 0  # repair rounds run (re-settles after removing sunken objects)
+
+
+@dataclass(frozen=True)
+class SettledDrop:
+    """A drop as :func:`simulate_drop` left it: what its render needs, without simulating again.
+
+    An occlusion target judges a drop's candidates by their mask pass, each after its own
+    physics; the kept candidate's photoreal render starts from this instead of a second
+    identical simulation (``occlusion_run``).
+
+    Attributes:
+        poses: {pass index: (4, 4) object-to-world} of the objects left in the scene, the
+            matrices the drop set (float32 values, as Blender holds them).
+        settle: the drop's SettleResult (frames, settled, removed, sunk).
+    """
+
+    poses: dict
+    settle: SettleResult
 
 
 def _add_rigid_body(scene, ob, kind: str) -> None:
@@ -76,6 +94,34 @@ def simulate_drop(built, spec, physics) -> SettleResult:
         settled = again.settled
         removed += list(again.removed)
     return SettleResult(frames=frames, settled=settled, removed=tuple(removed), sunk=tuple(sunk), rounds=rounds)
+
+
+def settled_drop(built, settle: SettleResult) -> SettledDrop:
+    """The state of ``built`` right after :func:`simulate_drop` returned ``settle`` (before any
+    render: a render's evaluation writes back recomposed matrices)."""
+    return SettledDrop(poses={k: np.array(ob.matrix_world) for k, ob in built.objects.items()}, settle=settle)
+
+
+def restore_drop(built, state: SettledDrop, physics) -> SettleResult:
+    """Put a freshly built drop (``build_scene`` of the same spec) into ``state``, as
+    :func:`simulate_drop` would have left it: the objects it removed are removed, the others
+    get its matrices, and the scene's frame settings are those a settle sets. Returns the
+    drop's SettleResult."""
+    gone = sorted(set(built.objects) - set(state.poses))
+    unknown = sorted(set(state.poses) - set(built.objects))
+    if unknown:
+        raise ValueError(f"restore_drop: the settled drop has objects {unknown} this scene was not built with")
+    for k in gone:
+        bpy.data.objects.remove(built.objects.pop(k), do_unlink=True)
+        built.specs.pop(k)
+    scene = built.scene
+    scene.render.fps = physics.fps
+    scene.frame_start = 1
+    scene.frame_end = physics.max_frames + 1
+    scene.frame_set(1)
+    for k in sorted(built.objects):
+        built.objects[k].matrix_world = Matrix(state.poses[k].tolist())
+    return state.settle
 
 
 def _world_z(built, k: int) -> np.ndarray:
