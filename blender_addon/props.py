@@ -89,7 +89,7 @@ def tooltip(doc: str) -> str:
 class Field:
     """One preset key and the widget that edits it.
 
-    ``kind`` is one of range, int_range, float, int, big_int, bool, choice, path, set, shares.
+    ``kind`` is one of range, int_range, float, int, big_int, bool, choice, path, set, shares, weights.
     """
 
     section: str
@@ -134,6 +134,8 @@ def _kind(hint, meta) -> str:
         return "set"
     if hint is config.Shares:
         return "shares"
+    if hint is config.Weights:
+        return "weights"
     raise TypeError(f"no widget for config type {hint!r}")
 
 
@@ -178,6 +180,11 @@ def _ordered(pg, f: Field) -> tuple:
     if text is None:
         return tuple(f.default)
     return tuple(text.split(",")) if text else ()
+
+
+def _weights_text(weights) -> str:
+    """A weights field as typed: ``2, 3, 3, 2``, each number in its shortest exact form."""
+    return ", ".join(f"{w:g}" if float(f"{w:g}") == w else repr(float(w)) for w in weights)
 
 
 def _calibration_picked(self, context) -> None:
@@ -233,6 +240,9 @@ def _property(f: Field):
         return IntProperty(**common, default=f.default, **_limits(f, int))
     if f.kind == "big_int":
         return StringProperty(**common, default=str(f.default))
+    if f.kind == "weights":
+        # Typed as the TOML list's numbers, comma-separated ("2, 3, 3, 2"); empty is [].
+        return StringProperty(**common, default=_weights_text(f.default))
     if f.kind == "bool":
         return BoolProperty(**common, default=f.default)
     if f.kind == "choice":
@@ -277,6 +287,12 @@ def _read(pg, f: Field):
             return int(v.strip())
         except ValueError:
             raise config.ConfigError(f"{SOURCE}: {f.section}.{f.key}: expected an integer, got {v!r}") from None
+    if f.kind == "weights":
+        try:
+            return [float(x) for x in v.replace(",", " ").split()]
+        except ValueError:
+            raise config.ConfigError(f"{SOURCE}: {f.section}.{f.key}: expected numbers separated by commas, "
+                                     f"got {v!r}") from None
     if f.kind in ("path", "file") and v.startswith("//"):
         if not bpy.data.filepath:
             raise config.ConfigError(f"{SOURCE}: {f.section}.{f.key}: {v!r} is relative to the .blend file, "
@@ -298,6 +314,8 @@ def _write(pg, f: Field, value) -> None:
         setattr(pg, f.key, (value.lo, value.hi))
     elif f.kind == "big_int":
         setattr(pg, f.key, str(value))
+    elif f.kind == "weights":
+        setattr(pg, f.key, _weights_text(value))
     else:
         setattr(pg, f.key, value)
 

@@ -20,7 +20,7 @@ from .strict_toml import (ConfigError, apply_sets, check_number, dump_tables, re
                           tables_to_dataclasses)
 
 __all__ = [
-    "ConfigError", "Range", "IntRange", "Shares", "BinConfig", "ObjectsConfig", "PhysicsConfig",
+    "ConfigError", "Range", "IntRange", "Shares", "Weights", "BinConfig", "ObjectsConfig", "PhysicsConfig",
     "CameraConfig", "LightingConfig", "RenderConfig", "SensorConfig", "DepthSensorConfig", "OutputConfig",
     "OcclusionConfig", "SceneConfig",
     "load_preset", "DEFAULTS_MARKER", "config_from_dict", "config_to_dict", "dump_toml", "FAMILIES",
@@ -66,6 +66,11 @@ class Shares(tuple):
     BINS = 3
 
 
+class Weights(tuple):
+    """Relative weights, one per entry of a list it goes with (``[objects] family_weights``);
+    TOML ``[2, 3, 3, 2]``, or ``[]`` for all alike."""
+
+
 def _f(default, doc: str, lo=None, hi=None, choices=None, each=None, path=None):
     """A dataclass field with its unit/doc and its validation bounds (``path``: "file" for a file
     name relative to the preset, which the add-on picks with a file browser)."""
@@ -90,6 +95,10 @@ class ObjectsConfig:
     count: IntRange = _f(IntRange(15, 20), "objects dropped per bin (inclusive range)", 1, 200)
     families: tuple = _f(DEFAULT_FAMILIES, "procedural families to draw from; empty for user meshes only",
                          each=FAMILIES)
+    family_weights: Weights = _f(Weights(), "relative weight of each family in families, in its order (then one "
+                                            "for the user meshes when mesh_dir is set): an instance draws its "
+                                            "family by weight, then one of its models; [] = every model alike",
+                                 0.0, 1000.0)
     models_per_family: int = _f(6, "distinct models per family and split; train and val are disjoint",
                                 1, 1000)
     mesh_dir: str = _f("", "folder of user meshes (obj, stl, ply, glb, gltf, off; sub-folders and BOP model "
@@ -414,6 +423,13 @@ def _convert(value, hint, meta, where: str):
         if abs(sum(shares) - 100.0) > 0.5:
             bad(f"the shares {list(shares)!r} add up to {sum(shares):g} %, expected 100")
         return shares
+    if hint is Weights:
+        if not isinstance(value, (list, tuple)):
+            bad(f"expected a list of weights or [], got {value!r}")
+        weights = Weights(number(v, False) for v in value)
+        if weights and not all(w > 0 for w in weights):
+            bad(f"every weight must be above 0, got {list(weights)!r} (leave a family out of families instead)")
+        return weights
     if hint is bool:
         if not isinstance(value, bool):
             bad(f"expected true or false, got {value!r}")
@@ -541,6 +557,11 @@ def _check_cross_fields(cfg: SceneConfig, source: str) -> None:
     obj = cfg.objects
     if not obj.families and not obj.mesh_dir:
         raise ConfigError(f"{source}: objects.families is empty and no objects.mesh_dir is set: nothing to drop")
+    want = len(obj.families) + (1 if obj.mesh_dir else 0)
+    if obj.family_weights and len(obj.family_weights) != want:
+        raise ConfigError(f"{source}: objects.family_weights: {len(obj.family_weights)} weights for {len(obj.families)} "
+                          f"families{' and the user meshes' if obj.mesh_dir else ''}; give {want} (in the order of "
+                          f"objects.families{', then the user meshes' if obj.mesh_dir else ''}) or []")
     if cfg.output.num_train + cfg.output.num_val == 0:
         raise ConfigError(f"{source}: output.num_train and output.num_val are both 0: nothing to render")
     e = cfg.occlusion.edges

@@ -209,6 +209,18 @@ def sample_view(cfg: SceneConfig, library: list, job) -> SceneSpec:
     return dataclasses.replace(scene, seed=job.seed, camera=view_camera(cfg, scene, job.view, job.seed))
 
 
+def family_draw_weights(oc, library: list) -> np.ndarray:
+    """(len(library),) probability of drawing each model: its family's ``family_weights`` entry
+    (the user meshes' is the last) shared alike by that family's models in ``library``."""
+    names = [*oc.families, "user"] if oc.mesh_dir else list(oc.families)
+    weight = dict(zip(names, oc.family_weights))
+    models = {}
+    for a in library:
+        models[a.family] = models.get(a.family, 0) + 1
+    p = np.array([weight[a.family] / models[a.family] for a in library], dtype=float)
+    return p / p.sum()
+
+
 def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, seed: int) -> SceneSpec:
     """Draw one scene. ``library`` holds this split's assets (train and val are disjoint)."""
     if not library:
@@ -222,7 +234,10 @@ def sample_scene(cfg: SceneConfig, library: list, image_id: int, split: str, see
         floor_material=sample_bin_material(str(rng.choice(["wood", "rubber", "plastic"])), rng))
 
     n = oc.count.sample(rng)
-    chosen = [library[int(i)] for i in rng.integers(0, len(library), n)]
+    if oc.family_weights:
+        chosen = [library[int(i)] for i in rng.choice(len(library), n, p=family_draw_weights(oc, library))]
+    else:
+        chosen = [library[int(i)] for i in rng.integers(0, len(library), n)]
     if oc.scale_jitter > 0:
         # Own draws after the scene's, so turning jitter on leaves everything else as it was.
         jitter = np.random.default_rng([seed, 7])

@@ -109,6 +109,8 @@ def _random_config(rng, mesh_dir):
             value = float(rng.uniform(lo, min(hi, lo + 10.0)))
         elif isinstance(default, int):
             value = int(rng.integers(lo, min(hi, 2**62) + 1)) if key == "seed" else int(rng.integers(lo, min(hi, lo + 99) + 1))
+        elif isinstance(default, config.Weights):
+            value = []  # one per family (and the user meshes): drawn below, once the families are
         elif isinstance(default, config.Shares):
             a, b = sorted(float(x) for x in rng.uniform(0.0, 100.0, 2))
             value = [] if rng.integers(4) == 0 else [a, b - a, 100.0 - b]
@@ -122,6 +124,9 @@ def _random_config(rng, mesh_dir):
             value = mesh_dir
         data.setdefault(section, {})[key] = value
     data["camera"]["width_px"], data["camera"]["height_px"] = 640, 480  # the calibration's size
+    # One weight per family, then one for the user meshes (config's cross-field rule).
+    weighted = len(data["objects"]["families"]) + (1 if data["objects"].get("mesh_dir") else 0)
+    data["objects"]["family_weights"] = [float(w) for w in rng.uniform(0.01, 1000.0, weighted)]
     if data["render"]["look"] == "punchy":  # a look of AgX alone (config's cross-field rule)
         data["render"]["view_transform"] = "agx"
     # The depth sensor's keys depend on each other (a profile of the kind, an IR pair for stereo only).

@@ -509,3 +509,22 @@ def test_upright_spawns_stand_on_their_base_turned_about_the_vertical_only():
     half = sample_scene(cfg.replace(physics={"upright": 0.5}), assets, 1, "train", 3)
     n_up = sum(o.quaternion[1] == o.quaternion[2] == 0.0 for o in half.objects)
     assert 0 < n_up < 12
+
+
+def test_family_weights_set_each_familys_share_of_the_instances(tmp_path):
+    from pipeline.core.config import SceneConfig
+    from pipeline.core.sampling import family_draw_weights, sample_scene
+
+    trimesh.creation.box((0.1, 0.06, 0.04)).export(tmp_path / "block.stl")
+    cfg = SceneConfig().replace(objects={"families": ["can", "box"], "models_per_family": 3, "mesh_dir": str(tmp_path),
+                                         "val_fraction": 0.0, "family_weights": [6, 3, 1], "count": [20, 20]})
+    lib = build_library(cfg.objects, 0, "train")  # 3 cans, 3 boxes, 1 user block
+    p = family_draw_weights(cfg.objects, lib)
+    assert [round(float(x), 6) for x in p] == [0.2] * 3 + [0.1] * 3 + [0.1]
+    drawn = [o.asset.family for seed in range(60) for o in sample_scene(cfg, lib, 1, "train", seed).objects]
+    share = {f: drawn.count(f) / len(drawn) for f in ("can", "box", "user")}
+    assert abs(share["can"] - 0.6) < 0.05 and abs(share["box"] - 0.3) < 0.05 and abs(share["user"] - 0.1) < 0.04, share
+    # Without weights every model is drawn alike (3 / 7 cans): the unweighted draw is today's.
+    alike = [o.asset.family for seed in range(60)
+             for o in sample_scene(cfg.replace(objects={"family_weights": []}), lib, 1, "train", seed).objects]
+    assert abs(alike.count("can") / len(alike) - 3 / 7) < 0.05

@@ -58,6 +58,11 @@ def test_missing_keys_keep_defaults_and_ranges_accept_scalars(tmp_path):
     ("[render]\nlook = 'punchy'\nview_transform = 'filmic'\n", "render.look: punchy is a look of the agx view transform only, not of filmic"),
     ("[render]\nlook = 'punchy'\nview_transform = 'khronos_pbr_neutral'\n", "render.look: punchy is a look of the agx view transform only, not of khronos_pbr_neutral"),
     ("[render\nsamples = 3\n", "not valid TOML"),
+    ("[objects]\nfamilies = ['can', 'box']\nfamily_weights = [1, 2, 3]\n",
+     "objects.family_weights: 3 weights for 2 families; give 2"),
+    ("[objects]\nfamilies = ['can', 'box']\nfamily_weights = [1, 0]\n", "objects.family_weights: every weight must be above 0"),
+    ("[objects]\nfamily_weights = 2\n", "objects.family_weights: expected a list of weights"),
+    ("[objects]\nfamily_weights = [1, 'x', 1, 1, 1, 1, 1, 1]\n", "objects.family_weights: expected a number"),
 ])
 def test_bad_presets_name_the_file_and_the_problem(tmp_path, text, expected):
     path = write(tmp_path, text)
