@@ -29,6 +29,7 @@ from .core.fingerprint import fingerprint_changes, read_fingerprint
 from .core.layout import SPLITS, record_ids, record_path
 from .core.lock import hold_folder
 from .core.occlusion_report import report_reached
+from .occlusion_run import dataset_counts
 from .core.plan import plan_images
 from .core.runner import ArgumentParser, Failed, run
 
@@ -233,7 +234,8 @@ def _merge_into(out_dir, shards, cfg, configs, records, fingerprint, allow_parti
             raise IncompleteDataset(msg)
         log(f"warning: {msg}")
     if cfg.occlusion.target:  # the shards only reported theirs: the merged dataset is judged as one run's
-        report_reached(cfg, out_dir, whole=not missing, log=log)
+        e = cfg.occlusion.edges
+        report_reached(cfg, dataset_counts(out_dir, (e.lo, e.hi)), whole=not missing, log=log)
     return counts
 
 

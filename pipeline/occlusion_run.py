@@ -20,9 +20,9 @@ import numpy as np
 
 from .core.config import ConfigError, SceneConfig, config_to_dict
 from .core.fileio import read_json, write_json
-from .core.layout import record_path
+from .core.layout import SPLITS, record_ids, record_path
 from .core.occlusion_effects import image_stats
-from .core.occlusion_report import dataset_counts, report_reached
+from .core.occlusion_report import report_reached
 from .core.occlusion_target import bin_counts, choose_group, largest_gap, predict, refusal, shares_of
 from .core.plan import calibration_drops, candidate_jobs, group_choices
 from .core.sampling import sample_view
@@ -80,6 +80,15 @@ def _calibration_key(cfg: SceneConfig) -> dict:
     data = config_to_dict(cfg)
     data["output"] = {k: v for k, v in data["output"].items() if k not in ("num_train", "num_val")}
     return data
+
+
+def dataset_counts(out_dir: str, edges) -> np.ndarray:
+    """(3,) instances per bin over every finished image's record in ``out_dir``."""
+    rates = []
+    for split in SPLITS:
+        for image_id in sorted(record_ids(out_dir, split)):
+            rates += [a["occlude_rate"] for a in read_json(record_path(out_dir, split, image_id))["annotations"]]
+    return bin_counts(rates, edges)
 
 
 class Chooser:
@@ -196,4 +205,5 @@ class Chooser:
         self.log(f"occlusion: {self.evaluated} candidate drops judged by their masks "
                  f"(physics {self.seconds['physics']:.0f} s, masks {self.seconds['masks']:.0f} s); "
                  f"{reused} kept drops rendered from the state their judging settled, without a second physics run")
-        report_reached(self.cfg, out_dir, whole, self.log)
+        oc = self.cfg.occlusion
+        report_reached(self.cfg, dataset_counts(out_dir, (oc.edges.lo, oc.edges.hi)), whole, self.log)

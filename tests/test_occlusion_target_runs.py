@@ -203,6 +203,10 @@ def test_a_whole_run_short_of_its_target_exits_1_and_the_checker_says_missed(tmp
     assert len(errors) == 1 and "occlusion.target 58.0 / 28.0 / 14.0 % missed" in errors[0], proc.stderr
     assert "render more images" in errors[0]
     assert len(_records(out)) == 1 and (out / "annotations" / "train.json").is_file()  # the data is kept
+    # Merged from shards (what pipeline.farm and train.experiment --render-jobs N do), it misses alike.
+    merged = python_module("pipeline.merge", str(tmp_path / "merged"), str(out))
+    assert merged.returncode == 1, merged.stdout[-2000:] + merged.stderr[-2000:]
+    assert [line for line in merged.stderr.splitlines() if line.startswith("error:")] == errors
     check = python_module("pipeline.check", str(out), "--no-pictures", "--reproject-images", "0")
     assert check.returncode == 1, check.stdout[-2000:] + check.stderr[-2000:]
     assert "MISSED: occlusion.target is off by" in check.stdout and "over all 1 planned images" in check.stdout
@@ -213,3 +217,33 @@ def test_a_whole_run_short_of_its_target_exits_1_and_the_checker_says_missed(tmp
         rows = [line for line in effects if line.strip().startswith(name)]
         assert rows and all("targeted" in r and "untargeted" in r and "difference" in r for r in rows), name
 
+
+
+@pytest.mark.slow  # a local Ray instance and two shard renders
+def test_the_farm_renders_the_targeted_dataset_render_py_renders(targeted, tmp_path):
+    pytest.importorskip("ray", reason="ray is not installed; `pip install -r requirements-farm.txt`")
+    out, _ = targeted
+    farmed = tmp_path / "farmed"
+    proc = python_module("pipeline.farm", "--preset", "presets/quick.toml", "--out", str(farmed), "--shards", "2",
+                         "--num-cpus", "2", *TARGETED)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "shard 1/2: 2/2 images" in proc.stdout and "shard 2/2: 1/1 images" in proc.stdout  # whole groups
+    assert "occlusion over 13 instances (the dataset):" in proc.stdout  # judged once merged
+    got, whole = dataset_files(farmed), dataset_files(out)
+    assert sorted(got) == sorted(whole)
+    assert [rel for rel in whole if got[rel] != whole[rel]] == []
+
+
+@pytest.mark.slow  # the experiment's render stage: one more render of the targeted dataset
+def test_the_experiment_renders_the_targeted_dataset_render_py_renders(targeted, tmp_path):
+    out, _ = targeted
+    sets = ["--render-set" if a == "--set" else a for a in TARGETED[2:]]
+    exp = tmp_path / "exp"
+    proc = subprocess.run([sys.executable, "-m", "train.experiment", "--preset", "presets/quick.toml",
+                           "--train-config", "train/configs/experiment_cpu.toml", "--out", str(exp),
+                           "--stages", "render", "--render-set", "output.num_train=2", "--render-set",
+                           "output.num_val=1", *sets], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    got, whole = dataset_files(exp / "dataset"), dataset_files(out)
+    assert sorted(got) == sorted(whole)
+    assert [rel for rel in whole if got[rel] != whole[rel]] == []

@@ -5,29 +5,17 @@ against untargeted)."""
 
 from __future__ import annotations
 
-import numpy as np
-
-from .fileio import read_json
-from .layout import SPLITS, record_ids, record_path
 from .occlusion_effects import format_effects, image_stats, summarize
 from .occlusion_target import bin_counts, format_comparison, largest_gap, miss_line, shares_of
 from .plan import plan_images
 from .runner import Failed
 
-__all__ = ["dataset_counts", "report_reached", "target_report"]
+__all__ = ["report_reached", "target_report"]
 
 
-def dataset_counts(out_dir: str, edges) -> np.ndarray:
-    """(3,) instances per bin over every finished image's record in ``out_dir``."""
-    rates = []
-    for split in SPLITS:
-        for image_id in sorted(record_ids(out_dir, split)):
-            rates += [a["occlude_rate"] for a in read_json(record_path(out_dir, split, image_id))["annotations"]]
-    return bin_counts(rates, edges)
-
-
-def report_reached(cfg, out_dir: str, whole: bool, log=print) -> None:
-    """Log target, reached and difference per bin over the dataset folder ``out_dir``.
+def report_reached(cfg, counts, whole: bool, log=print) -> None:
+    """Log target, reached and difference per bin of a dataset folder's (3,) bin ``counts``
+    (``occlusion_run.dataset_counts``).
 
     Raises:
         Failed: ``whole`` (the folder holds the whole dataset) and it misses the target by
@@ -35,7 +23,6 @@ def report_reached(cfg, out_dir: str, whole: bool, log=print) -> None:
             dataset (a shard) only reports.
     """
     oc = cfg.occlusion
-    counts = dataset_counts(out_dir, (oc.edges.lo, oc.edges.hi))
     reached = shares_of(counts)
     log(f"occlusion over {int(counts.sum())} instances ({'the dataset' if whole else 'this folder so far'}):")
     for line in format_comparison(oc.target, reached):
