@@ -1,6 +1,9 @@
-"""An occlusion target in real runs: one deterministic dataset (shards merged and a SIGKILLed
-run resumed equal the uninterrupted run), the cheap mask pass counts what the rendered image
-annotates, and a target out of reach is refused before any photoreal render."""
+"""An occlusion target in real runs: one deterministic dataset (shards merged, a SIGKILLed run
+resumed, the farm's and the experiment's render equal the uninterrupted run; the kept drop's
+photoreal render from its judged settle equals one after a second simulation), the cheap mask
+pass counts what the rendered image annotates, a target out of reach is refused before any
+photoreal render, and a whole run short of its target exits 1, as the checker does (MISSED),
+which also shows what the choice changed besides occlusion."""
 
 import json
 import os
@@ -216,6 +219,26 @@ def test_a_whole_run_short_of_its_target_exits_1_and_the_checker_says_missed(tmp
                  "family ", "layer 1 (% of instances)"):
         rows = [line for line in effects if line.strip().startswith(name)]
         assert rows and all("targeted" in r and "untargeted" in r and "difference" in r for r in rows), name
+
+    def figures(name):  # (targeted, untargeted) of one line
+        row = next(line for line in effects if line.strip().startswith(name)).split()
+        return float(row[row.index("targeted") + 1]), float(row[row.index("untargeted") + 1])
+
+    # The targeted side from the COCO file as a user's code reads it, the untargeted side from the
+    # image's own candidate 0 (the counts its mask pass judged).
+    from pycocotools.coco import COCO
+
+    coco = COCO(str(out / "annotations" / "train.json"))
+    anns = coco.loadAnns(coco.getAnnIds())
+    (image,) = coco.loadImgs(coco.getImgIds())
+    assert figures("instances per image") == (pytest.approx(len(anns), abs=0.005),
+                                              pytest.approx(sum(image["occlusion"]["candidates"][0]), abs=0.005))
+    assert figures("visible px per instance")[0] == pytest.approx(sum(a["visible_area"] for a in anns) / len(anns),
+                                                                  abs=0.005)
+    assert figures("camera height (m)")[0] == pytest.approx(image["cam_position"][2], abs=0.005)
+    for fam in {a["family"] for a in anns}:
+        share = 100.0 * sum(a["family"] == fam for a in anns) / len(anns)
+        assert figures(f"family {fam} (% of instances)")[0] == pytest.approx(share, abs=0.005)
 
 
 
