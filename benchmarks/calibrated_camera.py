@@ -27,8 +27,8 @@ def mesh_ious(root: str, use_distortion: bool = True) -> np.ndarray:
     """IoU of every exported mesh (instances of >= 400 amodal px) drawn through the record's camera."""
     import trimesh
 
-    from pipeline.core.geometry import rasterize_silhouette, record_distortion
-    from pipeline.core.rle import decode_rle
+    from pipeline.core.camera.geometry import rasterize_silhouette, record_distortion
+    from pipeline.core.annotation.rle import decode_rle
 
     out = []
     for split in ("train", "val"):
@@ -59,9 +59,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     import bpy  # noqa: F401  (the renderer)
 
-    from pipeline.core.config import apply_overrides, config_from_dict
-    from pipeline.core.strict_toml import read_toml
-    from pipeline.core.plan import plan_images
+    from pipeline.core.config.config import apply_overrides, config_from_dict
+    from pipeline.core.config.strict_toml import read_toml
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import generate_dataset
 
     data = apply_overrides(read_toml(args.preset, "preset"), args.set)

@@ -1,7 +1,7 @@
 """docs/camera_effects.png: one crop of a rendered bin under each camera effect.
 
 Renders one image of the preset with the camera effects off, then applies each effect of
-``pipeline/core/camera_effects.py`` alone to the same pixels (strong settings, so that a
+``pipeline/core/sensors/camera_effects.py`` alone to the same pixels (strong settings, so that a
 small crop shows them; the label under each crop gives the setting), and the preset's own
 camera last. Re-run it to remake the picture:
 
@@ -31,7 +31,7 @@ PANELS = [
 
 def sensor_for(base, overrides: dict, depth: np.ndarray):
     """The preset's [sensor] with every effect off, then ``overrides`` (None: the preset's own)."""
-    from pipeline.core.config import Range
+    from pipeline.core.config.config import Range
 
     if overrides is None:
         return base
@@ -59,9 +59,9 @@ def main(argv=None) -> int:
     import bpy
     from PIL import Image, ImageDraw, ImageFont
 
-    from pipeline.core.camera_effects import apply_camera_effects
-    from pipeline.core.pictures import save_picture, tile_grid
-    from pipeline.core.plan import plan_images
+    from pipeline.core.sensors.camera_effects import apply_camera_effects
+    from pipeline.core.checks.pictures import save_picture, tile_grid
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
 
     cfg = preset_config(args.preset, args.set)

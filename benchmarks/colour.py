@@ -239,9 +239,9 @@ def chart_draws(cfg, draws: int, candidates, mesh_dir: str) -> dict:
     import bpy
 
     from pipeline.blender.scene import build_scene
-    from pipeline.core.materials import own_look
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.scene.materials import own_look
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
 
     ucfg = cfg.replace(objects={"mesh_dir": mesh_dir, "families": [], "count": [2, 2], "val_fraction": 0.0,
@@ -282,7 +282,7 @@ def clipping(cfg, scenes: int, candidates) -> dict:
     """Per candidate: each default scene's share of object pixels with a channel at 255."""
     import bpy
 
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import build_and_drop, load_libraries
 
     libraries = load_libraries(cfg)

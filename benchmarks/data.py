@@ -109,7 +109,7 @@ def main(argv=None) -> None:
           f"{'met' if w >= 400 else 'not met'} on the wall clock ({w:.0f}{', machine busy' if c > 1.5 * w else ''}); "
           f"4 workers on 4 free cores: ~{4 * c:.0f} samples/s")
     if a.json:
-        from pipeline.core.fileio import write_json
+        from pipeline.core.base.fileio import write_json
 
         write_json(a.json, {"data": str(ann), "images": len(data.images), "instances": len(data.instances),
                             "crop_size": a.crop_size, "batch_size": a.batch_size, "rounds": a.rounds,

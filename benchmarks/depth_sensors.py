@@ -56,7 +56,7 @@ def published_rms_m(profile, d: float) -> float | None:
 
 
 def sensor_profiles() -> list:
-    from pipeline.core.depth_profiles import AVAILABLE_KINDS, BUILTIN_PROFILES
+    from pipeline.core.config.depth_profiles import AVAILABLE_KINDS, BUILTIN_PROFILES
 
     return [p for p in BUILTIN_PROFILES.values() if p.kind in AVAILABLE_KINDS]
 
@@ -65,7 +65,7 @@ def _plane_scene(d: float, width: int, height: int, focal_mm: float, sensor_mm: 
     """A fresh scene: a 6 m matte plane at z = 0 and a camera at height ``d`` looking straight down."""
     import bpy
 
-    from pipeline.core.geometry import BLENDER_FROM_CV
+    from pipeline.core.camera.geometry import BLENDER_FROM_CV
 
     scene = bpy.data.scenes.new(f"plane_{d}")
     bpy.ops.mesh.primitive_plane_add(size=6.0)
@@ -110,9 +110,9 @@ def run_plane(width: int = 640, height: int = 480, focal_mm: float = 32.5, senso
 
     from pipeline.blender.render_result import render_to_arrays
     from pipeline.blender.sensor_depth import tof_surfaces
-    from pipeline.core.geometry import intrinsics
-    from pipeline.core.sampling import depth_sensor_rng
-    from pipeline.core.tof import simulate_tof
+    from pipeline.core.camera.geometry import intrinsics
+    from pipeline.core.scene.sampling import depth_sensor_rng
+    from pipeline.core.sensors.tof import simulate_tof
 
     ok = True
     K = intrinsics(focal_mm, sensor_mm, width, height)
@@ -181,7 +181,7 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "") -> bool:
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
 
     from pipeline.cli import preset_config
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries, render_drop
 
     base = preset_config(preset, sets)
@@ -254,7 +254,7 @@ def run_picture(out: str, preset: str, sets: list) -> None:
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
 
     from pipeline.cli import preset_config
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries, render_drop
 
     base = preset_config(preset, sets)
@@ -272,7 +272,7 @@ def draw_picture(out: str, rows: list, job, preset: str) -> None:
     """RGB | ideal depth | sensor depth | error, one row per (profile name, ImageResult) of the same image."""
     from PIL import Image, ImageDraw
 
-    from pipeline.core.depth_sensor import depth_picture
+    from pipeline.core.sensors.depth_sensor import depth_picture
 
     rows = [(n, r) for n, r in rows if r.passes.sensor_depth is not None]
     ideal = rows[0][1].passes.depth
@@ -305,7 +305,7 @@ def draw_picture(out: str, rows: list, job, preset: str) -> None:
         draw.text((4, y + 3), f"{name}: RGB | ideal depth | sensor depth (magenta: invalid, "
                               f"{100 * (s <= 0).mean():.1f} %) | error (+-2 cm, red = too far, blue = too near)",
                   fill="black")
-    from pipeline.core.fileio import atomic_write
+    from pipeline.core.base.fileio import atomic_write
     import io
 
     buf = io.BytesIO()

@@ -16,7 +16,7 @@ import sys
 
 def main(argv=None) -> int:
     from pipeline.cli import add_preset_arguments, preset_config
-    from pipeline.core.config import FAMILIES
+    from pipeline.core.config.config import FAMILIES
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_preset_arguments(p)
@@ -31,8 +31,8 @@ def main(argv=None) -> int:
     import numpy as np
     from PIL import Image, ImageDraw, ImageFont
 
-    from pipeline.core.pictures import save_picture, tile_grid
-    from pipeline.core.plan import plan_images
+    from pipeline.core.checks.pictures import save_picture, tile_grid
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
 
     width, height = (int(v) for v in args.size.lower().split("x"))

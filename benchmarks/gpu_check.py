@@ -123,7 +123,7 @@ class Check:
         return entry
 
     def write(self) -> None:
-        from pipeline.core.fileio import atomic_write
+        from pipeline.core.base.fileio import atomic_write
 
         self.report["elapsed_s"] = round(time.time() - self.started, 1)
         atomic_write(str(self.out / "report.json"), (json.dumps(self.report, indent=2) + "\n").encode())

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.core.fileio import atomic_write
+from pipeline.core.base.fileio import atomic_write
 from train.data import load_annotations, read_rgb, resolve_split
 from train.data.crop import CropSpec
 from train.device import bf16_supported

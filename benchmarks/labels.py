@@ -143,7 +143,7 @@ def measure_scene(cfg_on, cfg_off, libraries, job, scene, min_visible: int) -> t
     """Render one scene three ways; returns (instance rows, timings and the two RGB images)."""
     from pipeline.blender.materials import make_material, make_print_coverage_material
     from pipeline.blender.passes import render_photoreal
-    from pipeline.core.sampling import sample_view
+    from pipeline.core.scene.sampling import sample_view
     from pipeline.generate import build_and_drop
 
     t0 = time.perf_counter()
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
 
     import bpy
 
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries
 
     families = [f.strip() for f in args.families.split(",") if f.strip()]

@@ -26,8 +26,8 @@ import os
 import subprocess
 import sys
 
-from pipeline.core.checks import check_dataset
-from pipeline.core.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bin_counts
+from pipeline.core.annotation.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bin_counts
+from pipeline.core.checks.checks import check_dataset
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -8,7 +8,7 @@ random?", which the physics runs cannot (settling objects slide into gaps rather
 overlap). Pure numpy; a few seconds per row.
 
 ``--mix`` draws each rectangle from a weighted mix of the procedural families' lying-down
-top-view outlines (``OUTLINES``: each family's generator ranges from pipeline/core/assets.py,
+top-view outlines (``OUTLINES``: each family's generator ranges from pipeline/core/scene/assets.py,
 a can or bottle as the rectangle of its side view), to rank candidate mixes for
 ``presets/vita_simdata.toml`` before measuring them with the physics
 (benchmarks/occlusion_mix.py).
@@ -24,7 +24,7 @@ import argparse
 
 import numpy as np
 
-from pipeline.core.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bin_counts
+from pipeline.core.annotation.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES, dataset_bin_counts
 
 PAPER = tuple(PAPER_BIN_SHARES[name] for name, _, _ in OCCLUSION_BINS)
 

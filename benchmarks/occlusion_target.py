@@ -32,9 +32,9 @@ import time
 import numpy as np
 
 from pipeline.cli import preset_config
-from pipeline.core.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES
-from pipeline.core.occlusion_target import choose_group, largest_gap, predict, shares_of
-from pipeline.core.plan import calibration_drops, candidate_jobs, group_choices, plan_images
+from pipeline.core.annotation.occlusion import OCCLUSION_BINS, PAPER_BIN_SHARES
+from pipeline.core.scene.plan import calibration_drops, candidate_jobs, group_choices, plan_images
+from pipeline.core.targets.occlusion_target import choose_group, largest_gap, predict, shares_of
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -169,7 +169,7 @@ def report(a) -> int:
 def effects(a) -> int:
     """What the choice changed besides occlusion, per target (pooled over the seeds, at the
     largest --candidates): the kept candidates' figures against candidates 0 (from --work)."""
-    from pipeline.core.occlusion_effects import format_effects, summarize
+    from pipeline.core.targets.occlusion_effects import format_effects, summarize
 
     k = max(a.candidates_list)
     for name in a.targets:
@@ -197,7 +197,7 @@ def summary(a) -> int:
     out = {"preset": os.path.relpath(a.preset, ROOT), "size": list(a.size), "num": a.num,
            "seeds": {str(s): {"pool": v["pool"], "drops": {str(k): c for k, c in v["drops"].items()}}
                      for s, v in data.items()}}
-    from pipeline.core.fileio import write_json
+    from pipeline.core.base.fileio import write_json
 
     write_json(a.out, out)
     print(f"wrote {a.out}")
@@ -207,7 +207,7 @@ def summary(a) -> int:
 def picture(a) -> int:
     """Target, untargeted and reached shares for each target, pooled over the seeds, at the
     preset's own number of candidates."""
-    from pipeline.core.pictures import occlusion_share_bars, save_picture
+    from pipeline.core.checks.pictures import occlusion_share_bars, save_picture
 
     data = load_counts(a)
     panels = []

@@ -20,7 +20,7 @@ from types import SimpleNamespace
 import numpy as np
 import trimesh
 
-from pipeline.core.contacts import MeshProbe, find_penetrations
+from pipeline.core.scene.contacts import MeshProbe, find_penetrations
 
 
 def main() -> int:

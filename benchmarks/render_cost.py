@@ -99,8 +99,8 @@ def cost_table(cfg, scenes: int) -> list[dict]:
     import bpy
 
     from pipeline.blender.passes import render_amodal, render_photoreal
-    from pipeline.core.masks import derive_masks
-    from pipeline.core.plan import plan_images
+    from pipeline.core.annotation.masks import derive_masks
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import build_and_drop, load_libraries
 
     libraries = load_libraries(cfg)
@@ -142,7 +142,7 @@ def memory_run(cfg, scenes: int, warm: int) -> dict:
     import bpy
 
     from pipeline.blender.scene import clear_scene
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries, render_scene
 
     libraries = load_libraries(cfg)
@@ -171,8 +171,8 @@ def views_run(cfg, counts: list[int], images: int) -> dict:
     """
     import bpy
 
-    from pipeline.core.plan import group_drops, plan_images
-    from pipeline.core.sampling import sample_view
+    from pipeline.core.scene.plan import group_drops, plan_images
+    from pipeline.core.scene.sampling import sample_view
     from pipeline.generate import load_libraries, render_drop
 
     plans = {n: cfg.replace(camera={"views_per_scene": n}, output={"num_train": images, "num_val": 0})

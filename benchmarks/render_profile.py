@@ -54,7 +54,7 @@ def main(argv=None) -> int:
 
     from benchmarks.render_cost import load_config
     from pipeline.blender.cycles import Sampling, configure_photoreal
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import build_and_drop, load_libraries
 
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)

@@ -473,8 +473,8 @@ def run(cfg, candidates: list, scenes: int, fraction: float, margin: int, ref_sa
     from pipeline.blender.passes import render_amodal
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
 
     libraries = load_libraries(cfg)
@@ -609,8 +609,8 @@ def physics_table(cfg, scenes: int, variants: list) -> None:
 
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
 
     libraries = load_libraries(cfg)

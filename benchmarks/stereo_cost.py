@@ -35,7 +35,7 @@ def _timed(fn):
 def run(cfg, profile, images: int, samples: int | None = None) -> list:
     """[(image wall s, image CPU s, stereo wall s, stereo CPU s, valid share)] for the first ``images`` images."""
     from pipeline.blender.ir_stereo import IR_SAMPLES, render_active_stereo
-    from pipeline.core.plan import plan_images
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import load_libraries, render_drop
 
     libs = load_libraries(cfg)
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     args = ap.parse_args(argv)
     from pipeline.cli import preset_config
-    from pipeline.core.depth_profiles import load_profile
+    from pipeline.core.config.depth_profiles import load_profile
 
     cfg = preset_config(args.preset, args.set)
     profile = load_profile(args.profile, ROOT)

@@ -65,7 +65,7 @@ def plane_scene(distance_m: float):
     ob = bpy.data.objects.new("lamp", lamp)
     ob.location = (0.4, 0.3, 1.5)
     scene.collection.objects.link(ob)
-    from pipeline.core.sampling import CameraSpec
+    from pipeline.core.scene.sampling import CameraSpec
 
     cam = CameraSpec(position=(0.0, 0.0, distance_m), R_world_from_cam=((1.0, 0, 0), (0, -1.0, 0), (0, 0, -1.0)),
                      focal_mm=32.0, sensor_width_mm=36.0, width=640, height=480)
@@ -87,7 +87,7 @@ def measure(profile, distance_m: float, samples: int, cfg, seed: int = 0) -> dic
     import bpy
 
     from pipeline.blender.ir_stereo import render_active_stereo
-    from pipeline.core.stereo import disparity_to_depth, plane_fit_rms, rig_from_profile
+    from pipeline.core.sensors.stereo import disparity_to_depth, plane_fit_rms, rig_from_profile
 
     scene, spec = plane_scene(distance_m)
     try:
@@ -119,8 +119,8 @@ def main(argv=None) -> int:
     import dataclasses
 
     from pipeline.blender.ir_stereo import IR_SAMPLES
-    from pipeline.core import depth_profiles
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config import depth_profiles
+    from pipeline.core.config.config import SceneConfig
 
     base = SceneConfig()
     cfg = dataclasses.replace(base, depth_sensor=dataclasses.replace(base.depth_sensor, ambient_light=args.ambient))

@@ -21,7 +21,7 @@ ROOT = _HERE if BUNDLED else os.path.dirname(_HERE)  # the folder holding pipeli
 
 
 def pipeline(module: str = ""):
-    """Import ``pipeline.<module>`` (e.g. ``"core.config"``) from the layout in use."""
+    """Import ``pipeline.<module>`` (e.g. ``"core.config.config"``) from the layout in use."""
     if BUNDLED:
         name = f"{__package__}.pipeline"
     else:

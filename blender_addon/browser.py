@@ -31,7 +31,7 @@ class Dataset:
     """The images of every split of a dataset folder, in split then id order."""
 
     def __init__(self, root: str):
-        checks = pipeline("core.checks")
+        checks = pipeline("core.checks.checks")
         self.root = os.path.abspath(root)
         if not os.path.isdir(os.path.join(self.root, "annotations")) and \
                 not os.path.isdir(os.path.join(self.root, "records")):
@@ -71,7 +71,7 @@ class Dataset:
         """(H', W', 3) uint8: the image with the chosen overlay layers (the check's painter)."""
         from PIL import Image
 
-        pictures, checks = pipeline("core.pictures"), pipeline("core.checks")
+        pictures, checks = pipeline("core.checks.pictures"), pipeline("core.checks.checks")
         split, im, anns = self.entries[index]
         with Image.open(os.path.join(self.root, im.get("file_name", ""))) as photo:
             rgb = np.asarray(photo.convert("RGB"))

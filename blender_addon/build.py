@@ -13,7 +13,7 @@ validates it. The build is split by platform (``--split-platforms``): each of th
 manifest's ``platforms`` gets a zip ``<id>-<version>-<platform>.zip`` with only its wheels,
 and each must stay within ``MAX_ZIP_MB``. ``--blender`` also validates the zips with a
 Blender program (``blender --command extension validate``). One build at a time writes an
-``--out-dir``: it holds the folder's lock (``pipeline.core.lock``), so a second build into it
+``--out-dir``: it holds the folder's lock (``pipeline.core.folder.lock``), so a second build into it
 exits 2 naming the folder and the build holding it.
 """
 
@@ -30,8 +30,8 @@ import sys
 import tempfile
 import tomllib
 
-from pipeline.core.lock import FolderBusy, hold_folder
-from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, run
+from pipeline.core.base.runner import ArgumentParser, BadInput, check_output_folder, run
+from pipeline.core.folder.lock import FolderBusy, hold_folder
 
 __all__ = ["ROOT", "find_blender_ext", "wheel_download_args", "fetch_wheels", "stage", "build", "main"]
 
@@ -183,7 +183,7 @@ def _build_into(out_dir: str, wheel_cache: str, blender_ext: str, blender: str |
 
 
 def main(argv=None) -> int:
-    """The build command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The build command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_build, argv, what="building the extension")
 
 

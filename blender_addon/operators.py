@@ -14,7 +14,7 @@ from bpy.types import Operator
 from . import background, browser_state, jobs, preview, props, studio
 from ._pipeline import ROOT, pipeline, render_script
 
-config = pipeline("core.config")
+config = pipeline("core.config.config")
 
 __all__ = ["CLASSES"]
 
@@ -93,7 +93,7 @@ COCOA, KINS, UOAIS, BOP, a converted folder): sets the occlusion target from it,
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     def execute(self, context):
-        like = pipeline("core.occlusion_like")
+        like = pipeline("core.targets.occlusion_like")
         pg = _settings(context).occlusion
         try:
             path = _abspath(self.filepath)
@@ -138,7 +138,7 @@ class AMODAL_OT_save_preset(Operator):
                                             f"Render it: python pipeline/render.py --preset {os.path.basename(path)} "
                                             "--out DIR")
         try:
-            pipeline("core.fileio").atomic_write(path, text.encode("utf-8"))
+            pipeline("core.base.fileio").atomic_write(path, text.encode("utf-8"))
         except OSError as exc:
             self.report({"ERROR"}, f"cannot write {path}: {exc}")
             return {"CANCELLED"}
@@ -167,7 +167,7 @@ are): the chosen image of the dataset, exactly as the batch command builds it"""
         cfg = _config(self, context)
         if cfg is None:
             return {"CANCELLED"}
-        planned = pipeline("core.plan").plan_images(cfg)
+        planned = pipeline("core.scene.plan").plan_images(cfg)
         index = _session(context).preview_image
         if index > len(planned):
             self.report({"ERROR"}, f"image {index} does not exist: the settings make {len(planned)} images "

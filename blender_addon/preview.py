@@ -34,8 +34,8 @@ class PreviewResult:
     Attributes:
         rgb: (H, W, 3) uint8; instance_ids: (H, W) int32; pass_indices: K ints;
         ids: K annotation ids, the ids the dataset's annotations and the browser give these
-            objects (pipeline.core.annotations.annotation_id of the built image and pass index);
-        masks: K pipeline.core.masks.ObjectMasks; overlay: (H', W', 3) uint8, labelled with ``ids``.
+            objects (pipeline.core.annotation.annotations.annotation_id of the built image and pass index);
+        masks: K pipeline.core.annotation.masks.ObjectMasks; overlay: (H', W', 3) uint8, labelled with ``ids``.
         sensor_depth: (H, W) float32 m the ``[depth_sensor]`` measured, 0 = invalid; None for kind ideal.
         sensor_picture: (H, W * 2, 3) uint8: the ideal depth beside the sensor's (invalid magenta), or None.
     """
@@ -67,13 +67,13 @@ def load_result(npz_path: str, scene) -> PreviewResult:
         ideal = data["ideal_depth"] if "ideal_depth" in data else None
     picture = None
     if sensor is not None:
-        draw = pipeline("core.depth_sensor").depth_picture
+        draw = pipeline("core.sensors.depth_sensor").depth_picture
         valid = ideal[ideal > 0]
         near, far = (np.percentile(valid, [1, 99]) if valid.size else (0.0, 1.0))
         picture = np.concatenate([draw(ideal, near, far), draw(sensor, near, far)], axis=1)
-    masks = pipeline("core.masks").derive_masks(instance_ids, amodal, keys)
+    masks = pipeline("core.annotation.masks").derive_masks(instance_ids, amodal, keys)
     image_id = studio.built_image_id(scene)
-    ids = [pipeline("core.annotations").annotation_id(image_id, k) for k in keys]
+    ids = [pipeline("core.annotation.annotations").annotation_id(image_id, k) for k in keys]
     return PreviewResult(scene.name if scene is not None else "", rgb, instance_ids, keys, ids, masks,
                          overlay.compose_overlay(rgb, masks, ids=ids), sensor, picture)
 

@@ -10,7 +10,7 @@ its scenes are appended here, because Blender opens such a partial file only wit
 Library file, loading empty scene". It prints ``[n/2] <what>`` progress lines and writes
 ``OUT.npz`` (rgb, instance_ids, pass_indices, amodal; with a ``[depth_sensor]`` other than ideal,
 sensor_depth and ideal_depth too) atomically. Exit status
-(``pipeline.core.runner``): 2 the file holds no built scene or the preset is bad; 1 the
+(``pipeline.core.base.runner``): 2 the file holds no built scene or the preset is bad; 1 the
 render failed.
 """
 
@@ -26,7 +26,7 @@ def _addon():
     return importlib.import_module(os.path.basename(here))
 
 
-runner = importlib.import_module(f"{_addon().__name__}._pipeline").pipeline("core.runner")  # exit codes
+runner = importlib.import_module(f"{_addon().__name__}._pipeline").pipeline("core.base.runner")  # exit codes
 BadInput = runner.BadInput
 
 
@@ -34,30 +34,30 @@ def _as_the_camera_delivers(cfg, scene, rgb, depth, studio, pl):
     """The batch command's camera effects ([sensor]) on the preview's RGB, drawn from the seed of the
     image Build Scene built, so that the preview shows the pixels the dataset would hold."""
     image_id = studio.built_image_id(scene)
-    job = next((j for j in pl.pipeline("core.plan").plan_images(cfg) if j.image_id == image_id), None)
+    job = next((j for j in pl.pipeline("core.scene.plan").plan_images(cfg) if j.image_id == image_id), None)
     if job is None:  # a scene built before image ids were recorded: no seed to draw from
         return rgb
     cam = scene.camera.data  # the camera as the artist left it
     spec = SimpleNamespace(focal_mm=cam.lens, sensor_width_mm=cam.sensor_width, width=scene.render.resolution_x,
                            height=scene.render.resolution_y)
-    return pl.pipeline("core.camera_effects").apply_camera_effects(rgb, depth, spec, cfg.sensor, job.seed)
+    return pl.pipeline("core.sensors.camera_effects").apply_camera_effects(rgb, depth, spec, cfg.sensor, job.seed)
 
 
 def _built_view(cfg, scene, studio, pl):
     """(SceneSpec, seed) of the image Build Scene built, seen from the camera as the artist left it;
     None for a scene built before image ids were recorded (no seed, no materials to read)."""
     image_id = studio.built_image_id(scene)
-    job = next((j for j in pl.pipeline("core.plan").plan_images(cfg) if j.image_id == image_id), None)
+    job = next((j for j in pl.pipeline("core.scene.plan").plan_images(cfg) if j.image_id == image_id), None)
     if job is None:
         return None
     import dataclasses
 
     import numpy as np
 
-    spec = pl.pipeline("core.sampling").sample_view(cfg, pl.pipeline("generate").load_libraries(cfg)[job.split], job)
+    spec = pl.pipeline("core.scene.sampling").sample_view(cfg, pl.pipeline("generate").load_libraries(cfg)[job.split], job)
     cam = scene.camera
     M = np.array(cam.matrix_world)
-    R = M[:3, :3] / np.linalg.norm(M[:3, :3], axis=0) @ pl.pipeline("core.geometry").BLENDER_FROM_CV
+    R = M[:3, :3] / np.linalg.norm(M[:3, :3], axis=0) @ pl.pipeline("core.camera.geometry").BLENDER_FROM_CV
     camera = dataclasses.replace(spec.camera, position=tuple(M[:3, 3]), R_world_from_cam=tuple(map(tuple, R)),
                                  focal_mm=cam.data.lens, sensor_width_mm=cam.data.sensor_width,
                                  width=scene.render.resolution_x, height=scene.render.resolution_y,
@@ -88,7 +88,7 @@ def main(argv) -> int:
         preset, out = argv
     preview = importlib.import_module(f"{name}.preview")
     pl = importlib.import_module(f"{name}._pipeline")
-    config, passes = pl.pipeline("core.config"), pl.pipeline("blender.passes")
+    config, passes = pl.pipeline("core.config.config"), pl.pipeline("blender.passes")
     cfg = config.load_preset(preset)
     scene = next((s for s in scenes if s.get(studio.SCENE_TAG)), None)
     if scene is None:

@@ -28,7 +28,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
 from . import browser_state
 from ._pipeline import pipeline, presets_dir
 
-config = pipeline("core.config")
+config = pipeline("core.config.config")
 
 __all__ = ["Field", "FIELDS", "SECTIONS", "CLASSES", "AMODAL_PG_settings", "AMODAL_PG_session",
            "AMODAL_PG_job", "bundled_presets", "show_preset"]
@@ -188,7 +188,7 @@ def _calibration_picked(self, context) -> None:
             return  # to_config() names the problem
         path = bpy.path.abspath(path)
     try:
-        cal = pipeline("core.calibration").load_calibration(path)
+        cal = pipeline("core.config.calibration").load_calibration(path)
     except config.ConfigError:
         return  # to_config() names the file and what is wrong with it
     if (self.width_px, self.height_px) != (cal.width, cal.height):
@@ -316,7 +316,7 @@ SECTION_CLASSES = tuple(_section_class(s) for s in SECTIONS)
 
 
 class AMODAL_PG_settings(bpy.types.PropertyGroup):
-    """Every preset value, one property per key (see pipeline/core/config.py)"""
+    """Every preset value, one property per key (see pipeline/core/config/config.py)"""
 
     __annotations__ = {cls.__name__[len("AMODAL_PG_"):]: PointerProperty(type=cls) for cls in SECTION_CLASSES}
 

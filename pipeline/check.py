@@ -17,13 +17,13 @@ import argparse
 import os
 import sys
 
-from .core.checks import CHECKS, Report, check_dataset, load_dataset
-from .core.occlusion import OCCLUSION_BINS
-from .core.runner import ArgumentParser, BadInput, MissingInput, run
+from .core.annotation.occlusion import OCCLUSION_BINS
+from .core.base.runner import ArgumentParser, BadInput, MissingInput, run
+from .core.checks.checks import CHECKS, Report, check_dataset, load_dataset
 
 __all__ = ["build_parser", "format_report", "foreign_format", "main"]
 
-# What a rendered dataset folder holds at least one of (``pipeline/core/layout.py``); a broken
+# What a rendered dataset folder holds at least one of (``pipeline/core/folder/layout.py``); a broken
 # dataset still has some, a folder with none of them is something else.
 _OURS = ("config.toml", "records", "annotations", "fingerprint.json", "shards")
 
@@ -31,7 +31,7 @@ _OURS = ("config.toml", "records", "annotations", "fingerprint.json", "shards")
 def foreign_format(folder: str) -> tuple[str, list[str]] | None:
     """(format, [the files that show it]) for a folder that holds no dataset of this studio but
     a ``pipeline.convert`` target's layout (BOP, YOLO, COCOA, KINS ...); None otherwise."""
-    from .core.convert_targets import TARGETS
+    from .core.formats.convert_targets import TARGETS
 
     markers = {"bop": ["camera.json", "models/models_info.json"], "yolo-seg": ["data.yaml", "labels/"]}
     for name, target in TARGETS.items():
@@ -115,9 +115,9 @@ def format_report(report: Report) -> str:
 def _print_occlusion_target(root: str) -> None:
     """The dataset's own occlusion target against what it reached (nothing without one; a
     config.toml that does not read is a violation the checks name)."""
-    from .core.config import ConfigError
-    from .core.dataset import read_dataset_config
-    from .core.occlusion_report import target_report
+    from .core.config.config import ConfigError
+    from .core.folder.dataset import read_dataset_config
+    from .core.targets.occlusion_report import target_report
 
     try:
         cfg, _ = read_dataset_config(root, paths_must_exist=False)
@@ -129,13 +129,13 @@ def _print_occlusion_target(root: str) -> None:
 
 
 def main(argv=None) -> int:
-    """The checker's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The checker's command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_check, argv, what="checking")
 
 
 def _check_converted(root: str, target: str) -> int:
     """Check a folder ``pipeline.convert`` wrote against its manifest: 0 when every file is as written, 1 otherwise."""
-    from .core.convert_manifest import MANIFEST_NAME, check_converted
+    from .core.formats.convert_manifest import MANIFEST_NAME, check_converted
 
     print(f"converted folder {root}: found a {target} folder written by python -m pipeline.convert; "
           f"checking every file it wrote against {MANIFEST_NAME}")
@@ -167,7 +167,7 @@ def _check(argv) -> int:
     if not os.access(root, os.R_OK | os.X_OK):
         raise BadInput(f"dataset folder is not readable: {root}")
     if not any(os.path.exists(os.path.join(root, name)) for name in _OURS):
-        from .core.convert_manifest import converted_target
+        from .core.formats.convert_manifest import converted_target
 
         if converted_target(root) is not None:
             return _check_converted(root, converted_target(root))
@@ -183,7 +183,7 @@ def _check(argv) -> int:
     _print_occlusion_target(root)
     pictures_failed = None
     if not args.no_pictures:
-        from .core.pictures import write_pictures
+        from .core.checks.pictures import write_pictures
 
         out = args.pictures or os.path.join(root, "check")
         try:

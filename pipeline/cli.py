@@ -1,6 +1,6 @@
 """Command line of the dataset renderer (``pipeline/render.py`` runs this).
 
-Exit codes (``pipeline.core.runner``): 0 success, 1 a failure while rendering, 2 bad input
+Exit codes (``pipeline.core.base.runner``): 0 success, 1 a failure while rendering, 2 bad input
 (preset, flags, meshes, output folder, a folder another run holds), each with one ``error:``
 line naming it, 130 interrupted.
 """
@@ -11,11 +11,11 @@ import argparse
 import os
 import sys
 
-from .core.config import (ConfigError, SceneConfig, apply_overrides, check_override, config_from_dict,
+from .core.base.runner import ArgumentParser, run
+from .core.config.config import (ConfigError, SceneConfig, apply_overrides, check_override, config_from_dict,
                           config_to_dict, load_preset)
-from .core.plan import parse_shard, plan_images, shard_jobs, split_counts
-from .core.quiet import set_verbose
-from .core.runner import ArgumentParser, run
+from .core.run.quiet import set_verbose
+from .core.scene.plan import parse_shard, plan_images, shard_jobs, split_counts
 
 __all__ = ["main", "build_parser", "resolve_config", "add_preset_arguments", "preset_config"]
 
@@ -89,7 +89,7 @@ def resolve_config(args) -> SceneConfig:
 def _occlusion_like(cfg: SceneConfig, data: dict, path: str) -> dict:
     """``data`` with occlusion.target read from the annotations at ``path`` (and occlusion.like
     naming them); a target given in the preset or with --set as well is refused."""
-    from .core.occlusion_like import distribution_from_file
+    from .core.targets.occlusion_like import distribution_from_file
 
     if cfg.occlusion.target:
         raise ConfigError(f"--occlusion-like {path}: the preset or --set already gives occlusion.target = "
@@ -112,13 +112,13 @@ def _blender_argv(argv):
 
 
 def main(argv=None) -> int:
-    """The renderer's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The renderer's command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_render, argv, what="rendering",
                interrupted="finished images are kept; rerun the same command to resume")
 
 
 def _render(argv) -> None:
-    from .core.user_meshes import show_mesh_warnings_plainly
+    from .core.scene.user_meshes import show_mesh_warnings_plainly
 
     show_mesh_warnings_plainly()
     args = build_parser().parse_args(_blender_argv(argv))

@@ -21,9 +21,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .core.bop import DEFAULT_SPLITS
-from .core.convert_targets import BOP_RGB_CHOICES, DEPTH_CHOICES, IMAGE_MODES, MASK_CHOICES, TARGETS, convert_dataset
-from .core.runner import ArgumentParser, BadInput, Failed, run
+from .core.base.runner import ArgumentParser, BadInput, Failed, run
+from .core.formats.bop import DEFAULT_SPLITS
+from .core.formats.convert_targets import BOP_RGB_CHOICES, DEPTH_CHOICES, IMAGE_MODES, MASK_CHOICES, TARGETS, convert_dataset
 
 __all__ = ["build_parser", "main"]
 
@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """The converter's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The converter's command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_convert, argv, what="converting")
 
 

@@ -17,7 +17,7 @@ import shlex
 import subprocess
 import sys
 
-from .core.runner import ArgumentParser, BadInput, run
+from .core.base.runner import ArgumentParser, BadInput, run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MANIFEST = os.path.join(ROOT, "blender_manifest.toml")
@@ -64,7 +64,7 @@ def vendor(major: int, minor: int, numpy_version: str, target: str | None = None
 
 
 def main(argv=None) -> int:
-    """The vendoring command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The vendoring command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_vendor, argv, what="vendoring")
 
 

@@ -25,12 +25,12 @@ import sys
 import time
 
 from .cli import resolve_config
-from .core.config import ConfigError
-from .core.dataset import prepare_output
-from .core.layout import SPLITS, record_ids
-from .core.lock import hold_folder
-from .core.plan import plan_images, shard_jobs
-from .core.runner import ArgumentParser, BadInput, Failed, run
+from .core.base.runner import ArgumentParser, BadInput, Failed, run
+from .core.config.config import ConfigError
+from .core.folder.dataset import prepare_output
+from .core.folder.layout import SPLITS, record_ids
+from .core.folder.lock import hold_folder
+from .core.scene.plan import plan_images, shard_jobs
 from .merge import merge_shards
 
 __all__ = ["build_parser", "shard_command", "main"]
@@ -134,7 +134,7 @@ def _run_shard(cmd: list[str], log_path: str, cwd: str, timeout: float = 0.0) ->
 
 
 def main(argv=None) -> int:
-    """The farm's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The farm's command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_farm, argv, what="the farm",
                interrupted="finished images are kept; rerun the same command to resume")
 

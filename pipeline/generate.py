@@ -14,21 +14,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import writer
-from .core.annotations import build_image_record
-from .core.assets import build_library
-from .core.camera_effects import apply_camera_effects
-from .core.checks import check_dataset
-from .core.config import ConfigError, SceneConfig
-from .core.dataset import prepare_output
-from .core.depth_sensor import sensor_depth_png, sensor_record
-from .core.fileio import atomic_write
-from .core.layout import SPLITS, image_paths, record_ids, record_path
-from .core.lock import hold_folder
-from .core.distortion import needs_remap
-from .core.plan import ImageJob, group_drops, plan_images
-from .core.resume import inspect_finished
-from .core.sampling import sample_view
+from .core.annotation.annotations import build_image_record
+from .core.base.fileio import atomic_write
+from .core.camera.distortion import needs_remap
+from .core.checks.checks import check_dataset
+from .core.config.config import ConfigError, SceneConfig
+from .core.folder import writer
+from .core.folder.dataset import prepare_output
+from .core.folder.layout import SPLITS, image_paths, record_ids, record_path
+from .core.folder.lock import hold_folder
+from .core.run.resume import inspect_finished
+from .core.scene.assets import build_library
+from .core.scene.plan import ImageJob, group_drops, plan_images
+from .core.scene.sampling import sample_view
+from .core.sensors.camera_effects import apply_camera_effects
+from .core.sensors.depth_sensor import sensor_depth_png, sensor_record
 from .views import annotate_view, build_and_drop, label_passes, lens_distort
 
 __all__ = ["ImageResult", "renderer_fingerprint", "repair_finished", "check_resumed", "check_libraries",

@@ -19,15 +19,15 @@ import json
 import os
 import sys
 
-from .core import writer
-from .core.config import ConfigError, SceneConfig, config_to_dict
-from .core.dataset import prepare_output, read_dataset_config
-from .core.fileio import TMP_PREFIX, atomic_write, read_json, sha256_file
-from .core.fingerprint import fingerprint_changes, read_fingerprint
-from .core.layout import SPLITS, record_ids, record_path
-from .core.lock import hold_folder
-from .core.plan import plan_images
-from .core.runner import ArgumentParser, Failed, run
+from .core.base.fileio import TMP_PREFIX, atomic_write, read_json, sha256_file
+from .core.base.runner import ArgumentParser, Failed, run
+from .core.config.config import ConfigError, SceneConfig, config_to_dict
+from .core.folder import writer
+from .core.folder.dataset import prepare_output, read_dataset_config
+from .core.folder.fingerprint import fingerprint_changes, read_fingerprint
+from .core.folder.layout import SPLITS, record_ids, record_path
+from .core.folder.lock import hold_folder
+from .core.scene.plan import plan_images
 
 __all__ = ["MergeError", "IncompleteDataset", "merge_shards", "run_merge", "main"]
 
@@ -238,7 +238,7 @@ def run_merge(out_dir: str, shards: list[str], allow_partial: bool = False) -> i
 
 
 def main(argv=None) -> int:
-    """The merge command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The merge command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_merge, argv, what="merging")
 
 

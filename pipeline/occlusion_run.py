@@ -1,6 +1,6 @@
 """The Blender side of an occlusion target: render candidate drops' masks, calibrate once,
 and hand ``generate_dataset`` the kept candidate of every drop (the rule is in
-``pipeline/core/occlusion_target.py``).
+``pipeline/core/targets/occlusion_target.py``).
 
 A candidate costs its physics and its mask pass (the single-pass amodal render and a
 1-sample Object Index render, through the renderer's own ``label_passes`` and
@@ -18,15 +18,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core.config import ConfigError, SceneConfig, config_to_dict
-from .core.fileio import read_json, write_json
-from .core.layout import SPLITS, record_ids, record_path
-from .core.occlusion_effects import image_stats
-from .core.occlusion_target import (bin_counts, choose_group, format_comparison, largest_gap, miss_line,
+from .core.base.fileio import read_json, write_json
+from .core.base.runner import Failed
+from .core.config.config import ConfigError, SceneConfig, config_to_dict
+from .core.folder.layout import SPLITS, record_ids, record_path
+from .core.scene.plan import calibration_drops, candidate_jobs, group_choices
+from .core.scene.sampling import sample_view
+from .core.targets.occlusion_effects import image_stats
+from .core.targets.occlusion_target import (bin_counts, choose_group, format_comparison, largest_gap, miss_line,
                                     predict, refusal, shares_of)
-from .core.plan import calibration_drops, candidate_jobs, group_choices
-from .core.runner import Failed
-from .core.sampling import sample_view
 
 __all__ = ["CALIBRATION_NAME", "CandidateMasks", "evaluate_drop", "Chooser", "dataset_counts"]
 

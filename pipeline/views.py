@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.annotations import ObjectFacts, build_annotations
-from .core.config import SceneConfig
-from .core.distortion import distort_image, needs_remap
-from .core.geometry import project, world_to_camera
-from .core.masks import derive_masks
-from .core.plan import ImageJob
-from .core.sampling import sample_view
+from .core.annotation.annotations import ObjectFacts, build_annotations
+from .core.annotation.masks import derive_masks
+from .core.camera.distortion import distort_image, needs_remap
+from .core.camera.geometry import project, world_to_camera
+from .core.config.config import SceneConfig
+from .core.scene.plan import ImageJob
+from .core.scene.sampling import sample_view
 
 __all__ = ["object_facts", "lens_distort", "build_and_drop", "label_passes", "annotate_view"]
 

@@ -29,7 +29,7 @@ def _quaternion(axis, angle_rad) -> tuple:
 
 def _world_face_normals(ob) -> np.ndarray:
     """(F, 3) unit face normals of ``ob``'s mesh in world space, from its vertices (not Blender's)."""
-    from pipeline.core.shading import face_normals
+    from pipeline.core.scene.shading import face_normals
 
     me = ob.data
     v = np.empty(len(me.vertices) * 3, np.float64)
@@ -52,10 +52,10 @@ def build(width: int = 160, height: int = 120):
     import bpy
 
     from pipeline.blender.scene import build_scene
-    from pipeline.core.config import load_preset
-    from pipeline.core.materials import sample_material
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import load_preset
+    from pipeline.core.scene.materials import sample_material
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
 
     bpy.ops.wm.read_factory_settings(use_empty=True)

@@ -18,9 +18,9 @@ def test_single_pass_amodal_masks_match_one_render_per_object(bpy_module, count,
     from pipeline.blender.passes import render_amodal
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import load_preset
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
 
     bpy_module.ops.wm.read_factory_settings(use_empty=True)

@@ -3,7 +3,7 @@
 import pytest
 
 from support import render_cli
-from pipeline.core.quiet import is_noise
+from pipeline.core.run.quiet import is_noise
 
 pytestmark = pytest.mark.blender
 

@@ -11,7 +11,7 @@ import pytest
 from pycocotools.coco import COCO
 
 from support import ROOT
-from pipeline.core.rle import decode_rle
+from pipeline.core.annotation.rle import decode_rle
 
 pytestmark = [pytest.mark.real_blender, pytest.mark.slow]
 

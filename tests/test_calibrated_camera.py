@@ -15,8 +15,8 @@ import trimesh
 from PIL import Image
 
 from support import ROOT, dataset_files, render_cli
-from pipeline.core.geometry import project, rasterize_silhouette, record_distortion
-from pipeline.core.rle import decode_rle
+from pipeline.core.annotation.rle import decode_rle
+from pipeline.core.camera.geometry import project, rasterize_silhouette, record_distortion
 
 # A strongly distorted (about 8 px of barrel at the corners), off-centre (8 px left, 7 px down) camera
 # with fx != fy, as OpenCV's calibration sample writes it.
@@ -71,9 +71,9 @@ def _spheres_image(bpy, K, dist, width, height, n=14):
     (visible ids of the stored image, the spheres' centres projected by the camera model)."""
     from pipeline.blender.passes import render_photoreal
     from pipeline.blender.scene import BuiltScene, _camera, _link, clear_scene
-    from pipeline.core.config import RenderConfig
-    from pipeline.core.geometry import look_down_rotation, world_to_camera
-    from pipeline.core.sampling import CameraSpec
+    from pipeline.core.config.config import RenderConfig
+    from pipeline.core.camera.geometry import look_down_rotation, world_to_camera
+    from pipeline.core.scene.sampling import CameraSpec
     from pipeline.generate import lens_distort
 
     scene = bpy.context.scene

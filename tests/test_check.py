@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.core import checks
-from pipeline.core.occlusion import dataset_bin
-from pipeline.core.pictures import contact_sheet, instance_colour, occlusion_histogram, overlay_image
-from pipeline.core.rle import decode_rle, encode_rle
-from pipeline.core.writer import RECORD_DIGEST, record_digest
+from pipeline.core.annotation.occlusion import dataset_bin
+from pipeline.core.annotation.rle import decode_rle, encode_rle
+from pipeline.core.checks import checks
+from pipeline.core.checks.pictures import contact_sheet, instance_colour, occlusion_histogram, overlay_image
+from pipeline.core.folder.writer import RECORD_DIGEST, record_digest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -597,8 +597,8 @@ def test_a_converted_folder_is_checked_as_its_format_not_called_a_broken_dataset
     """pipeline.check on what pipeline.convert wrote says which format it found and checks it against
     the converter's manifest (not exit 1 "split file missing", as if a dataset were broken); without
     the manifest it names the format it found, exit 2."""
-    from pipeline.core.convert_manifest import MANIFEST_NAME
-    from pipeline.core.convert_targets import convert_dataset
+    from pipeline.core.formats.convert_manifest import MANIFEST_NAME
+    from pipeline.core.formats.convert_targets import convert_dataset
 
     out = tmp_path / target
     convert_dataset(str(quick_dataset), target, str(out))

@@ -96,7 +96,7 @@ def test_colour_management_comes_from_the_preset_and_a_preview_puts_the_artists_
     settings_preserved puts the artist's back."""
     from pipeline.blender.cycles import configure_look
     from pipeline.blender.settings import settings_preserved
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config.config import SceneConfig
 
     scene = bpy_module.data.scenes.new("colour_probe")
     try:

@@ -28,10 +28,10 @@ from pycocotools.coco import COCO
 
 from PIL import Image
 
-from pipeline.core.convert import mask_to_polygon, mask_to_polygons, trace_rings
-from pipeline.core.convert_manifest import MANIFEST_NAME, check_converted
-from pipeline.core.convert_targets import convert_dataset
-from pipeline.core.rle import decode_rle
+from pipeline.core.annotation.rle import decode_rle
+from pipeline.core.formats.convert import mask_to_polygon, mask_to_polygons, trace_rings
+from pipeline.core.formats.convert_manifest import MANIFEST_NAME, check_converted
+from pipeline.core.formats.convert_targets import convert_dataset
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -359,7 +359,7 @@ def test_image_modes_and_moving_the_folder(quick_dataset, tmp_path):
 
 def test_force_replaces_only_a_finished_folder(quick_dataset, tmp_path, monkeypatch):
     """A write that fails halfway leaves the old folder as it was and no temporary folder behind."""
-    import pipeline.core.convert_targets as ct
+    import pipeline.core.formats.convert_targets as ct
 
     out = tmp_path / "kins"
     convert_dataset(str(quick_dataset), "kins", str(out), ["val"])
@@ -467,8 +467,8 @@ def test_kins_evaluation_files_from_ground_truth(quick_dataset, tmp_path):
 
 
 def test_a_dataset_being_written_is_refused(quick_dataset, tmp_path):
-    from pipeline.core.convert_targets import BadInput
-    from pipeline.core.lock import hold_folder
+    from pipeline.core.formats.convert_targets import BadInput
+    from pipeline.core.folder.lock import hold_folder
 
     busy = tmp_path / "busy"
     shutil.copytree(quick_dataset, busy)

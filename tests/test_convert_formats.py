@@ -32,10 +32,10 @@ import trimesh
 from PIL import Image
 from pycocotools import mask as mask_utils
 
-from pipeline.core.convert import mask_to_polygons
-from pipeline.core.convert_targets import BadInput, convert_dataset
-from pipeline.core.geometry import rasterize_silhouette
-from pipeline.core.rle import decode_rle, polygons_to_rle
+from pipeline.core.annotation.rle import decode_rle, polygons_to_rle
+from pipeline.core.camera.geometry import rasterize_silhouette
+from pipeline.core.formats.convert import mask_to_polygons
+from pipeline.core.formats.convert_targets import BadInput, convert_dataset
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SIX = re.compile(r"^\d{6}$")
@@ -300,7 +300,7 @@ def test_bop_files_the_toolkit_scripts_open(quick_dataset, bop):
 
 def test_bop_toolkit_header_rules_refuse_what_they_would_misread(tmp_path):
     """The strict reader above is no rubber stamp: types and layouts load_ply misreads fail it."""
-    from pipeline.core.bop import ply_bytes
+    from pipeline.core.formats.bop import ply_bytes
 
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
     good = ply_bytes(v, np.array([[0, 1, 2]]), np.tile([0, 0, 1.0], (3, 1)), colors=np.full((3, 3), 200, np.uint8))
@@ -318,7 +318,7 @@ def test_bop_toolkit_header_rules_refuse_what_they_would_misread(tmp_path):
 
 def test_bop_models_keep_vertex_colours(tmp_path):
     """A source PLY with vertex colours keeps them; the diameter and extents are exact."""
-    from pipeline.core.bop import model_info, ply_bytes, read_model
+    from pipeline.core.formats.bop import model_info, ply_bytes, read_model
 
     box = trimesh.creation.box((0.1, 0.05, 0.02))
     box.visual.vertex_colors = np.tile([10, 20, 30, 255], (len(box.vertices), 1)).astype(np.uint8)
@@ -372,7 +372,7 @@ def test_yolo_seg_labels_rasterise_back_to_the_masks(quick_dataset, tmp_path):
     IoU >= 0.97, min >= 0.93 over instances of >= 400 px, here and 4x upscaled; every one-part
     mask exactly), at
     Ultralytics' default mask ratio 4 too; filled by pycocotools it is exactly the mask."""
-    from pipeline.core.yolo import join_rings, label_line
+    from pipeline.core.formats.yolo import join_rings, label_line
 
     ious = []
     for kind, key in (("visible", "visible_mask"), ("amodal", "segmentation")):
@@ -436,8 +436,8 @@ def test_yolo_polygons_for_fillpoly_parts_and_holes():
     exactly under Ultralytics' fill and pycocotools'; several parts cost their bridges' pixels
     under fillPoly (none missed) and nothing under pycocotools, unless a part smaller than its
     bridge is left out, which join_rings counts."""
-    from pipeline.core.convert import mask_to_polygons
-    from pipeline.core.yolo import join_rings, label_line, mask_to_yolo_polygon
+    from pipeline.core.formats.convert import mask_to_polygons
+    from pipeline.core.formats.yolo import join_rings, label_line, mask_to_yolo_polygon
 
     rng = np.random.default_rng(3)
     yy, xx = np.mgrid[:96, :128]

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.core.convert_manifest import MANIFEST_NAME, check_converted, converted_target
-from pipeline.core.convert_targets import BadInput, convert_dataset
+from pipeline.core.formats.convert_manifest import MANIFEST_NAME, check_converted, converted_target
+from pipeline.core.formats.convert_targets import BadInput, convert_dataset
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -13,7 +13,7 @@ from PIL import Image
 
 from support import ROOT, dataset_files, render_cli
 
-from pipeline.core.checks import check_dataset
+from pipeline.core.checks.checks import check_dataset
 
 TOF = ["--num", "2", "--set", "camera.width_px=64", "--set", "camera.height_px=48", "--set", "objects.count=[4,5]",
        "--set", "lighting.hdris=[]", "--set", "depth_sensor.kind=tof"]
@@ -142,9 +142,9 @@ def test_through_a_calibrated_lens_the_sensor_depth_is_remapped_like_the_ideal_d
 
 
 def test_the_sensor_sees_through_clear_bottles_to_what_lies_behind(bpy_module):
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_view
+    from pipeline.core.config.config import load_preset
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_view
     from pipeline.generate import load_libraries, render_scene
 
     cfg = load_preset(os.path.join(ROOT, "presets", "quick.toml")).replace(

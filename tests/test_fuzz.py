@@ -19,8 +19,8 @@ import pytest
 
 from support import ROOT
 
-from pipeline.core import checks
-from pipeline.core.config import SceneConfig, config_to_dict
+from pipeline.core.checks import checks
+from pipeline.core.config.config import SceneConfig, config_to_dict
 
 SEED = 20261214
 KEYS = [(s, k) for s, values in config_to_dict(SceneConfig()).items() for k in values]
@@ -263,7 +263,7 @@ def empty_dataset(tmp_path_factory):
 def test_random_mutations_of_the_shipped_train_configs_exit_2_in_one_line(tmp_path, empty_dataset):
     import torch
 
-    from pipeline.core.runner import run
+    from pipeline.core.base.runner import run
     from train import fit
 
     rng = random.Random(SEED + 3)
@@ -367,7 +367,7 @@ def _mutated_argv(rng, name, values, fresh):
 def test_random_argv_through_the_trainer_commands_exit_0_or_2_in_one_line(tmp_path, empty_dataset, name):
     import importlib
 
-    from pipeline.core.runner import run
+    from pipeline.core.base.runner import run
 
     main = importlib.import_module(f"train.{name}").main
     rng = random.Random(f"{SEED}-{name}")

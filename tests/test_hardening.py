@@ -18,9 +18,10 @@ import trimesh
 
 from support import ROOT, TINY, render_cli
 
-from pipeline.core import checks, dataset, fingerprint, lock
-from pipeline.core.config import ConfigError, SceneConfig, config_to_dict, load_preset
-from pipeline.core.strict_toml import dump_tables, read_toml, toml_value
+from pipeline.core.checks import checks
+from pipeline.core.config.config import ConfigError, SceneConfig, config_to_dict, load_preset
+from pipeline.core.config.strict_toml import dump_tables, read_toml, toml_value
+from pipeline.core.folder import dataset, fingerprint, lock
 
 QUICK = os.path.join(ROOT, "presets", "quick.toml")
 
@@ -250,7 +251,7 @@ def test_a_damaged_config_toml_is_named_not_a_traceback(tmp_path):
 # ---------------------------------------------------------------- one process per folder
 
 # Holds the lock until the test kills it: no time limit that a slow machine could outlast.
-HOLD = ("import signal, sys; from pipeline.core.lock import hold_folder\n"
+HOLD = ("import signal, sys; from pipeline.core.folder.lock import hold_folder\n"
         "with hold_folder(sys.argv[1]):\n    print('held', flush=True); signal.pause()\n")
 
 
@@ -415,7 +416,7 @@ def _evaluate(*args):
 
 def _evaluate_here(capsys, *args):
     """``python -m train.evaluate`` in this process (through the command runner): torch loads once."""
-    from pipeline.core.runner import run
+    from pipeline.core.base.runner import run
     from train.evaluate import main
 
     rc = run(main, [str(a) for a in args])

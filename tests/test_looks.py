@@ -44,8 +44,8 @@ def test_labels_and_camera_effects_leave_masks_and_annotations_as_the_geometry_g
 def test_labels_stay_unpacked_in_batch_and_build_scene_packs_them(bpy_module):
     """Packing a label (PNG-compressing it) costs about a second: the batch path skips it, and
     Build Scene's path packs them so that a saved .blend keeps its labels."""
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.plan import plan_images
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import build_and_drop, load_libraries
 
     cfg = SceneConfig().replace(objects={"families": ["can", "box"], "count": [3, 3], "models_per_family": 1},

@@ -5,7 +5,7 @@ import os
 import pytest
 
 from benchmarks.occlusion_mix import CANDIDATES, CHEAP, ROOT, main, render_command, row, shares
-from pipeline.core.config import apply_overrides, config_from_dict, config_to_dict, load_preset
+from pipeline.core.config.config import apply_overrides, config_from_dict, config_to_dict, load_preset
 
 
 @pytest.mark.parametrize("name", sorted(CANDIDATES))
@@ -42,7 +42,7 @@ def test_bad_flags_are_one_error_line(argv, message, capsys):
 @pytest.mark.blender
 @pytest.mark.slow
 def test_a_run_prints_the_checkers_distribution(tmp_path, capsys):
-    from pipeline.core.checks import check_dataset
+    from pipeline.core.checks.checks import check_dataset
 
     argv = ["--mix", "preset", "--num", "1", "--seeds", "3", "--size", "64x48", "--work", str(tmp_path),
             "--per-family"]

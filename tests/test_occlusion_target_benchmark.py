@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from benchmarks.occlusion_target import PAPER, main
-from pipeline.core.occlusion_target import largest_gap
+from pipeline.core.targets.occlusion_target import largest_gap
 
 
 def _counts(tmp_path, rng, drops=16, k=5):

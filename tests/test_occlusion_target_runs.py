@@ -42,7 +42,7 @@ def test_each_image_records_its_choice_and_the_mask_pass_counts_what_it_annotate
     out, log = targeted
     assert "occlusion: calibrated on 4 mask-only drops" in log and "occlusion: group 2: 1 drops x 2" in log
     assert "  low    target  60.00 %  reached" in log  # the run's own target / reached / difference lines
-    from pipeline.core.occlusion_target import bin_counts
+    from pipeline.core.targets.occlusion_target import bin_counts
 
     for rec in _records(out).values():
         occ = rec["image"]["occlusion"]
@@ -101,8 +101,8 @@ def test_a_target_out_of_reach_is_refused_before_anything_is_written(tmp_path):
 def test_occlusion_like_sets_the_target_and_refuses_a_second_one(targeted, tmp_path):
     out, _ = targeted
     from pipeline.cli import build_parser, resolve_config
-    from pipeline.core.config import ConfigError
-    from pipeline.core.occlusion_like import distribution_from_file
+    from pipeline.core.config.config import ConfigError
+    from pipeline.core.targets.occlusion_like import distribution_from_file
 
     args = ["--preset", os.path.join(ROOT, "presets", "quick.toml"), "--out", str(tmp_path / "x")]
     cfg = resolve_config(build_parser().parse_args([*args, "--occlusion-like", str(out)]))

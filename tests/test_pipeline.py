@@ -10,8 +10,8 @@ import trimesh
 from pycocotools.coco import COCO
 
 from support import ROOT, render_cli
-from pipeline.core.geometry import rasterize_silhouette
-from pipeline.core.rle import decode_rle, mask_bbox
+from pipeline.core.annotation.rle import decode_rle, mask_bbox
+from pipeline.core.camera.geometry import rasterize_silhouette
 
 pytestmark = pytest.mark.blender
 
@@ -192,7 +192,7 @@ def test_cycles_gets_the_preset_sampling_or_the_measured_fallback_without_a_deno
     fallback's samples and threshold with Cycles' automatic minimum (as it was measured). The
     sampling is decided once (``photoreal_sampling``) and written as decided."""
     from pipeline.blender import cycles
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config.config import SceneConfig
 
     render = SceneConfig().replace(render={"adaptive_threshold": 0.07, "adaptive_min_samples": 16}).render
     scene = bpy_module.data.scenes.new("sampling_probe")
@@ -221,7 +221,7 @@ def test_cycles_gets_the_preset_glossy_filter_path_guiding_and_sampling_pattern(
     preset says, whatever pattern the scene had (the factory start-up scene's is tabulated Sobol,
     a new scene's "automatic")."""
     from pipeline.blender import cycles
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config.config import SceneConfig
 
     scene = bpy_module.data.scenes.new("glossy_probe")
     try:
@@ -243,7 +243,7 @@ def test_the_pipelines_world_gets_the_preset_importance_map_and_an_artists_world
     world the pipeline did not make (an artist's) keeps its own."""
     from pipeline.blender import cycles
     from pipeline.blender.scene import MADE_TAG
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config.config import SceneConfig
 
     scene = bpy_module.data.scenes.new("world_map_probe")
     world = bpy_module.data.worlds.new("world_map_probe")

@@ -18,8 +18,8 @@ from PIL import Image
 
 from support import ROOT
 
-from pipeline.core.config import DEFAULTS_MARKER, ConfigError, SceneConfig, load_preset
-from pipeline.core.user_meshes import MeshLookWarning, load_user_meshes
+from pipeline.core.config.config import DEFAULTS_MARKER, ConfigError, SceneConfig, load_preset
+from pipeline.core.scene.user_meshes import MeshLookWarning, load_user_meshes
 
 QUICK = os.path.join(ROOT, "presets", "quick.toml")
 
@@ -102,8 +102,8 @@ def test_an_empty_path_names_its_flag(tmp_path, capsys, args, expected):
 
 
 def test_merge_into_an_empty_path_says_so(tmp_path):
-    from pipeline.core.dataset import prepare_output
-    from pipeline.core.lock import hold_folder
+    from pipeline.core.folder.dataset import prepare_output
+    from pipeline.core.folder.lock import hold_folder
 
     shard = tmp_path / "shard"
     with hold_folder(str(shard)):  # a shard folder whose run has not finished an image yet

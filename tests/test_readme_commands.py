@@ -209,7 +209,7 @@ _PARSE_ONLY = textwrap.dedent("""
             outcome = "parsed"
         except SystemExit as exc:
             outcome = f"it exited {exc.code} while parsing its arguments"
-        except Exception as exc:  # a parser whose usage errors are exceptions (pipeline.core.runner)
+        except Exception as exc:  # a parser whose usage errors are exceptions (pipeline.core.base.runner)
             outcome = f"it refused its arguments: {type(exc).__name__}: {exc}"
         sys.path[:] = path
         print(json.dumps([target, outcome]), flush=True)

@@ -76,8 +76,8 @@ def _quick_scene(bpy_module, objects: int, width: int, height: int):
     """The quick preset's first image, ``objects`` objects at ``width`` x ``height``, built and
     dropped in the factory scene, rendered at 4 samples, undenoised, without adaptive sampling:
     (config, BuiltScene)."""
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
+    from pipeline.core.config.config import load_preset
+    from pipeline.core.scene.plan import plan_images
     from pipeline.generate import build_and_drop, load_libraries
 
     bpy_module.ops.wm.read_factory_settings(use_empty=True)
@@ -116,7 +116,7 @@ def test_the_reference_region_holds_the_full_frame_pixels_and_its_seed_changes_t
 
 def test_the_reference_renders_every_sample_undenoised_unclamped_and_unfiltered():
     from benchmarks.render_quality import reference_config
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config.config import SceneConfig
 
     ref = reference_config(SceneConfig().render, 4096)
     assert (ref.samples, ref.adaptive_threshold, ref.denoise, ref.clamp_indirect, ref.filter_glossy) == (

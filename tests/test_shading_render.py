@@ -58,9 +58,9 @@ def test_a_user_mesh_keeps_the_normals_its_file_carries(bpy_module, tmp_path):
     import trimesh
 
     from pipeline.blender.scene import build_scene
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import load_preset
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
     from support import ROOT
 

@@ -12,7 +12,7 @@ from PIL import Image
 
 from support import render_cli
 
-from pipeline.core.checks import check_dataset
+from pipeline.core.checks.checks import check_dataset
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]  # three tiny CLI renders (about a minute idle)
 

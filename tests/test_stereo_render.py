@@ -16,7 +16,7 @@ HEIGHT_M = 0.5  # camera above the floor
 
 
 def _profile():
-    from pipeline.core import depth_profiles
+    from pipeline.core.config import depth_profiles
 
     return depth_profiles.DepthSensorProfile(
         name="tiny_stereo", kind="active_stereo", width_px=240, height_px=180, hfov_deg=70.0, vfov_deg=56.0,
@@ -48,7 +48,7 @@ def _scene(bpy):
     import bmesh
 
     from pipeline.blender.materials import make_material
-    from pipeline.core.materials import MaterialSpec
+    from pipeline.core.scene.materials import MaterialSpec
 
     scene = bpy.data.scenes.new("stereo_test")
     coll = scene.collection
@@ -76,7 +76,7 @@ def _scene(bpy):
     cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
     coll.objects.link(cam)
     scene.camera = cam
-    from pipeline.core.sampling import CameraSpec
+    from pipeline.core.scene.sampling import CameraSpec
 
     spec_cam = CameraSpec(position=(0.0, 0.0, HEIGHT_M), R_world_from_cam=((1.0, 0, 0), (0, -1.0, 0), (0, 0, -1.0)),
                           focal_mm=28.0, sensor_width_mm=36.0, width=RGB_W, height=RGB_H)
@@ -88,7 +88,7 @@ def _scene(bpy):
 
 
 def _render_cfg():
-    from pipeline.core.config import RenderConfig
+    from pipeline.core.config.config import RenderConfig
 
     return RenderConfig(samples=4, denoise=False, adaptive_threshold=0.0, world_map_px=64, device="cpu")
 
@@ -154,7 +154,7 @@ def _ir_blind(profile, depth, K, margin_px):
     """(H, W) bool: RGB pixels the left IR camera sees left of column num_disparities + ``margin_px``;
     left of num_disparities no match can exist (every D4xx depth image has this invalid band on
     its left)."""
-    from pipeline.core.stereo import rig_from_profile
+    from pipeline.core.sensors.stereo import rig_from_profile
 
     rig = rig_from_profile(profile)
     v, u = np.mgrid[0:depth.shape[0], 0:depth.shape[1]]
@@ -173,7 +173,7 @@ def _shares(c, mask):
 
 
 def _regions(c):
-    from pipeline.core.geometry import intrinsics
+    from pipeline.core.camera.geometry import intrinsics
 
     K = intrinsics(28.0, 36.0, RGB_W, RGB_H)
     keep = ~_edges(c.depth) & ~_ir_blind(_profile(), c.depth, K, _profile().block_size)
@@ -202,7 +202,7 @@ def test_glass_and_mirror_fail_as_light_transport_makes_them(capture):
 
 
 def test_depth_edges_and_the_blind_band_lose_depth(capture):
-    from pipeline.core.geometry import intrinsics
+    from pipeline.core.camera.geometry import intrinsics
 
     regions, keep = _regions(capture)
     matte_bad = sum(_shares(capture, regions["floor"] | regions["box"]))

@@ -16,9 +16,9 @@ from pycocotools.coco import COCO
 
 from support import ROOT, render_cli
 from benchmarks.user_objects import MODELS, write_object_folder
-from pipeline.core.contacts import find_penetrations
-from pipeline.core.geometry import rasterize_silhouette
-from pipeline.core.rle import decode_rle
+from pipeline.core.annotation.rle import decode_rle
+from pipeline.core.camera.geometry import rasterize_silhouette
+from pipeline.core.scene.contacts import find_penetrations
 
 pytestmark = pytest.mark.blender
 
@@ -127,10 +127,10 @@ def _heavy_box_over_plate(plate_m: float, plate_kg: float, heavy_kg: float, drop
     """A 22 x 20 x 12 cm box of ``heavy_kg`` spawned at height ``drop_z`` over a 14 x 12 cm plate
     ``plate_m`` thick of ``plate_kg`` lying on the bin's floor: (spec, built scene)."""
     from pipeline.blender.scene import build_scene
-    from pipeline.core.assets import Asset
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.materials import MaterialSpec
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.scene.assets import Asset
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.materials import MaterialSpec
+    from pipeline.core.scene.sampling import sample_scene
 
     heavy = trimesh.creation.box((0.22, 0.2, 0.12))
     plate = trimesh.creation.box((0.14, 0.12, plate_m))
@@ -149,7 +149,7 @@ def _heavy_box_over_plate(plate_m: float, plate_kg: float, heavy_kg: float, drop
 
 def test_heavy_object_dropped_on_a_thin_light_one_sinks_into_nothing(bpy_module):
     from pipeline.blender.physics import simulate_drop
-    from pipeline.core.config import PhysicsConfig
+    from pipeline.core.config.config import PhysicsConfig
 
     spec, built = _heavy_box_over_plate(0.004, 0.005, 40.0, 0.35)
     result = simulate_drop(built, spec, PhysicsConfig())
@@ -165,7 +165,7 @@ def test_a_light_plate_hit_from_above_is_not_knocked_through_the_floor(bpy_modul
     top of the floor. The drop collided with the bin's own triangle mesh before, and the plate
     came out below its 12 mm floor, onto the ground, and was removed as sunk."""
     from pipeline.blender.physics import simulate_drop
-    from pipeline.core.config import PhysicsConfig
+    from pipeline.core.config.config import PhysicsConfig
 
     spec, built = _heavy_box_over_plate(0.02, 0.02, 5.0, 0.6)
     objects_before = set(bpy_module.data.objects)
@@ -186,9 +186,9 @@ def test_default_scenes_that_sank_objects_into_the_floor_now_keep_them(bpy_modul
     the bin, none deeper than the tolerance anywhere."""
     from pipeline.blender.physics import simulate_drop
     from pipeline.blender.scene import build_scene
-    from pipeline.core.config import load_preset
-    from pipeline.core.plan import plan_images
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import load_preset
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.core.scene.sampling import sample_scene
     from pipeline.generate import load_libraries
 
     cfg = load_preset(os.path.join(ROOT, "presets", "default.toml"))
@@ -206,10 +206,10 @@ def test_default_scenes_that_sank_objects_into_the_floor_now_keep_them(bpy_modul
 
 def _two_plate_scene(waves, tall=False):
     from pipeline.blender.scene import build_scene
-    from pipeline.core.assets import Asset
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.materials import MaterialSpec
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.scene.assets import Asset
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.materials import MaterialSpec
+    from pipeline.core.scene.sampling import sample_scene
 
     a_mesh = trimesh.creation.box((0.22, 0.22, 0.12) if tall else (0.12, 0.12, 0.01))
     b_mesh = trimesh.creation.box((0.15, 0.15, 0.01))
@@ -232,7 +232,7 @@ def test_drop_waves_release_a_wave_after_the_previous_one_settled(bpy_module, ca
     """Waves decide who lands first whatever the spawn heights, and a wave whose spawn would
     touch the settled pile is lifted clear of it first."""
     from pipeline.blender.physics import simulate_drop
-    from pipeline.core.config import PhysicsConfig
+    from pipeline.core.config.config import PhysicsConfig
 
     spec, built = _two_plate_scene(waves=1 if case == "together" else 2, tall=case == "waves_lifted")
     result = simulate_drop(built, spec, PhysicsConfig())

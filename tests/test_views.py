@@ -10,9 +10,9 @@ import pytest
 
 from support import TINY, dataset_files, render_cli
 
-from pipeline.core.config import SceneConfig
-from pipeline.core.plan import plan_images, shard_jobs
-from pipeline.core.sampling import image_seed, sample_view
+from pipeline.core.config.config import SceneConfig
+from pipeline.core.scene.plan import plan_images, shard_jobs
+from pipeline.core.scene.sampling import image_seed, sample_view
 
 VIEWS = TINY + ["--set", "camera.views_per_scene=2"]
 
@@ -33,7 +33,7 @@ def test_views_of_a_drop_share_its_scene_and_differ_in_camera_and_seed():
     # A drop's first view is the image one view per drop would plan for that drop's index.
     single = {(j.split, j.index): j.seed for j in plan_images(cfg.replace(camera={"views_per_scene": 1}))}
     assert all(j.seed == single[(j.split, j.index // 3)] for j in jobs if j.view == 0)
-    from pipeline.core.assets import build_library
+    from pipeline.core.scene.assets import build_library
 
     lib = build_library(cfg.objects, 0, "train")
     a, b = (sample_view(cfg, lib, j) for j in jobs[:2])

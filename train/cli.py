@@ -1,6 +1,6 @@
 """Shared command-line plumbing of the trainer's commands.
 
-Every ``python -m train.*`` command ends through ``pipeline.core.runner.run`` (one exit-code
+Every ``python -m train.*`` command ends through ``pipeline.core.base.runner.run`` (one exit-code
 table for the whole project: 0 done, 1 failed while working, 2 bad input, 130 interrupted).
 """
 

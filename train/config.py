@@ -1,7 +1,7 @@
 """Training configuration: one frozen dataclass tree, read strictly from TOML.
 
 An unknown section or key, a wrong type or a bad choice is an error naming the file (or
-``--set``) and the key as ``section.key``; the machinery is ``pipeline/core/strict_toml.py``,
+``--set``) and the key as ``section.key``; the machinery is ``pipeline/core/config/strict_toml.py``,
 shared with the renderer's presets. ``--set section.key=value`` parses ``value`` as a TOML value and
 falls back to a plain string, so ``--set train.out_dir=runs/a`` needs no quotes.
 """
@@ -24,7 +24,7 @@ from .models.decoders import BLOCK_KINDS
 from .models.registry import MODELS
 
 # One strict-TOML machinery (reading, --set, errors, writing) for the renderer and the trainer.
-from pipeline.core.strict_toml import (ConfigError, apply_sets, check_number, dump_tables, parse_set,  # noqa: E402
+from pipeline.core.config.strict_toml import (ConfigError, apply_sets, check_number, dump_tables, parse_set,  # noqa: E402
                                        read_toml, sections, tables_to_dataclasses)
 
 

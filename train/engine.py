@@ -13,8 +13,8 @@ from pathlib import Path
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
-from pipeline.core.fileio import atomic_write
-from pipeline.core.runner import Failed
+from pipeline.core.base.fileio import atomic_write
+from pipeline.core.base.runner import Failed
 
 from .checkpoint import TrainState, check_finite, load_checkpoint, save_checkpoint, set_rng_state
 from .config import Config, ConfigError, config_to_dict, dump_toml

@@ -1,13 +1,13 @@
 """Bad user input in ``train/``: the runner's exception types under the trainer's names.
 
-``pipeline.core.runner`` maps ``InputError`` (the runner's ``BadInput``, of which
+``pipeline.core.base.runner`` maps ``InputError`` (the runner's ``BadInput``, of which
 ``ConfigError`` is one) and ``MissingInput`` (a named file that does not exist) to one
 ``error: ...`` line and exit status 2; any other exception is a failure (exit status 1).
 """
 
 from __future__ import annotations
 
-from pipeline.core.runner import BadInput, MissingInput
+from pipeline.core.base.runner import BadInput, MissingInput
 
 __all__ = ["InputError", "MissingInput"]
 

@@ -18,9 +18,9 @@ import math
 import sys
 from pathlib import Path
 
-from pipeline.core.fileio import atomic_write, read_json
-from pipeline.core.rle import decode_checked
-from pipeline.core.runner import ArgumentParser, check_output_file, command
+from pipeline.core.annotation.rle import decode_checked
+from pipeline.core.base.fileio import atomic_write, read_json
+from pipeline.core.base.runner import ArgumentParser, check_output_file, command
 
 from .cli import annotation_source, check_at_least, check_model_files
 from .data import CropSpec, load_annotations

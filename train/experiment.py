@@ -40,8 +40,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.core.fileio import atomic_write, read_json, write_json
-from pipeline.core.runner import ArgumentParser, Failed, check_output_folder, command
+from pipeline.core.base.fileio import atomic_write, read_json, write_json
+from pipeline.core.base.runner import ArgumentParser, Failed, check_output_folder, command
 
 from .config import ConfigError, config_to_dict, dump_toml, load_config
 from .data import resolve_split
@@ -90,10 +90,10 @@ def _profile_sets(profile: str, base_dir: Path) -> list[str]:
             depth-sensor models.
     """
     try:
-        from pipeline.core.depth_profiles import load_profile
+        from pipeline.core.config.depth_profiles import load_profile
     except ImportError:
         raise InputError(f"--sensor-profile {profile}: this renderer has no depth-sensor models "
-                         f"(pipeline/core/depth_profiles.py)") from None
+                         f"(pipeline/core/config/depth_profiles.py)") from None
     try:
         kind = load_profile(profile, str(base_dir)).kind
     except ValueError as exc:  # ConfigError naming depth_sensor.profile
@@ -242,7 +242,7 @@ class Experiment:
 
     def _sensor_kind(self, sets: list[str]) -> str | None:
         """The [depth_sensor] kind the preset renders with ``sets`` applied (None: a renderer without one)."""
-        from pipeline.core.config import apply_overrides, config_from_dict, config_to_dict, load_preset
+        from pipeline.core.config.config import apply_overrides, config_from_dict, config_to_dict, load_preset
 
         cfg = load_preset(str(self.preset))
         cfg = config_from_dict(apply_overrides(config_to_dict(cfg), sets), "--render-set",

@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.core.fileio import atomic_write, sha256_file
-from pipeline.core.runner import ArgumentParser, Failed, check_output_file, command
+from pipeline.core.base.fileio import atomic_write, sha256_file
+from pipeline.core.base.runner import ArgumentParser, Failed, check_output_file, command
 
 from .cli import check_model_files
 from .contract import CONTRACT_KEY, CONTRACT_VERSION, contract, flat_metadata, output_names, read_contract  # noqa: F401
@@ -90,7 +90,7 @@ class ProbabilityHead(nn.Module):
 
 
 def _save(proto, out: Path, metadata: dict[str, str]) -> None:
-    """Write ``proto`` to ``out`` atomically (``pipeline.core.fileio``), its metadata replaced by ``metadata``."""
+    """Write ``proto`` to ``out`` atomically (``pipeline.core.base.fileio``), its metadata replaced by ``metadata``."""
     del proto.metadata_props[:]
     for k, v in metadata.items():
         proto.metadata_props.add(key=k, value=v)

@@ -18,7 +18,7 @@ import os
 import time
 from pathlib import Path
 
-from pipeline.core.fileio import atomic_write, read_json, sha256_file
+from pipeline.core.base.fileio import atomic_write, read_json, sha256_file
 
 from .config import Config, config_from_dict, config_to_dict
 from .data import resolve_split

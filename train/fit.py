@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.core.runner import ArgumentParser, check_output_folder, command
+from pipeline.core.base.runner import ArgumentParser, check_output_folder, command
 
 from .checkpoint import load_checkpoint
 from .cli import check_at_least

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from PIL import Image, ImageDraw
 
-from pipeline.core.fileio import atomic_write
+from pipeline.core.base.fileio import atomic_write
 
 COLOURS = {"loss": (31, 119, 180), "mIoU_A": (214, 39, 40), "mIoU_O": (44, 160, 44), "mIoU_V": (148, 103, 189)}
 

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# The occlusion rule and the bins are pipeline/core/occlusion.py's (one home for the checker, the
+# The occlusion rule and the bins are pipeline/core/annotation/occlusion.py's (one home for the checker, the
 # metrics, the predictor, the toy set, the converters and the benchmarks).
-from pipeline.core.occlusion import EVALUATION_BINS as BINS  # noqa: F401  (the trainer's name)
-from pipeline.core.occlusion import NON_OCCLUDED_MAX_RATE, occlusion_rate
-from pipeline.core.occlusion import evaluation_bin as occlusion_bin
+from pipeline.core.annotation.occlusion import EVALUATION_BINS as BINS  # noqa: F401  (the trainer's name)
+from pipeline.core.annotation.occlusion import NON_OCCLUDED_MAX_RATE, occlusion_rate
+from pipeline.core.annotation.occlusion import evaluation_bin as occlusion_bin
 
 PROTOCOLS = ("vita", "c2f")
 

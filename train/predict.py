@@ -41,9 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.fileio import atomic_write, read_json
-from pipeline.core.rle import decode_checked, polygons_to_rle
-from pipeline.core.runner import ArgumentParser, check_output_file, command
+from pipeline.core.annotation.rle import decode_checked, polygons_to_rle
+from pipeline.core.base.fileio import atomic_write, read_json
+from pipeline.core.base.runner import ArgumentParser, check_output_file, command
 
 from .cli import annotation_source, check_at_least, check_model_files
 from .data import load_annotations, read_rgb

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.core.occlusion import mask_fields
+from pipeline.core.annotation.occlusion import mask_fields
 
 from .checkpoint import load_checkpoint, load_model_weights
 from .config import config_from_dict

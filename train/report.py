@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from pipeline.core.fileio import atomic_write
-from pipeline.core.occlusion import PAPER_BIN_SHARES
+from pipeline.core.annotation.occlusion import PAPER_BIN_SHARES
+from pipeline.core.base.fileio import atomic_write
 
 from .data import load_annotations, resolve_split
 from .evaluate import format_table

@@ -32,9 +32,9 @@ import tomllib
 from PIL import Image
 from PIL import ImageDraw
 
-from pipeline.core.checks import load_dataset
-from pipeline.core.occlusion import OCCLUSION_BINS, dataset_bin
-from pipeline.core.pictures import font, label_size, text_height, text_left_middle
+from pipeline.core.annotation.occlusion import OCCLUSION_BINS, dataset_bin
+from pipeline.core.checks.checks import load_dataset
+from pipeline.core.checks.pictures import font, label_size, text_height, text_left_middle
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

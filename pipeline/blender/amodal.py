@@ -16,7 +16,7 @@ import tempfile
 import bpy
 import numpy as np
 
-from ..core.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_camera
+from ..core.camera.geometry import BLENDER_FROM_CV, intrinsics, pixel_box, world_to_camera
 from .cycles import ONE_SAMPLE, configure_look, configure_sampling
 from .materials import make_amodal_material
 from .render_result import render_to_arrays, set_border

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..core.quiet import blender_quiet
+from ..core.run.quiet import blender_quiet
 
 __all__ = ["cycles_preferences", "device_state", "set_device_state", "pick_device", "gpu_backend",
            "forget_device_choice", "denoiser_available"]

@@ -1,5 +1,5 @@
 """Active stereo from light transport: Cycles renders what the sensor's two infrared cameras
-see, with the sensor's dot projector lighting the scene, and ``pipeline.core.stereo`` matches
+see, with the sensor's dot projector lighting the scene, and ``pipeline.core.sensors.stereo`` matches
 them into depth registered to the RGB camera.
 
 The projector is a spot light whose emission is the dot pattern, looked up along each
@@ -29,9 +29,9 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.geometry import BLENDER_FROM_CV, intrinsics
-from ..core.sampling import depth_sensor_rng
-from ..core.stereo import (StereoRig, disparity_to_depth, dot_pattern, expose_ir, ir_window, match_disparity,
+from ..core.camera.geometry import BLENDER_FROM_CV, intrinsics
+from ..core.scene.sampling import depth_sensor_rng
+from ..core.sensors.stereo import (StereoRig, disparity_to_depth, dot_pattern, expose_ir, ir_window, match_disparity,
                            projector_tangents, refine_subpixel, register_to_rgb, rig_from_profile, window_intrinsics)
 from .cycles import Sampling, configure_look, configure_sampling
 from .materials import empty_node_tree
@@ -280,7 +280,7 @@ def render_active_stereo(built, spec, profile, seed: int, cfg=None, passes: dict
         samples: Cycles samples per IR view.
     """
     if cfg is None:
-        from ..core.config import SceneConfig
+        from ..core.config.config import SceneConfig
 
         cfg = SceneConfig()
     cam = spec.camera

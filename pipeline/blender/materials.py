@@ -132,11 +132,11 @@ def make_material(spec, name: str) -> bpy.types.Material:
     (layer ``UV_LAYER``) and its bands painted over both in object-space z.
 
     ``pattern_scale`` (1/m) drives a noise print on every band, and on the base colour of
-    cardboard, wood and a full jar's or bottle's opaque content, as pipeline.core.materials
+    cardboard, wood and a full jar's or bottle's opaque content, as pipeline.core.scene.materials
     documents; the label is printed clean.
 
     Args:
-        spec: pipeline.core.materials.MaterialSpec; with ``spec.own`` set, the mesh file's
+        spec: pipeline.core.scene.materials.MaterialSpec; with ``spec.own`` set, the mesh file's
             own look (see :func:`_own_material`).
     """
     if getattr(spec, "own", None) is not None:
@@ -212,7 +212,7 @@ def _image(name: str, pixels: np.ndarray, color: bool, pack: bool = True) -> bpy
 
 
 def _own_material(look, name: str) -> bpy.types.Material:
-    """A Principled material from a file's own look (pipeline.core.looks.SurfaceLook).
+    """A Principled material from a file's own look (pipeline.core.scene.looks.SurfaceLook).
 
     Base colour = factor x texture (UV map ``UV_LAYER``) or x vertex colours (attribute
     ``COLOR_ATTRIBUTE``); glTF's metallic-roughness texture feeds metallic (blue) and

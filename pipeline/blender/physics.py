@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.contacts import MeshProbe, bin_boxes, find_penetrations, ground_box
+from ..core.scene.contacts import MeshProbe, bin_boxes, find_penetrations, ground_box
 from .scene import boxes_mesh
 
 __all__ = ["SettleResult", "simulate_drop", "repair_penetrations"]
@@ -44,7 +44,7 @@ def simulate_drop(built, spec, physics) -> SettleResult:
     """Drop, settle, then check and repair: no object may end deeper than
     ``physics.max_penetration_m`` inside the bin, the ground or another object.
 
-    The check (pipeline.core.contacts) reads only the meshes and the baked poses, what the
+    The check (pipeline.core.scene.contacts) reads only the meshes and the baked poses, what the
     dataset exports. Objects over the limit are removed (for a pair, the lighter one: the
     one that was pushed) and the rest settle again, up to ``physics.repair_rounds`` times;
     what still breaks the rule after the last round is removed without a re-settle.

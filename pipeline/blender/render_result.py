@@ -13,8 +13,8 @@ import os
 import bpy
 import numpy as np
 
-from ..core.exr import read_exr
-from ..core.quiet import blender_quiet
+from ..core.run.quiet import blender_quiet
+from ..core.sensors.exr import read_exr
 
 __all__ = ["render_to_arrays", "save_exr", "save_png", "read_render_exr", "set_border"]
 

@@ -16,10 +16,10 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.config import RenderConfig
-from ..core.contacts import bin_boxes, ground_box
-from ..core.geometry import BLENDER_FROM_CV, blender_lens, quaternion_to_matrix
-from ..core.shading import shade_mesh
+from ..core.camera.geometry import BLENDER_FROM_CV, blender_lens, quaternion_to_matrix
+from ..core.config.config import RenderConfig
+from ..core.scene.contacts import bin_boxes, ground_box
+from ..core.scene.shading import shade_mesh
 from .materials import COLOR_ATTRIBUTE, UV_LAYER, empty_node_tree, make_material
 
 __all__ = ["BuiltScene", "COLLECTION", "MADE_TAG", "build_scene", "clear_scene", "bin_mesh_parts", "boxes_mesh",
@@ -71,7 +71,7 @@ class BuiltScene:
 
 def _mesh(name: str, vertices, faces, sharp_edge_deg: float | None = None, normals=None,
           look=None, uv=None) -> bpy.types.Mesh:
-    """A triangle mesh shaded as ``pipeline.core.shading`` decides: flat faces flat (Blender's
+    """A triangle mesh shaded as ``pipeline.core.scene.shading`` decides: flat faces flat (Blender's
     ``sharp_face``), the rest smooth with the decided corner normals (custom split normals),
     so curved surfaces shade smooth and creases sharper than ``sharp_edge_deg`` (None: the
     ``render.sharp_edge_deg`` default) stay sharp; ``normals`` are the file's own (V, 3)
@@ -209,7 +209,7 @@ def build_scene(spec, scene: bpy.types.Scene | None = None, world_map_px: int | 
     """Create the scene's objects at their spawn poses (before physics).
 
     Args:
-        spec: pipeline.core.sampling.SceneSpec.
+        spec: pipeline.core.scene.sampling.SceneSpec.
         scene: target scene; the current one when None.
         world_map_px: width of the HDRI world's importance map (``render.world_map_px``);
             None: that field's default.

@@ -2,7 +2,7 @@
 
 ``render_sensor_depth`` dispatches on the kind: ``ideal`` gives None (nothing extra is
 written); ``tof`` simulates a time-of-flight camera from the photoreal render's own passes
-(``pipeline/core/tof.py``), plus one 1-sample pass behind the clear objects when the view has
+(``pipeline/core/sensors/tof.py``), plus one 1-sample pass behind the clear objects when the view has
 any; ``active_stereo`` renders the two IR views (``ir_stereo.py``, where this build has it).
 Every result is (H, W) float32 z-depth in the RGB camera's pinhole render canvas, metres, 0 =
 invalid; ``generate`` remaps it through a calibrated lens like the ideal depth, so the stored
@@ -15,9 +15,9 @@ import tempfile
 
 import numpy as np
 
-from ..core.depth_profiles import profile_for
-from ..core.sampling import depth_sensor_rng
-from ..core.tof import DIELECTRIC_F0, ToFSurfaces, simulate_tof
+from ..core.config.depth_profiles import profile_for
+from ..core.scene.sampling import depth_sensor_rng
+from ..core.sensors.tof import DIELECTRIC_F0, ToFSurfaces, simulate_tof
 from .amodal import AnnotationRender
 from .render_result import render_to_arrays
 

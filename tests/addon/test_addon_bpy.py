@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline.core import config
-from pipeline.core import depth_profiles as pipeline_profiles
+from pipeline.core.config import config
+from pipeline.core.config import depth_profiles as pipeline_profiles
 from support import until_stopped
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -202,9 +202,9 @@ def test_build_scene_and_render_preview_match_the_batch_pipeline(addon, bpy_modu
     bpy = bpy_module
     from pipeline import generate
     from pipeline.blender.scene import COLLECTION
-    from pipeline.core.annotations import annotation_id
-    from pipeline.core.masks import derive_masks
-    from pipeline.core.plan import plan_images
+    from pipeline.core.annotation.annotations import annotation_id
+    from pipeline.core.annotation.masks import derive_masks
+    from pipeline.core.scene.plan import plan_images
 
     cfg = _small_config().replace(render={"world_map_px": 256, "sampling_pattern": "tabulated_sobol"})
     job = plan_images(cfg)[1]  # the val image
@@ -263,8 +263,8 @@ def test_render_preview_shows_the_sensor_depth_the_batch_run_writes(addon, bpy_m
     as generate.render_scene and shows the ideal and sensor depth side by side."""
     bpy = bpy_module
     from pipeline import generate
-    from pipeline.core.depth_sensor import INVALID_COLOUR
-    from pipeline.core.plan import plan_images
+    from pipeline.core.sensors.depth_sensor import INVALID_COLOUR
+    from pipeline.core.scene.plan import plan_images
 
     cfg = _small_config().replace(depth_sensor={"kind": "tof"})
     job = plan_images(cfg)[0]
@@ -357,7 +357,7 @@ def test_target_like_a_file_sets_the_occlusion_target_and_the_job_shows_it(addon
     path = tmp_path / "COCO_amodal_val2014_with_classes.json"
     path.write_text(json.dumps({"images": [{"id": 1, "width": 8, "height": 8, "file_name": "a.jpg"}],
                                 "annotations": anns, "categories": [{"id": 1, "name": "thing"}]}))
-    like = addon._pipeline.pipeline("core.occlusion_like").distribution_from_file(str(path))
+    like = addon._pipeline.pipeline("core.targets.occlusion_like").distribution_from_file(str(path))
     assert bpy_module.ops.amodal.occlusion_like(filepath=str(path)) == {"FINISHED"}
     cfg = bpy_module.context.scene.amodal_settings.to_config()
     assert cfg.occlusion.target == pytest.approx(like.shares, abs=1e-4)

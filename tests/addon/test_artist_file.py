@@ -12,7 +12,7 @@ import os
 
 import pytest
 
-from pipeline.core import config
+from pipeline.core.config import config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 QUICK = os.path.join(ROOT, "presets", "quick.toml")

@@ -43,7 +43,8 @@ def test_the_pipeline_needs_no_scipy(tmp_path):
             "    def find_spec(self, name, path, target=None):\n"
             "        if name.split('.')[0] == 'scipy': raise ImportError('scipy blocked')\n"
             "sys.meta_path.insert(0, B())\n"
-            "from pipeline.core import assets, config, hull\n"
+            "from pipeline.core.config import config\n"
+            "from pipeline.core.scene import assets, hull\n"
             "lib = assets.build_library(config.ObjectsConfig(), 3, 'train')\n"
             "import numpy as np\n"
             "pts = np.random.default_rng(0).normal(size=(3000, 3))\n"
@@ -59,7 +60,7 @@ def test_the_pipeline_needs_no_scipy(tmp_path):
     assert float(volume) == pytest.approx(ConvexHull(pts).volume, rel=1e-9)
     # The contact check's numpy search agrees with the KD-tree one (scipy is here).
     import trimesh
-    from pipeline.core.contacts import MeshProbe
+    from pipeline.core.scene.contacts import MeshProbe
 
     q = np.random.default_rng(1).uniform(-0.05, 0.05, size=(400, 3))
     expected = MeshProbe(trimesh.creation.annulus(0.02, 0.05, 0.04), samples=200).depths(q, 0.0005)
@@ -67,9 +68,9 @@ def test_the_pipeline_needs_no_scipy(tmp_path):
     assert expected.max() > 0.001  # some probe points do lie inside
 
 
-# Probe points inside and outside a concave mesh: depths from pipeline.core.contacts.
+# Probe points inside and outside a concave mesh: depths from pipeline.core.scene.contacts.
 _PROBE = ("import trimesh\n"
-          "from pipeline.core.contacts import MeshProbe\n"
+          "from pipeline.core.scene.contacts import MeshProbe\n"
           "m = trimesh.creation.annulus(0.02, 0.05, 0.04)\n"
           "q = np.random.default_rng(1).uniform(-0.05, 0.05, size=(400, 3))\n"
           "print(*[repr(float(x)) for x in MeshProbe(m, samples=200).depths(q, 0.0005)])\n")
@@ -90,7 +91,7 @@ def test_every_platform_zip_builds_validates_and_fits(extension_zips):
         assert generated.get("platforms") == [platform]
         assert {"__init__.py", "props.py", "operators.py", "panels.py", "_pipeline.py", "preview_job.py",
                 "studio.py", "browser.py", "background.py", "pipeline/__init__.py", "pipeline/render.py",
-                "pipeline/core/config.py", "pipeline/core/hull.py", "pipeline/blender/scene.py",
+                "pipeline/core/config/config.py", "pipeline/core/scene/hull.py", "pipeline/blender/scene.py",
                 "presets/quick.toml", "presets/default.toml"} <= set(names)
         tops = {n.split("/")[0] for n in names}
         assert {t for t in tops if not t.endswith((".py", ".toml"))} == {"pipeline", "presets", "wheels"}
@@ -117,7 +118,7 @@ def test_a_second_build_into_the_same_folder_is_refused_naming_it(tmp_path):
     import signal
 
     out = tmp_path / "dist"
-    hold = ("import signal, sys; from pipeline.core.lock import hold_folder\n"
+    hold = ("import signal, sys; from pipeline.core.folder.lock import hold_folder\n"
             "with hold_folder(sys.argv[1]):\n    print('held', flush=True); signal.pause()\n")
     holder = subprocess.Popen([sys.executable, "-c", hold, str(out)], cwd=build.ROOT, stdout=subprocess.PIPE, text=True)
     try:

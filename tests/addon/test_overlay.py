@@ -1,4 +1,4 @@
-"""Overlays: one painter (pipeline/core/pictures.py) for pipeline.check, Render Preview and the browser,
+"""Overlays: one painter (pipeline/core/checks/pictures.py) for pipeline.check, Render Preview and the browser,
 and hidden parts stay visible (hatching drawn over the occluder, not under it)."""
 
 import os
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from blender_addon.overlay import compose_overlay
-from pipeline.core import pictures
-from pipeline.core.masks import derive_masks
+from pipeline.core.annotation.masks import derive_masks
+from pipeline.core.checks import pictures
 
 
 def _two_objects(h=20, w=30):
@@ -70,7 +70,7 @@ def test_check_pictures_mark_occluded_pixels_visibly(quick_dataset, tmp_path):
     from PIL import Image
     from pycocotools import mask as mask_utils
 
-    from pipeline.core.checks import load_dataset
+    from pipeline.core.checks.checks import load_dataset
 
     view = load_dataset(str(quick_dataset))
     out = pictures.write_pictures(view, str(tmp_path))

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.core.assets import CONCAVE_FAMILIES, GENERATORS, Asset, build_library, is_concave
-from pipeline.core.config import DEFAULT_FAMILIES, FAMILIES, ConfigError, ObjectsConfig, Range
-from pipeline.core.user_meshes import (MeshLookWarning, MeshSkippedWarning, MeshWarning, load_user_meshes,
+from pipeline.core.config.config import DEFAULT_FAMILIES, FAMILIES, ConfigError, ObjectsConfig, Range
+from pipeline.core.scene.assets import CONCAVE_FAMILIES, GENERATORS, Asset, build_library, is_concave
+from pipeline.core.scene.user_meshes import (MeshLookWarning, MeshSkippedWarning, MeshWarning, load_user_meshes,
                                        split_user_meshes)
 
 SEEDS = range(4)
@@ -73,8 +73,8 @@ def test_library_is_deterministic_and_seed_dependent():
 
 def test_library_models_match_a_fresh_process():
     code = ("import sys, hashlib; sys.modules['bpy'] = None\n"
-            "from pipeline.core.assets import build_library\n"
-            "from pipeline.core.config import ObjectsConfig\n"
+            "from pipeline.core.scene.assets import build_library\n"
+            "from pipeline.core.config.config import ObjectsConfig\n"
             "lib = build_library(ObjectsConfig(models_per_family=1), 3, 'val')\n"
             "print(hashlib.sha256(b''.join(a.mesh.vertices.tobytes() for a in lib)).hexdigest())\n")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -186,7 +186,7 @@ def test_user_meshes_split_disjointly_into_the_library(tmp_path):
 
 
 def _fake(i, signature):
-    from pipeline.core.user_meshes import UserMesh
+    from pipeline.core.scene.user_meshes import UserMesh
     return UserMesh(path=f"/m/{i}.obj", rel=f"{i}.obj", mesh=None, look=None, volume_m3=1.0, concave=False,
                     signature=np.asarray(signature, float))
 
@@ -201,7 +201,7 @@ def test_split_gives_each_side_a_file_and_respects_zero():
 
 def test_core_modules_import_without_bpy():
     code = ("import sys; sys.modules['bpy'] = None; sys.modules['mathutils'] = None\n"
-            "import pipeline.core.assets, pipeline.core.materials, pipeline.core.user_meshes\n")
+            "import pipeline.core.scene.assets, pipeline.core.scene.materials, pipeline.core.scene.user_meshes\n")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     subprocess.run([sys.executable, "-c", code], cwd=root, check=True)
 
@@ -216,7 +216,7 @@ def test_user_names_stay_unique_when_stems_repeat(tmp_path):
 
 
 def test_the_same_shape_under_other_names_and_formats_stays_in_one_split(tmp_path):
-    from pipeline.core.user_meshes import geometry_signature, same_geometry
+    from pipeline.core.scene.user_meshes import geometry_signature, same_geometry
 
     milk = trimesh.creation.revolve([(0, 0), (0.035, 0), (0.035, 0.15), (0.012, 0.19), (0, 0.19)], sections=28)
     milk.export(tmp_path / "milk.stl")
@@ -246,7 +246,7 @@ def test_the_same_shape_under_other_names_and_formats_stays_in_one_split(tmp_pat
 def test_check_finds_one_shape_in_both_splits(tmp_path):
     import json
 
-    from pipeline.core.checks import check_disjoint_geometry, load_dataset
+    from pipeline.core.checks.checks import check_disjoint_geometry, load_dataset
 
     (tmp_path / "meshes").mkdir()
     (tmp_path / "annotations").mkdir()
@@ -303,7 +303,7 @@ def test_own_looks_are_read_from_mtl_gltf_and_ply(tmp_path):
             assert look.uv is not None and look.uv.shape == (len(loaded[rel].mesh.vertices), 2)
             assert np.array_equal(tex[0, 0, :3], rgb), rel
         else:
-            from pipeline.core.materials import srgb_to_linear
+            from pipeline.core.scene.materials import srgb_to_linear
             assert look.vertex_colors.shape == (len(loaded[rel].mesh.vertices), 4)
             assert np.allclose(look.vertex_colors[0, :3], srgb_to_linear(np.array(rgb) / 255.0), atol=1e-6)
     assert loaded["parts/bottle.glb"].look.roughness == pytest.approx(0.6)
@@ -379,9 +379,9 @@ def test_each_mesh_warning_prints_once_as_one_line(tmp_path):
     trimesh.creation.icosphere(radius=0.04).export(tmp_path / "ball.stl")
     (tmp_path / "broken.obj").write_text("this is not a mesh\n")
     code = ("import sys; sys.modules['bpy'] = None\n"
-            "from pipeline.core.user_meshes import show_mesh_warnings_plainly\n"
-            "from pipeline.core.assets import build_library\n"
-            "from pipeline.core.config import ObjectsConfig\n"
+            "from pipeline.core.scene.user_meshes import show_mesh_warnings_plainly\n"
+            "from pipeline.core.scene.assets import build_library\n"
+            "from pipeline.core.config.config import ObjectsConfig\n"
             "show_mesh_warnings_plainly()\n"
             f"cfg = ObjectsConfig(families=(), mesh_dir={str(tmp_path)!r}, val_fraction=0.5)\n"
             "print(len(build_library(cfg, 0, 'train')) + len(build_library(cfg, 0, 'val')))\n")
@@ -393,8 +393,8 @@ def test_each_mesh_warning_prints_once_as_one_line(tmp_path):
 
 
 def test_masses_come_from_volume_and_the_material_density():
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.sampling import sample_scene
 
     cereal = trimesh.creation.box((0.30, 0.20, 0.07))  # a real cereal box: 4.2 litres of mostly air
     can = trimesh.creation.cylinder(radius=0.033, height=0.115)  # a 400 ml food can, full
@@ -410,8 +410,8 @@ def test_masses_come_from_volume_and_the_material_density():
 
 
 def test_scale_jitter_makes_exact_scaled_models(tmp_path):
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.sampling import sample_scene
 
     trimesh.creation.box((0.1, 0.06, 0.04)).export(tmp_path / "block.stl")
     cfg = SceneConfig().replace(objects={"families": [], "mesh_dir": str(tmp_path), "val_fraction": 0.0,
@@ -429,8 +429,8 @@ def test_scale_jitter_makes_exact_scaled_models(tmp_path):
 
 
 def test_largest_first_drop_spawns_the_big_footprints_lowest():
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.sampling import sample_scene
 
     # Flat plates of known footprint: 20 x 20, 10 x 10 and 4 x 4 cm, each 1 cm thick.
     sides = {"big": 0.2, "mid": 0.1, "small": 0.04}
@@ -452,8 +452,8 @@ def test_largest_first_drop_spawns_the_big_footprints_lowest():
 
 
 def test_family_scale_scales_procedural_instances_and_leaves_user_meshes():
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.sampling import sample_scene
 
     box = trimesh.creation.box((0.1, 0.06, 0.04))
     assets = [Asset("box_train_00", "box", "train", box, False, volume_m3=box.volume),
@@ -473,8 +473,8 @@ def test_family_scale_scales_procedural_instances_and_leaves_user_meshes():
 
 
 def test_drop_waves_split_the_drop_order_and_each_spawns_from_the_bottom_layer():
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.sampling import sample_scene
 
     assets = [Asset(f"b{i}", "user", "train", trimesh.creation.box((0.05, 0.04, 0.03)), False) for i in range(3)]
     cfg = SceneConfig().replace(objects={"count": [17, 17]}, lighting={"hdris": []})
@@ -492,8 +492,8 @@ def test_drop_waves_split_the_drop_order_and_each_spawns_from_the_bottom_layer()
 
 
 def test_upright_spawns_stand_on_their_base_turned_about_the_vertical_only():
-    from pipeline.core.config import SceneConfig
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.config.config import SceneConfig
+    from pipeline.core.scene.sampling import sample_scene
 
     assets = [Asset(f"c{i}", "user", "train", trimesh.creation.cylinder(0.03, 0.1), False) for i in range(2)]
     cfg = SceneConfig().replace(objects={"count": [12, 12]}, lighting={"hdris": []})

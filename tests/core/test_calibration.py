@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.core.calibration import load_calibration, parse_calibration_text
-from pipeline.core.config import ConfigError, load_preset
-from pipeline.core.dataset import prepare_output
-from pipeline.core.distortion import (DistortionError, check_lens, distort_image, lens_map, render_canvas,
+from pipeline.core.camera.distortion import (DistortionError, check_lens, distort_image, lens_map, render_canvas,
                                       undistort_normalized)
-from pipeline.core.geometry import (blender_lens, intrinsics, project, rasterize_silhouette, record_distortion)
+from pipeline.core.camera.geometry import (blender_lens, intrinsics, project, rasterize_silhouette, record_distortion)
+from pipeline.core.config.calibration import load_calibration, parse_calibration_text
+from pipeline.core.config.config import ConfigError, load_preset
+from pipeline.core.folder.dataset import prepare_output
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXAMPLES = os.path.join(ROOT, "presets", "calibration")
@@ -269,8 +269,8 @@ def test_resume_refuses_a_calibration_added_to_or_removed_from_a_dataset(tmp_pat
 
 
 def test_the_checker_names_bad_distortion_numbers_and_allows_for_the_resampling():
-    from pipeline.core.checks import _check_image_numbers
-    from pipeline.core.geometry_checks import boundary_px, reprojection_tolerance
+    from pipeline.core.checks.checks import _check_image_numbers
+    from pipeline.core.checks.geometry_checks import boundary_px, reprojection_tolerance
 
     base = {"id": 1, "width": 64, "height": 48}
     good = {**base, "dist_coeffs": [0.1, 0.0, 0.0, 0.0, 0.0], "distortion_applied": True, "label_supersampling": 2}
@@ -285,9 +285,9 @@ def test_the_checker_names_bad_distortion_numbers_and_allows_for_the_resampling(
 def test_vignetting_of_a_calibrated_camera_centres_on_its_principal_point():
     import dataclasses
 
-    from pipeline.core.camera_effects import apply_camera_effects
-    from pipeline.core.config import SensorConfig
-    from pipeline.core.sampling import CameraSpec
+    from pipeline.core.sensors.camera_effects import apply_camera_effects
+    from pipeline.core.config.config import SensorConfig
+    from pipeline.core.scene.sampling import CameraSpec
 
     K1 = ((150.0, 0.0, 40.25), (0.0, 150.0, 70.5), (0.0, 0.0, 1.0))  # well left of and below the centre
     cam = CameraSpec(position=(0, 0, 1), R_world_from_cam=((1, 0, 0), (0, 1, 0), (0, 0, 1)), focal_mm=45.0,
@@ -299,8 +299,8 @@ def test_vignetting_of_a_calibrated_camera_centres_on_its_principal_point():
 
 
 def test_a_calibration_changes_the_lens_and_nothing_else_the_scene_draws(tmp_path):
-    from pipeline.core.assets import build_library
-    from pipeline.core.sampling import sample_scene
+    from pipeline.core.scene.assets import build_library
+    from pipeline.core.scene.sampling import sample_scene
 
     objects = "[objects]\nfamilies = ['box']\nmodels_per_family = 1\ncount = [3, 4]\n"
     plain = tmp_path / "plain.toml"

@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.core.camera_effects import (apply_camera_effects, circle_of_confusion_px, defocus, jpeg_roundtrip,
+from pipeline.core.config.config import Range, SensorConfig
+from pipeline.core.scene.sampling import CameraSpec
+from pipeline.core.sensors.camera_effects import (apply_camera_effects, circle_of_confusion_px, defocus, jpeg_roundtrip,
                                           sensor_noise, srgb_decode, srgb_encode, vignette, white_balance_gains)
-from pipeline.core.config import Range, SensorConfig
-from pipeline.core.sampling import CameraSpec
 
 CAMERA = CameraSpec(position=(0.0, 0.0, 1.0), R_world_from_cam=((1, 0, 0), (0, -1, 0), (0, 0, -1)),
                     focal_mm=32.0, sensor_width_mm=36.0, width=160, height=120)

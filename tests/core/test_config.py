@@ -6,7 +6,7 @@ import tomllib
 
 import pytest
 
-from pipeline.core.config import (ConfigError, IntRange, Range, SceneConfig, config_from_dict,
+from pipeline.core.config.config import (ConfigError, IntRange, Range, SceneConfig, config_from_dict,
                                   config_to_dict, dump_toml, load_preset)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

@@ -1,12 +1,12 @@
-"""The penetration check (pipeline.core.contacts) against depths known in closed form."""
+"""The penetration check (pipeline.core.scene.contacts) against depths known in closed form."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from pipeline.core import contacts
-from pipeline.core.contacts import MeshProbe, find_penetrations
-from pipeline.core.sampling import BinSpec
+from pipeline.core.scene import contacts
+from pipeline.core.scene.contacts import MeshProbe, find_penetrations
+from pipeline.core.scene.sampling import BinSpec
 
 SIZE = np.array([0.10, 0.06, 0.04])
 

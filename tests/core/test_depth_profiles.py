@@ -7,10 +7,10 @@ import pytest
 
 from support import ROOT
 
-from pipeline.core.config import ConfigError, SceneConfig, config_from_dict, dump_toml, load_preset
-from pipeline.core.depth_profiles import (BUILTIN_PROFILES, DEFAULT_PROFILE, load_profile, profile_for,
+from pipeline.core.config.config import ConfigError, SceneConfig, config_from_dict, dump_toml, load_preset
+from pipeline.core.config.depth_profiles import (BUILTIN_PROFILES, DEFAULT_PROFILE, load_profile, profile_for,
                                           profile_record)
-from pipeline.core.depth_sensor import decode_sensor_depth, sensor_depth_png, sensor_record
+from pipeline.core.sensors.depth_sensor import decode_sensor_depth, sensor_depth_png, sensor_record
 
 import numpy as np
 import tomllib
@@ -84,7 +84,7 @@ def test_bad_sections_are_config_errors_naming_the_key(section, expected):
 
 
 def test_active_stereo_is_refused_until_this_build_has_it(tmp_path):
-    from pipeline.core.depth_profiles import AVAILABLE_KINDS
+    from pipeline.core.config.depth_profiles import AVAILABLE_KINDS
     if "active_stereo" in AVAILABLE_KINDS:
         pytest.skip("this build simulates active stereo")
     preset = tmp_path / "stereo.toml"
@@ -104,7 +104,7 @@ def test_sensor_depth_png_keeps_units_and_zero_invalid():
 
 
 def test_a_resume_refuses_a_changed_user_profile_file(tmp_path):
-    from pipeline.core import dataset, lock
+    from pipeline.core.folder import dataset, lock
 
     prof = tmp_path / "cell.toml"
     prof.write_text('kind = "tof"\ntof_noise_floor_m = 0.001\ntof_noise_1m_m = 0.002\n')

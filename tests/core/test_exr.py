@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.core.exr import ExrError, read_exr
+from pipeline.core.sensors.exr import ExrError, read_exr
 
 OpenEXR = pytest.importorskip("OpenEXR")
 
@@ -15,7 +15,7 @@ def channels(rng, h=37, w=29):
 
 @pytest.mark.parametrize("compression", ["NO_COMPRESSION", "ZIPS_COMPRESSION", "ZIP_COMPRESSION"])
 def test_single_and_multi_part_files_read_back_exactly(tmp_path, compression, monkeypatch):
-    import pipeline.core.exr as exr
+    import pipeline.core.sensors.exr as exr
 
     fast = []
     real = exr._uncompressed_rows

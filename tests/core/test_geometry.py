@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.core.geometry import (intrinsics, look_down_rotation, project, quaternion_to_matrix,
+from pipeline.core.camera.geometry import (intrinsics, look_down_rotation, project, quaternion_to_matrix,
                                     random_quaternion, rasterize_silhouette, world_to_camera)
 
 
@@ -49,7 +49,7 @@ def test_rasterised_sphere_area_matches_its_projected_disc():
 
 
 def test_pixel_box_bounds_the_rasterised_silhouette_and_clips_to_the_image():
-    from pipeline.core.geometry import pixel_box
+    from pipeline.core.camera.geometry import pixel_box
 
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
     K = intrinsics(35, 36, 120, 90)

@@ -88,7 +88,7 @@ def cycles(graph: dict) -> list[list[str]]:
 def test_the_cycle_finder_sees_function_level_imports(tmp_path):
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert cycles(graph) == [["a", "b", "c"]]
-    assert "pipeline.core.config" in import_graph(("pipeline",))["pipeline.core.dataset"]
+    assert "pipeline.core.config.config" in import_graph(("pipeline",))["pipeline.core.folder.dataset"]
     # generate.py imports the Blender layer only inside functions: those edges count.
     assert "pipeline.blender.passes" in import_graph(("pipeline",))["pipeline.generate"]
     # train.fit imports the training engine only inside main: that edge counts too.

@@ -6,12 +6,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.core.assets import PRINTED_FAMILIES, build_library, print_surface
-from pipeline.core.config import FAMILIES, ObjectsConfig, SceneConfig
-from pipeline.core.labels import design_label, ean13_digits, ean13_modules
-from pipeline.core.materials import model_label
-from pipeline.core.sampling import sample_scene
-from pipeline.core.unwrap import texel_aspect
+from pipeline.core.config.config import FAMILIES, ObjectsConfig, SceneConfig
+from pipeline.core.scene.assets import PRINTED_FAMILIES, build_library, print_surface
+from pipeline.core.scene.labels import design_label, ean13_digits, ean13_modules
+from pipeline.core.scene.materials import model_label
+from pipeline.core.scene.sampling import sample_scene
+from pipeline.core.scene.unwrap import texel_aspect
 
 CFG = ObjectsConfig(families=FAMILIES, models_per_family=1)
 TRAIN = {a.family: a for a in build_library(CFG, 0, "train")}

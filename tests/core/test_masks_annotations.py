@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
-from pipeline.core.annotations import ObjectFacts, build_annotations, build_coco, build_image_record
-from pipeline.core.masks import derive_masks, occluders
-from pipeline.core.rle import decode_rle, encode_rle, mask_bbox, polygons_to_rle, rle_area
+from pipeline.core.annotation.annotations import ObjectFacts, build_annotations, build_coco, build_image_record
+from pipeline.core.annotation.masks import derive_masks, occluders
+from pipeline.core.annotation.rle import decode_rle, encode_rle, mask_bbox, polygons_to_rle, rle_area
 from support import uncompressed_rle
 
 
@@ -98,7 +98,7 @@ def test_bin_pixels_count_as_occlusion_by_the_bin():
 
 
 def test_depth_order_puts_occluders_first_even_when_their_centre_is_deeper():
-    from pipeline.core.annotations import depth_order
+    from pipeline.core.annotation.annotations import depth_order
 
     # A long bottle (centre deep) lies over a small box whose centre is nearer the camera.
     assert depth_order({1: 0.95, 2: 0.90}, {2: [1]}) == {1: 1, 2: 2}
@@ -112,7 +112,7 @@ def test_depth_order_puts_occluders_first_even_when_their_centre_is_deeper():
 def test_the_writers_annotation_keys_are_exactly_the_checkers_known_set():
     from dataclasses import replace
 
-    from pipeline.core.annotations import ANNOTATION_KEYS
+    from pipeline.core.annotation.annotations import ANNOTATION_KEYS
 
     ids, amodal, keys = scene_two_boxes()
     masks = derive_masks(ids, amodal, keys)

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from pipeline.core.assets import build_library
-from pipeline.core.config import FAMILIES, MATERIAL_KINDS, ObjectsConfig
-from pipeline.core.materials import (MATERIAL_SPEC_KINDS, Band, MaterialSpec, sample_bin_material,
+from pipeline.core.config.config import FAMILIES, MATERIAL_KINDS, ObjectsConfig
+from pipeline.core.scene.assets import build_library
+from pipeline.core.scene.materials import (MATERIAL_SPEC_KINDS, Band, MaterialSpec, sample_bin_material,
                                      sample_material, srgb_to_linear)
 
 LIB = {a.family: a for a in build_library(ObjectsConfig(families=FAMILIES, models_per_family=1), 0, "train")}

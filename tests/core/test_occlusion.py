@@ -1,4 +1,4 @@
-"""One occlusion rule (pipeline/core/occlusion.py): the record writers, the checker's histogram,
+"""One occlusion rule (pipeline/core/annotation/occlusion.py): the record writers, the checker's histogram,
 the converters, the trainer's metrics, the predictor and the benchmark give the same masks the
 same rate and the same bin, at the bin edges too (REFERENCE.md sections 1 and 3)."""
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from benchmarks.occlusion_model import shares
-from pipeline.core import occlusion
-from pipeline.core.checks import check_dataset, check_occlusion_rate
-from pipeline.core.convert import to_cocoa_cls, to_cocoa_regions
-from pipeline.core.dataset import load_dataset
-from pipeline.core.masks import ObjectMasks
+from pipeline.core.annotation import occlusion
+from pipeline.core.annotation.masks import ObjectMasks
+from pipeline.core.checks.checks import check_dataset, check_occlusion_rate
+from pipeline.core.folder.dataset import load_dataset
+from pipeline.core.formats.convert import to_cocoa_cls, to_cocoa_regions
 from train import metrics
 
 H, W = 40, 50

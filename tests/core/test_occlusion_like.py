@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
-from pipeline.core.occlusion import OCCLUSION_BINS, dataset_bin, mask_fields, occlusion_rate
-from pipeline.core.occlusion_like import distribution_from_file, shares_from_rates
-from pipeline.core.strict_toml import ConfigError
+from pipeline.core.annotation.occlusion import OCCLUSION_BINS, dataset_bin, mask_fields, occlusion_rate
+from pipeline.core.config.strict_toml import ConfigError
+from pipeline.core.targets.occlusion_like import distribution_from_file, shares_from_rates
 
 
 def _write(path, data):
@@ -147,7 +147,7 @@ def test_bad_files_are_refused_naming_the_flag_and_file(tmp_path):
 @pytest.mark.parametrize("target", ["kins", "c2f-kins", "cocoa-cls", "c2f-cocoa", "cocoa-regions", "vitaseg", "bop"])
 def test_converted_folders_give_the_source_distribution_once(quick_dataset, tmp_path, target):
     """A folder ``pipeline.convert`` wrote reads as its source dataset: every instance, once."""
-    from pipeline.core.convert_targets import convert_dataset
+    from pipeline.core.formats.convert_targets import convert_dataset
 
     source = distribution_from_file(str(quick_dataset))
     out = str(tmp_path / target)

@@ -5,11 +5,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.core.config import ConfigError, SceneConfig, config_from_dict, config_to_dict, dump_toml
-from pipeline.core.occlusion import dataset_bin_counts
-from pipeline.core.occlusion_target import (bin_counts, choose_group, deviations, largest_gap, miss_line, predict,
+from pipeline.core.annotation.occlusion import dataset_bin_counts
+from pipeline.core.config.config import ConfigError, SceneConfig, config_from_dict, config_to_dict, dump_toml
+from pipeline.core.scene.plan import calibration_drops, candidate_jobs, group_choices, group_drops, plan_images, shard_jobs
+from pipeline.core.targets.occlusion_target import (bin_counts, choose_group, deviations, largest_gap, miss_line, predict,
                                             refusal, shares_of)
-from pipeline.core.plan import calibration_drops, candidate_jobs, group_choices, group_drops, plan_images, shard_jobs
 
 PAPER = (43.50, 33.69, 22.81)
 
@@ -120,7 +120,7 @@ def test_the_prediction_matches_what_fresh_groups_reach_and_refuses_the_unreacha
 
 
 def test_layers_count_what_lies_in_front_and_cycles_do_not_pile_up():
-    from pipeline.core.occlusion_effects import image_stats, summarize
+    from pipeline.core.targets.occlusion_effects import image_stats, summarize
 
     # 1 hides 2, 2 hides 3; 4 and 5 hide each other (the depth order puts 4 in front).
     anns = [{"id": 1, "order": 1, "occluded_by": [], "family": "can", "visible_area": 10},

@@ -4,7 +4,7 @@ histogram's legend clear of its bars."""
 import numpy as np
 from PIL import Image, ImageDraw
 
-from pipeline.core.pictures import (draw_labels, font, label_point, label_size, occlusion_histogram, overlay_image,
+from pipeline.core.checks.pictures import (draw_labels, font, label_point, label_size, occlusion_histogram, overlay_image,
                                     text_height)
 
 

@@ -1,18 +1,18 @@
-"""pipeline.core.quiet: Blender's C-level noise is dropped around a call, everything else kept."""
+"""pipeline.core.run.quiet: Blender's C-level noise is dropped around a call, everything else kept."""
 
 import subprocess
 import sys
 import textwrap
 
 from support import ROOT
-from pipeline.core.quiet import is_noise
+from pipeline.core.run.quiet import is_noise
 
 # A child that prints through the C library (as Blender's C code does), through os.write and
 # through Python, inside blender_quiet, on both descriptors.
 CHILD = textwrap.dedent("""
     import ctypes, os, sys
     sys.path.insert(0, {root!r})
-    from pipeline.core.quiet import blender_quiet, set_verbose
+    from pipeline.core.run.quiet import blender_quiet, set_verbose
     set_verbose({verbose})
     libc = ctypes.CDLL(None)
     print("before", flush=True)

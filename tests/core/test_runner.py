@@ -9,8 +9,8 @@ import tomllib
 
 import pytest
 
-from pipeline.core import runner
-from pipeline.core.config import ConfigError
+from pipeline.core.base import runner
+from pipeline.core.config.config import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.core.shading import face_normals, shade_mesh
-from pipeline.core.user_meshes import load_user_meshes
+from pipeline.core.scene.shading import face_normals, shade_mesh
+from pipeline.core.scene.user_meshes import load_user_meshes
 
 
 def _degrees(a, b):

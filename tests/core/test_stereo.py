@@ -1,4 +1,4 @@
-"""The pure half of active stereo (pipeline/core/stereo.py), on synthetic image pairs whose
+"""The pure half of active stereo (pipeline/core/sensors/stereo.py), on synthetic image pairs whose
 true disparity and depth are known by construction."""
 
 import types
@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.core.stereo import (StereoRig, disparity_to_depth, dot_pattern, expose_ir, ir_window,
+from pipeline.core.sensors.stereo import (StereoRig, disparity_to_depth, dot_pattern, expose_ir, ir_window,
                                   match_disparity, plane_fit_rms, refine_subpixel, register_to_rgb,
                                   rig_from_profile, window_intrinsics)
 

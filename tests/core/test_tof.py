@@ -6,8 +6,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.core.depth_profiles import BUILTIN_PROFILES
-from pipeline.core.tof import ToFSurfaces, pixel_rays, simulate_tof, tof_noise_sigma_m
+from pipeline.core.config.depth_profiles import BUILTIN_PROFILES
+from pipeline.core.sensors.tof import ToFSurfaces, pixel_rays, simulate_tof, tof_noise_sigma_m
 
 AK = BUILTIN_PROFILES["azure_kinect_nfov_unbinned"]
 W, H = 160, 120

@@ -7,9 +7,9 @@ import os
 
 import pytest
 
-from pipeline.core.assets import build_library
-from pipeline.core.config import IntRange, load_preset
-from pipeline.core.user_meshes import geometry_signature, same_geometry
+from pipeline.core.config.config import IntRange, load_preset
+from pipeline.core.scene.assets import build_library
+from pipeline.core.scene.user_meshes import geometry_signature, same_geometry
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PRESETS = ("vita_simdata.toml", "vita_simdata_slim.toml")

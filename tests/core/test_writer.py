@@ -3,8 +3,8 @@
 import os
 import stat
 
-from pipeline.core.fileio import TMP_PREFIX, atomic_write
-from pipeline.core.writer import remove_stray_temporaries
+from pipeline.core.base.fileio import TMP_PREFIX, atomic_write
+from pipeline.core.folder.writer import remove_stray_temporaries
 
 
 def test_atomic_write_replaces_whole_files_with_the_umask_permissions(tmp_path):

@@ -35,6 +35,6 @@ def dataset_root(request):
 @pytest.fixture(scope="session")
 def dataset_view(dataset_root):
     """The dataset loaded once for every check."""
-    from pipeline.core.checks import load_dataset
+    from pipeline.core.checks.checks import load_dataset
 
     return load_dataset(dataset_root)

@@ -1,6 +1,6 @@
-"""One test per dataset check (``pipeline.core.checks.CHECKS``); each failure lists every violation."""
+"""One test per dataset check (``pipeline.core.checks.checks.CHECKS``); each failure lists every violation."""
 
-from pipeline.core import checks
+from pipeline.core.checks import checks
 
 
 def _assert_clean(violations):

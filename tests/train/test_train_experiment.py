@@ -11,7 +11,7 @@ import pytest
 import torch
 from PIL import Image
 
-from pipeline.core.runner import run as run_command
+from pipeline.core.base.runner import run as run_command
 from train.config import config_from_dict, dump_toml
 from train.errors import InputError
 
@@ -167,7 +167,7 @@ def test_the_runner_maps_only_bad_input_to_2(capsys):
     assert run_command(bug, what="training") == 1  # a failure: its traceback, then one line
     err = capsys.readouterr().err
     assert "Traceback" in err and err.splitlines()[-1] == "error: training failed: KeyError: 'a key deep in training'"
-    code = ("from pipeline.core.runner import run\ndef main(argv):\n    raise ValueError('shape mismatch deep in training')\n"
+    code = ("from pipeline.core.base.runner import run\ndef main(argv):\n    raise ValueError('shape mismatch deep in training')\n"
             "raise SystemExit(run(main))")
     proc = run("-c", code)
     assert proc.returncode == 1 and "Traceback" in proc.stderr and "shape mismatch deep in training" in proc.stderr

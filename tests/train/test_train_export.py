@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.core.runner import run as run_command
+from pipeline.core.base.runner import run as run_command
 from support import image_instances
 from train import fit
 from train.config import dump_toml
@@ -162,7 +162,7 @@ def test_predictor_backends_share_one_api(exported, tiny_root):
     assert [r["area"] for r in records] == [int(m.sum()) for m in got.amodal]
     assert all(r["visible_area"] == int(v.sum()) for r, v in zip(records, visible))
     assert {"segmentation", "visible_mask", "occluded_mask", "inmodal_seg", "occlude_rate"} <= set(records[0])
-    from pipeline.core.rle import decode_rle
+    from pipeline.core.annotation.rle import decode_rle
 
     assert np.array_equal(decode_rle(records[0]["occluded_mask"]), got.occluded[0])
     with pytest.raises(ValueError, match="ONNX model; it runs with backend onnxruntime"):

@@ -13,7 +13,7 @@ import shutil
 import pytest
 import torch
 
-from pipeline.core.runner import run
+from pipeline.core.base.runner import run
 from train import evaluate, export, fit, predict
 from train import experiment
 from train.checkpoint import load_checkpoint

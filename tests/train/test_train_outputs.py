@@ -2,7 +2,7 @@
 dataset folder's file it did not make, without ``--force`` (issue 35): each is refused in one
 line, exit 2, before any work, and the file stays byte-identical.
 
-The guard is ``pipeline.core.runner.check_output_file`` / ``check_output_folder``; inputs are
+The guard is ``pipeline.core.base.runner.check_output_file`` / ``check_output_folder``; inputs are
 compared as files, so a symlink or a hard link to an input is that input.
 """
 
@@ -13,8 +13,8 @@ import shutil
 import pytest
 import torch
 
-from pipeline.core import runner
-from pipeline.core.runner import run
+from pipeline.core.base import runner
+from pipeline.core.base.runner import run
 from train import evaluate, experiment, export, fit, predict
 from train.config import config_from_dict, dump_toml
 from train.data import toy

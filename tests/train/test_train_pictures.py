@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.core.runner import run
+from pipeline.core.base.runner import run
 from train import evaluate, predict
 from train.data import read_rgb
 from train.data.picture import MAX_PIXELS, MAX_SIDE

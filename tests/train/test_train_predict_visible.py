@@ -12,7 +12,7 @@ import pytest
 from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 
-from pipeline.core.rle import encode_rle
+from pipeline.core.annotation.rle import encode_rle
 from train import fit
 from train.config import config_from_dict, dump_toml
 from train.errors import InputError
@@ -91,7 +91,7 @@ def test_visible_masks_from_a_results_file_in_amodal_results_out(model, tiny_roo
 
 @pytest.mark.slow  # make test-fast's 5-minute budget (README 'Tests'); make test runs it
 def test_yolo_text_predictions_in(model, tiny_root, tmp_path):
-    from pipeline.core.yolo import label_line, mask_to_yolo_polygon
+    from pipeline.core.formats.yolo import label_line, mask_to_yolo_polygon
 
     ann = tiny_root / "annotations" / "val.json"
     gt = COCO(str(ann))
@@ -234,7 +234,7 @@ def test_the_docs_lines_making_visible_masks_run(tiny_root, tmp_path, monkeypatc
 
 @pytest.mark.parametrize("threshold", ["1.5", "-0.1", "nan"])
 def test_a_score_threshold_outside_0_1_is_refused(threshold, model, tiny_root, tmp_path, capsys):
-    from pipeline.core.runner import run as run_command
+    from pipeline.core.base.runner import run as run_command
     from train import predict
 
     code = run_command(predict.main, ["--checkpoint", str(model), "--data", str(tiny_root), "--score-threshold",

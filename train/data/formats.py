@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.fileio import read_json
+from pipeline.core.base.fileio import read_json
 
 from ..errors import InputError, MissingInput
 from .picture import check_entry_size

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from pipeline.core.occlusion import mask_fields
-from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, command
+from pipeline.core.annotation.occlusion import mask_fields
+from pipeline.core.base.runner import ArgumentParser, BadInput, check_output_folder, command
 
 from .picture import MAX_SIDE
 
@@ -195,7 +195,7 @@ def export_toy_dataset(
 
 def is_toy_set(path) -> bool:
     """Whether dataset folder ``path`` is a toy set this module wrote (it may be written again)."""
-    from pipeline.core.fileio import read_json
+    from pipeline.core.base.fileio import read_json
 
     try:
         info = read_json(str(Path(path) / "annotations" / "train.json")).get("info", {})
