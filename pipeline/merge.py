@@ -21,17 +21,17 @@ import json
 import os
 import sys
 
-from .core import writer
-from .core.config import ConfigError, SceneConfig, config_to_dict
-from .core.dataset import prepare_output, read_dataset_config
-from .core.fileio import TMP_PREFIX, atomic_write, read_json, sha256_file
-from .core.fingerprint import fingerprint_changes, read_fingerprint
-from .core.layout import SPLITS, record_ids, record_path
-from .core.lock import hold_folder
-from .core.occlusion_report import report_reached
+from .core.base.fileio import TMP_PREFIX, atomic_write, read_json, sha256_file
+from .core.base.runner import ArgumentParser, Failed, run
+from .core.config.config import ConfigError, SceneConfig, config_to_dict
+from .core.folder import writer
+from .core.folder.dataset import prepare_output, read_dataset_config
+from .core.folder.fingerprint import fingerprint_changes, read_fingerprint
+from .core.folder.layout import SPLITS, record_ids, record_path
+from .core.folder.lock import hold_folder
+from .core.scene.plan import plan_images
+from .core.targets.occlusion_report import report_reached
 from .occlusion_run import dataset_counts
-from .core.plan import plan_images
-from .core.runner import ArgumentParser, Failed, run
 
 __all__ = ["MergeError", "IncompleteDataset", "merge_shards", "run_merge", "main"]
 
@@ -245,7 +245,7 @@ def run_merge(out_dir: str, shards: list[str], allow_partial: bool = False) -> i
 
 
 def main(argv=None) -> int:
-    """The merge command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The merge command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_merge, argv, what="merging")
 
 

@@ -36,7 +36,7 @@ def test_toy_export_reads_through_pycocotools(tiny_root):
 def test_a_toy_write_that_fails_part_way_leaves_no_partial_or_stale_split_file(tmp_path, monkeypatch):
     """The serializer fails on the last split's last instance, after every image was replaced: no
     half-written file, no temporary, and no split file beside images it does not describe."""
-    from pipeline.core.fileio import TMP_PREFIX, read_json
+    from pipeline.core.base.fileio import TMP_PREFIX, read_json
     from train.data import toy
 
     out = toy.export_toy_dataset(tmp_path / "set", {"train": 3, "val": 2}, seed=1, size=32)

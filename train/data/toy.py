@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from pipeline.core.fileio import atomic_write, read_json, write_json
-from pipeline.core.occlusion import mask_fields
-from pipeline.core.runner import ArgumentParser, BadInput, check_output_folder, command
+from pipeline.core.annotation.occlusion import mask_fields
+from pipeline.core.base.fileio import atomic_write, read_json, write_json
+from pipeline.core.base.runner import ArgumentParser, BadInput, check_output_folder, command
 
 from .picture import MAX_SIDE
 
