@@ -54,7 +54,7 @@ def plane_scene(distance_m: float):
     RGB camera's spec (640 x 480, 32 mm on 36 mm, straight down from ``distance_m``)."""
     import bpy
 
-    from pipeline.core.sampling import CameraSpec
+    from pipeline.core.scene.sampling import CameraSpec
 
     scene = bpy.data.scenes.new(f"stereo_plane_{distance_m:.2f}")
     me = bpy.data.meshes.new("plane")
@@ -91,7 +91,7 @@ def measure(profile, distance_m: float, samples: int, cfg, seed: int = 0) -> dic
     import bpy
 
     from pipeline.blender.ir_stereo import render_active_stereo
-    from pipeline.core.stereo import disparity_to_depth, plane_fit_rms, rig_from_profile
+    from pipeline.core.sensors.stereo import disparity_to_depth, plane_fit_rms, rig_from_profile
 
     scene, spec = plane_scene(distance_m)
     try:
@@ -128,8 +128,8 @@ def main(argv=None) -> int:
     import dataclasses
 
     from pipeline.blender.ir_stereo import IR_SAMPLES
-    from pipeline.core import depth_profiles
-    from pipeline.core.config import SceneConfig
+    from pipeline.core.config import depth_profiles
+    from pipeline.core.config.config import SceneConfig
 
     base = SceneConfig()
     samples = args.samples or IR_SAMPLES

@@ -5,7 +5,8 @@
 Prints the images and instances per split and the occlusion-rate distribution in the
 paper's bins (for a dataset rendered with ``occlusion.target``: target, reached and
 difference per bin, a miss flagged, and the choice's side effects against untargeted), writes overlays, a contact sheet and a histogram (default ``DIR/check/``),
-then lists every violation. Exit status: 0 clean, 1 violations, 2 bad input: no readable
+then lists every violation. Exit status: 0 clean, 1 violations or a whole dataset that misses
+its occlusion target by more than ``occlusion.tolerance`` (``MISSED``), 2 bad input: no readable
 folder, a folder that is no dataset of this studio (a BOP or YOLO folder is named as such),
 a bad flag, or pictures that cannot be written (the data's verdict is printed first). A folder
 ``pipeline.convert`` wrote is checked against its manifest instead (0 as written, 1 changed).
@@ -17,13 +18,13 @@ import argparse
 import os
 import sys
 
-from .core.checks import CHECKS, Report, check_dataset, load_dataset
-from .core.occlusion import OCCLUSION_BINS
-from .core.runner import ArgumentParser, BadInput, MissingInput, run
+from .core.annotation.occlusion import OCCLUSION_BINS
+from .core.base.runner import ArgumentParser, BadInput, MissingInput, run
+from .core.checks.checks import CHECKS, Report, check_dataset, load_dataset
 
 __all__ = ["build_parser", "format_report", "foreign_format", "main"]
 
-# What a rendered dataset folder holds at least one of (``pipeline/core/layout.py``); a broken
+# What a rendered dataset folder holds at least one of (``pipeline/core/folder/layout.py``); a broken
 # dataset still has some, a folder with none of them is something else.
 _OURS = ("config.toml", "records", "annotations", "fingerprint.json", "shards")
 
@@ -31,7 +32,7 @@ _OURS = ("config.toml", "records", "annotations", "fingerprint.json", "shards")
 def foreign_format(folder: str) -> tuple[str, list[str]] | None:
     """(format, [the files that show it]) for a folder that holds no dataset of this studio but
     a ``pipeline.convert`` target's layout (BOP, YOLO, COCOA, KINS ...); None otherwise."""
-    from .core.convert_targets import TARGETS
+    from .core.formats.convert_targets import TARGETS
 
     markers = {"bop": ["camera.json", "models/models_info.json"], "yolo-seg": ["data.yaml", "labels/"]}
     for name, target in TARGETS.items():
@@ -112,30 +113,32 @@ def format_report(report: Report) -> str:
     return "\n".join(lines)
 
 
-def _print_occlusion_target(root: str) -> None:
-    """The dataset's own occlusion target against what it reached (nothing without one; a
-    config.toml that does not read is a violation the checks name)."""
-    from .core.config import ConfigError
-    from .core.dataset import read_dataset_config
-    from .core.occlusion_report import target_report
+def _print_occlusion_target(root: str) -> bool:
+    """Print the dataset's own occlusion target against what it reached (nothing without one; a
+    config.toml that does not read is a violation the checks name); returns whether the whole
+    dataset missed it."""
+    from .core.config.config import ConfigError
+    from .core.folder.dataset import read_dataset_config
+    from .core.targets.occlusion_report import target_report
 
     try:
         cfg, _ = read_dataset_config(root, paths_must_exist=False)
     except ConfigError:
-        return
-    lines = target_report(load_dataset(root), cfg)
+        return False
+    lines, missed = target_report(load_dataset(root), cfg)
     if lines:
         print("\n" + "\n".join(lines))
+    return missed
 
 
 def main(argv=None) -> int:
-    """The checker's command; returns its exit code (``pipeline.core.runner``'s table)."""
+    """The checker's command; returns its exit code (``pipeline.core.base.runner``'s table)."""
     return run(_check, argv, what="checking")
 
 
 def _check_converted(root: str, target: str) -> int:
     """Check a folder ``pipeline.convert`` wrote against its manifest: 0 when every file is as written, 1 otherwise."""
-    from .core.convert_manifest import MANIFEST_NAME, check_converted
+    from .core.formats.convert_manifest import MANIFEST_NAME, check_converted
 
     print(f"converted folder {root}: found a {target} folder written by python -m pipeline.convert; "
           f"checking every file it wrote against {MANIFEST_NAME}")
@@ -167,7 +170,7 @@ def _check(argv) -> int:
     if not os.access(root, os.R_OK | os.X_OK):
         raise BadInput(f"dataset folder is not readable: {root}")
     if not any(os.path.exists(os.path.join(root, name)) for name in _OURS):
-        from .core.convert_manifest import converted_target
+        from .core.formats.convert_manifest import converted_target
 
         if converted_target(root) is not None:
             return _check_converted(root, converted_target(root))
@@ -180,10 +183,10 @@ def _check(argv) -> int:
     print(format_report(report))
     if target is not None:
         print(format_target(report, target))
-    _print_occlusion_target(root)
+    missed = _print_occlusion_target(root)
     pictures_failed = None
     if not args.no_pictures:
-        from .core.pictures import write_pictures
+        from .core.checks.pictures import write_pictures
 
         out = args.pictures or os.path.join(root, "check")
         try:
@@ -206,6 +209,9 @@ def _check(argv) -> int:
             print("\nno violations in the data, but the pictures were not written (see the error)")
             print(pictures_failed, file=sys.stderr)
             return 2
+        if missed:
+            print("\nno violations in the data, but it misses its occlusion.target (MISSED above)")
+            return 1
         print("\nno violations")
         return 0
     vs = report.all_violations
