@@ -190,3 +190,15 @@ def test_a_kins_mask_that_cannot_be_counted_is_refused_naming_it(tmp_path, name,
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                           cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     assert proc.returncode == 0 and f"--occlusion-like {path}: {expected}" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_a_folder_with_a_damaged_annotation_file_is_refused_naming_it(tmp_path):
+    """A dataset folder whose val.json was cut: its distribution was read from train.json alone."""
+    rate = lambda r: {"id": 1, "image_id": 1, "occlude_rate": r, "occluded_rate": r, "inmodal_seg": {}, "area": 4}  # noqa: E731
+    _write(tmp_path / "set" / "annotations" / "train.json", {"annotations": [rate(0.1)]})
+    val = _write(tmp_path / "set" / "annotations" / "val.json", {"annotations": [rate(0.9)]})
+    assert distribution_from_file(str(tmp_path / "set")).shares == pytest.approx((50.0, 0.0, 50.0))
+    with open(val, "r+") as fh:
+        fh.truncate(30)
+    with pytest.raises(ConfigError, match=rf"--occlusion-like {val}: cannot be read as JSON .*every \.json file"):
+        distribution_from_file(str(tmp_path / "set"))

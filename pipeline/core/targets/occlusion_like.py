@@ -297,8 +297,8 @@ def _rates_from_folder(folder: str, what: str):
         seen.add(digest)
         try:
             data = read_json(p)
-        except ValueError:
-            continue  # not JSON: not one of the annotation files
+        except ValueError as exc:  # a cut split file left out would change the distribution unseen
+            raise ConfigError(f"{what} {exc}; every .json file of the folder must read") from None
         if not isinstance(data, dict) or not isinstance(data.get("annotations"), list) or not data["annotations"]:
             continue
         try:
