@@ -202,3 +202,15 @@ def test_a_folder_with_a_damaged_annotation_file_is_refused_naming_it(tmp_path):
         fh.truncate(30)
     with pytest.raises(ConfigError, match=rf"--occlusion-like {val}: cannot be read as JSON .*every \.json file"):
         distribution_from_file(str(tmp_path / "set"))
+
+
+@pytest.mark.parametrize("gt_info,expected", [
+    ({"0": [{"visib_fract": 1.7, "px_count_all": 10}]}, "image 0 gt 0 has an occlusion rate 1.7"),
+    ({"0": [{"px_count_all": 10}]}, "image 0 gt 0 has no 'visib_fract'"),
+    ({"0": [{"visib_fract": 0.5, "px_count_all": 10}], "1": "x"}, "image 1 has str 'x', not a list of gt entries"),
+], ids=["visib_over_1", "no_visib", "not_a_list"])
+def test_a_bad_bop_scene_gt_info_is_one_message_naming_the_flag_and_file_once(tmp_path, gt_info, expected):
+    info = _write(tmp_path / "bop" / "train_pbr" / "000000" / "scene_gt_info.json", gt_info)
+    with pytest.raises(ConfigError) as err:
+        distribution_from_file(str(tmp_path / "bop"))
+    assert str(err.value).startswith(f"--occlusion-like {info}: {expected}"), str(err.value)

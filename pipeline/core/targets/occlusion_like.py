@@ -267,7 +267,10 @@ def _bop(folder: str, what: str, infos: list):
         if not isinstance(data, dict):
             raise ConfigError(f"{what} {info}: not a BOP scene_gt_info.json (a JSON object per image)")
         for im, gts in sorted(data.items()):
-            for k, gt in enumerate(gts if isinstance(gts, list) else []):
+            if not isinstance(gts, list):
+                raise ConfigError(f"{what} {info}: image {im} has {type(gts).__name__} {gts!r:.40}, not a list of "
+                                  f"gt entries")
+            for k, gt in enumerate(gts):
                 where = f"image {im} gt {k}"
                 if not isinstance(gt, dict) or "visib_fract" not in gt:
                     raise ConfigError(f"{what} {info}: {where} has no 'visib_fract'")
@@ -283,6 +286,8 @@ def _rates_from_folder(folder: str, what: str):
     if infos:
         try:
             rates, skipped = _bop(folder, what, infos)
+        except ConfigError:
+            raise  # names the flag and the file already
         except ValueError as exc:  # read_json's message names the file
             raise ConfigError(f"{what} {exc}") from None
         return "bop", [os.path.relpath(p, folder) for p in infos], rates, skipped
