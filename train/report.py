@@ -32,7 +32,7 @@ from .data import load_annotations, resolve_split
 from .evaluate import format_table
 from .data.crop import crop_box
 from .data.dataset import read_rgb
-from .data.depth import image_depth_m
+from .data.depth import image_depth_m, read_depth_m
 from .logs import plot_curves, read_jsonl
 from .metrics import BINS, iou, occlusion_rate
 from .predictor import Predictor
@@ -200,6 +200,46 @@ def _val_rgb_digests(dataset: Path) -> list:
     return [(im.get("sha256") or {}).get(im["file_name"], im["file_name"]) for im in images]
 
 
+def sensor_depth_stats(dataset: Path, split: str = "val") -> dict | None:
+    """How a split's sensor depth compares with its ideal depth, read as the trainer reads both.
+
+    Over every pixel of the split's images that name a ``depth_sensor_file``: ``invalid_%`` (the
+    sensor gave 0), and where both the sensor and the ideal depth have a value,
+    ``median_error_mm`` (median |sensor - ideal|) and ``over_1cm_%`` (the share of those pixels
+    more than 1 cm off). None when no image names sensor depth.
+    """
+    ann, root = resolve_split(dataset, split)
+    data = load_annotations(ann, root)
+    pixels = invalid = 0
+    errors = []
+    for info in data.images.values():
+        if info.depth_file("sensor") is None or info.depth_scale_mm is None:
+            continue
+        sensor = image_depth_m(info, "sensor")
+        pixels += sensor.size
+        invalid += int((sensor <= 0).sum())
+        if info.depth_file("ideal") is not None:
+            ideal = read_depth_m(info.depth_file("ideal"), info.depth_scale_mm, info.height, info.width)
+            both = (sensor > 0) & (ideal > 0)
+            errors.append(np.abs(sensor[both] - ideal[both]))
+    if not pixels:
+        return None
+    err = np.concatenate(errors) if errors else np.zeros(0)
+    return {"images": sum(1 for i in data.images.values() if i.depth_file("sensor") is not None),
+            "invalid_%": 100.0 * invalid / pixels,
+            "median_error_mm": float(np.median(err)) * 1000.0 if err.size else None,
+            "over_1cm_%": 100.0 * float((err > 0.01).mean()) if err.size else None}
+
+
+def sensor_depth_line(name: str, stats: dict | None) -> str:
+    """One sentence of ``sensor_depth_stats`` for the report."""
+    if stats is None:
+        return f"{name}: no sensor depth"
+    where = (f"median error {stats['median_error_mm']:.1f} mm where valid, {stats['over_1cm_%']:.1f} % of the valid "
+             f"pixels more than 1 cm off" if stats["median_error_mm"] is not None else "no ideal depth to compare with")
+    return f"{name}: {stats['invalid_%']:.1f} % of the pixels invalid, {where}"
+
+
 def depth_table(exp) -> str:
     """RGB, RGB + ideal depth and RGB + sensor depth (per profile), scored on one held-out split."""
     rows, base, first = [], None, exp.variants[0]
@@ -219,6 +259,14 @@ def depth_table(exp) -> str:
                      + " | ".join(_f(r["bins"][b]["mIoU_O"]) for b in BINS) + " |")
     lines.append("| instances per bin, this val split (%) | | | | | "
                  + " | ".join(_f(base["bins"][b]["share"]) for b in BINS) + " |")
+    sensors = [v for v in exp.variants if v.depth == "sensor"]
+    if sensors:
+        lines.append("")
+        lines.append("Sensor depth of the val images against the ideal depth (the trainer's reader, "
+                     "`depth_sensor/` against `depth/`):")
+        lines.append("")
+        lines += [f"- {sensor_depth_line(_sensor_name(v.dataset) or v.profile or 'sensor', sensor_depth_stats(v.dataset))}"
+                  for v in sensors]
     same = {str(v.dataset) for v in exp.variants}
     if len(same) > 1:
         ref = _val_rgb_digests(first.dataset)

@@ -209,6 +209,7 @@ def test_experiment_grows_a_depth_table(depth_root, tiny_root, tmp_path):
         assert f"| {label} | " in table and f"| {model['mIoU_A']:.2f} | {model['mIoU_V']:.2f} | {model['mIoU_O']:.2f} |" in table
         train_dir = out / ("train" if channels == 4 else f"train_{name[5:-5]}")
         assert len(read_torch_file(train_dir / "last.pt")["input_channels"]) == channels
+    assert "Sensor depth of the val images" in table and "% of the pixels invalid" in table  # the sensor row's depth
     assert "## Depth as input" in (rd / "README.md").read_text()
     assert "--depth-inputs none,ideal,sensor" in (rd / "commands.sh").read_text()
     state = json.loads((out / "experiment.json").read_text())["stages"]
@@ -221,3 +222,33 @@ def test_experiment_grows_a_depth_table(depth_root, tiny_root, tmp_path):
         proc = experiment(*args, "--out", str(tmp_path / "refused"))
         assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "refused").exists()
+
+
+def test_sensor_depth_stats_count_invalid_pixels_and_the_error_where_both_have_depth(tmp_path):
+    """The report's per-profile line (invalid share, median error where valid) from known PNGs."""
+    import cv2
+
+    from train.report import sensor_depth_line, sensor_depth_stats
+
+    root = export_toy_dataset(tmp_path / "toy", {"train": 2, "val": 2}, seed=3, size=64, depth=True)
+    images = json.loads((root / "annotations" / "val.json").read_text())["images"]
+    for im in images:
+        scale = im["depth_scale_mm"]
+        ideal = np.full((im["height"], im["width"]), round(500 / scale), np.uint16)
+        ideal[:, :4] = 0  # no ideal depth there (the sensor's value is not compared)
+        sensor = ideal + np.uint16(round(3 / scale))
+        sensor[:16] = 0  # a quarter of the rows invalid
+        sensor[16:20] = ideal[16:20] + np.uint16(round(20 / scale))  # 4 rows 2 cm off
+        sensor[:, :4] = 7
+        cv2.imwrite(str(root / im["depth_file"]), ideal)
+        cv2.imwrite(str(root / im["depth_sensor_file"]), sensor)
+    stats = sensor_depth_stats(root)
+    h, w = images[0]["height"], images[0]["width"]
+    compared = (h - 16) * (w - 4)
+    assert stats["images"] == 2
+    assert stats["invalid_%"] == pytest.approx(100 * 16 * (w - 4) / (h * w))
+    assert stats["median_error_mm"] == pytest.approx(3, abs=images[0]["depth_scale_mm"])
+    assert stats["over_1cm_%"] == pytest.approx(100 * 4 * (w - 4) / compared)
+    line = sensor_depth_line("tof x", stats)
+    assert line.startswith("tof x: ") and f"{stats['invalid_%']:.1f} % of the pixels invalid" in line
+    assert sensor_depth_stats(export_toy_dataset(tmp_path / "rgb", {"train": 1, "val": 1}, seed=3, size=64)) is None
