@@ -1,0 +1,38 @@
+"""A targeted run's saved calibration (``DIR/occlusion.json``) that was damaged or edited before
+a resume is bad input: one ``error:`` line naming the file, exit 2, no traceback.
+
+Found by the hostile pass of issue 35; the fix belongs in ``pipeline/occlusion_run.py``
+(``Chooser.__init__`` reads the file unchecked), see /work/wt/notes/FINDINGS.md. Each case
+fails before any render (the file is read when the run starts), about 10 s each. A saved
+calibration whose config matches but whose pool holds strings, the wrong shape or no drops
+fails the same way (a traceback, exit 1); writing that file needs the run's private
+``_calibration_key``, so it is not a case here.
+"""
+
+import json
+
+import pytest
+
+from support import render_cli
+
+pytestmark = [pytest.mark.blender]
+
+TARGETED = ["--num", "3", "--set", "camera.width_px=64", "--set", "camera.height_px=48", "--set", "objects.count=[4,6]",
+            "--set", "lighting.hdris=[]", "--set", "occlusion.target=[60,25,15]", "--set", "occlusion.calibration_drops=4",
+            "--set", "occlusion.group=2", "--set", "occlusion.candidates=2", "--set", "occlusion.tolerance=100"]
+
+
+@pytest.mark.xfail(strict=True, reason="occlusion_run.Chooser reads occlusion.json unchecked (FINDINGS.md, hyg)")
+@pytest.mark.parametrize("content", [
+    '{"config": {"bin": {"inner_length_m": [0.4',  # cut by a full disk or an editor
+    json.dumps([1, 2, 3]),  # not an object: was AttributeError 'list' object has no attribute 'get'
+], ids=["truncated", "not_an_object"])
+def test_a_damaged_calibration_file_is_one_error_line_naming_it(tmp_path, content):
+    pytest.importorskip("bpy", reason="bpy is not installed; `pip install bpy==5.0.1`")
+    out = tmp_path / "dataset"
+    out.mkdir()
+    (out / "occlusion.json").write_text(content)
+    proc = render_cli(out, *TARGETED)
+    errors = [line for line in (proc.stdout + proc.stderr).splitlines() if line.startswith("error:")]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert len(errors) == 1 and str(out / "occlusion.json") in errors[0], errors
