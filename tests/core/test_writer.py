@@ -24,3 +24,14 @@ def test_stray_temporaries_are_removed(tmp_path):
     (tmp_path / "x" / "keep.png").write_bytes(b"whole")
     assert remove_stray_temporaries(str(tmp_path)) == 1
     assert os.listdir(tmp_path / "x") == ["keep.png"]
+
+
+def test_a_folder_where_the_file_goes_is_named_not_the_temporary(tmp_path):
+    """A folder in place of a dataset's occlusion.json: the error said '.tmp-...-occlusion.json: Is a directory'."""
+    import pytest
+
+    (tmp_path / "occlusion.json").mkdir()
+    with pytest.raises(IsADirectoryError) as err:
+        atomic_write(str(tmp_path / "occlusion.json"), b"{}")
+    assert str(tmp_path / "occlusion.json") in str(err.value) and TMP_PREFIX not in str(err.value), str(err.value)
+    assert os.listdir(tmp_path) == ["occlusion.json"]

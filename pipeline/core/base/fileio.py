@@ -8,6 +8,7 @@ merge, the converters and the trainer's reports all write through it.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -58,7 +59,10 @@ def atomic_write(path: str, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except IsADirectoryError:  # its own message names the temporary, which the reader never sees
+            raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", path) from None
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
