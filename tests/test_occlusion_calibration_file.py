@@ -14,12 +14,9 @@ import json
 import pytest
 
 from support import render_cli
+from test_occlusion_target_runs import TARGETED  # their tiny targeted run: three 64x48 images, tolerance 100
 
 pytestmark = [pytest.mark.blender]
-
-TARGETED = ["--num", "3", "--set", "camera.width_px=64", "--set", "camera.height_px=48", "--set", "objects.count=[4,6]",
-            "--set", "lighting.hdris=[]", "--set", "occlusion.target=[60,25,15]", "--set", "occlusion.calibration_drops=4",
-            "--set", "occlusion.group=2", "--set", "occlusion.candidates=2", "--set", "occlusion.tolerance=100"]
 
 
 @pytest.mark.xfail(strict=True, reason="occlusion_run.Chooser reads occlusion.json unchecked (FINDINGS.md, hyg)")
