@@ -234,3 +234,39 @@ def test_same_seed_same_sensor_depth(capture):
     assert np.array_equal(again.depth, capture.cap.depth)
     assert np.array_equal(again.left_ir, capture.cap.left_ir)
     assert np.array_equal(again.right_ir, capture.cap.right_ir)
+
+
+def test_faint_dots_on_a_near_black_floor_are_rendered_and_matched(bpy_module):
+    """A near-black floor returns dots far below Cycles' default light threshold (0.01). With that
+    threshold the IR views came back as a speckle of a few equal bright samples, different in each
+    camera, which the matcher turned into smooth, wrong depth; rendered with every photon (the auto
+    exposure lifts the faint dots), the floor measures its depth."""
+    import bmesh
+
+    from pipeline.blender.ir_stereo import render_active_stereo
+    from pipeline.blender.materials import make_material
+    from pipeline.core.camera.geometry import intrinsics
+    from pipeline.core.scene.materials import MaterialSpec
+    from pipeline.core.scene.sampling import CameraSpec
+
+    bpy = bpy_module
+    scene = bpy.data.scenes.new("dark_floor")
+    try:
+        dark = make_material(MaterialSpec("rubber", (0.003, 0.003, 0.003), roughness=1.0), "near_black")
+        _object(bpy, scene.collection, "floor", lambda bm: bmesh.ops.create_grid(bm, x_segments=1, y_segments=1,
+                                                                                  size=1.0), dark, (0, 0, 0), 0)
+        cam = CameraSpec(position=(0.0, 0.0, HEIGHT_M), R_world_from_cam=((1.0, 0, 0), (0, -1.0, 0), (0, 0, -1.0)),
+                         focal_mm=28.0, sensor_width_mm=36.0, width=RGB_W, height=RGB_H)
+        depth = np.full((RGB_H, RGB_W), HEIGHT_M, np.float32)
+        cfg = types.SimpleNamespace(render=_render_cfg(), depth_sensor=types.SimpleNamespace(ambient_light=0.0))
+        cap = render_active_stereo(types.SimpleNamespace(scene=scene), types.SimpleNamespace(camera=cam), _profile(),
+                                   5, cfg, rgb_depth=depth)
+    finally:
+        bpy.data.scenes.remove(scene)
+    K = intrinsics(28.0, 36.0, RGB_W, RGB_H)
+    seen = ~_ir_blind(_profile(), depth, K, _profile().block_size)
+    seen[:3], seen[-3:], seen[:, -3:] = False, False, False
+    d = cap.depth[seen]
+    assert (d > 0).mean() > 0.9
+    assert (np.abs(d[d > 0] - HEIGHT_M) > 0.01).mean() < 0.05
+    assert np.median(np.abs(d[d > 0] - HEIGHT_M)) < 0.004
