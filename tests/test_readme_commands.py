@@ -71,6 +71,8 @@ NOT_RUN = {
     "python benchmarks/stereo_cost.py --images 3": "it renders 3 default-preset images and their IR pairs (minutes)",
     "python benchmarks/depth_sensors.py bin --images 1 --profiles azure_kinect_nfov_unbinned,realsense_d435":
         "it renders a default-preset image three times, once with its IR pair (an hour on a loaded machine)",
+    "python benchmarks/depth_sensors.py bin --images 1 --profiles ensenso_n35":
+        "it renders a default-preset image twice, once with a 1280x1024 IR pair (an hour on a loaded machine)",
     "python benchmarks/stereo_plane.py --profiles realsense_d435,ensenso_n35 --ambient 0,0.5,2,8 --distances 0.8":
         "it renders 8 IR pairs, four of them at 1280x1024 (tens of minutes)",
     ".venv/bin/python benchmarks/occlusion_target.py measure --seed 2025 --num 120 --candidates 5":
