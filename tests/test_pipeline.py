@@ -211,6 +211,9 @@ def test_cycles_gets_the_preset_sampling_or_the_measured_fallback_without_a_deno
         assert abs(c.adaptive_threshold - 0.01) < 1e-6
         cycles.configure_sampling(scene, render, cycles.ONE_SAMPLE)
         assert (c.samples, c.use_adaptive_sampling, c.use_denoising) == (1, False, False)
+        c.light_sampling_threshold = 0.5  # a scene (or a Blender) with another light threshold
+        cycles.configure_photoreal(scene, render)
+        assert abs(c.light_sampling_threshold - 0.01) < 1e-9  # set, not inherited
     finally:
         bpy_module.data.scenes.remove(scene)
 

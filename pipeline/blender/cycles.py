@@ -110,6 +110,9 @@ def configure_sampling(scene, render_cfg, sampling: Sampling, seed: int = 0) -> 
         if hasattr(c, "denoising_use_gpu"):  # denoise on the GPU that renders
             c.denoising_use_gpu = c.device == "GPU"
     c.seed = seed
+    # Cycles' light threshold, set rather than inherited (its default in 4.2-5.0): a light sample
+    # dimmer than it is dropped at random and the kept ones lifted to it (the IR views set 0).
+    c.light_sampling_threshold = 0.01
     scene.render.threads_mode = "FIXED" if render_cfg.threads else "AUTO"
     if render_cfg.threads:
         scene.render.threads = render_cfg.threads
