@@ -18,19 +18,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core.base.fileio import read_json, write_json
-from .core.config.config import ConfigError, SceneConfig, config_to_dict
+from .core.base.fileio import read_json
+from .core.config.config import ConfigError, SceneConfig
 from .core.folder.layout import SPLITS, record_ids, record_path
 from .core.scene.plan import calibration_drops, candidate_jobs, group_choices
 from .core.scene.sampling import sample_view
+from .core.targets.occlusion_calibration import CALIBRATION_NAME, calibration_key, read_calibration, write_calibration
 from .core.targets.occlusion_effects import image_stats
 from .core.targets.occlusion_report import report_reached
 from .core.targets.occlusion_target import bin_counts, choose_group, largest_gap, predict, refusal, shares_of
 
 __all__ = ["CALIBRATION_NAME", "CandidateMasks", "evaluate_drop", "Chooser", "dataset_counts"]
-
-CALIBRATION_NAME = "occlusion.json"
-
 
 @dataclass
 class CandidateMasks:
@@ -75,13 +73,6 @@ def evaluate_drop(cfg: SceneConfig, libraries: dict, jobs: list, scene=None) -> 
                           seconds={"physics": t1 - t0, "masks": time.perf_counter() - t1}, settled=settled)
 
 
-def _calibration_key(cfg: SceneConfig) -> dict:
-    """What the calibration depends on: the whole preset except how many images are rendered."""
-    data = config_to_dict(cfg)
-    data["output"] = {k: v for k, v in data["output"].items() if k not in ("num_train", "num_val")}
-    return data
-
-
 def dataset_counts(out_dir: str, edges) -> np.ndarray:
     """(3,) instances per bin over every finished image's record in ``out_dir``."""
     rates = []
@@ -95,8 +86,9 @@ class Chooser:
     """One run's occlusion target: calibrated (or refused) on construction, before any photoreal render.
 
     Raises:
-        ConfigError: the target is predicted to miss by more than ``occlusion.tolerance``
-            (exit 2, nothing written).
+        ConfigError: the target is predicted to miss by more than ``occlusion.tolerance``, or
+            ``DIR/occlusion.json`` is damaged or was edited since it was written
+            (``occlusion_calibration.read_calibration``; exit 2, nothing written).
     """
 
     def __init__(self, cfg: SceneConfig, libraries: dict, out_dir: str, scene=None, log=print):
@@ -107,9 +99,9 @@ class Chooser:
         self.info = {}  # image id -> image["occlusion"] of the kept candidate
         self.out_dir, self.so_far = out_dir, np.zeros(3, dtype=np.int64)
         path = os.path.join(out_dir, CALIBRATION_NAME)
-        saved = read_json(path) if os.path.isfile(path) else None
-        if saved is not None and saved.get("config") == _calibration_key(cfg):
-            pool = np.asarray(saved["pool"], dtype=float).reshape(-1, 3)
+        saved = read_calibration(out_dir, cfg)  # checked and unedited, before anything renders
+        if saved is not None:
+            pool = np.asarray(saved, dtype=float)
             self.log(f"occlusion: the calibration in {path} ({len(pool)} drops) is this preset's; reusing it")
         else:
             t = time.perf_counter()
@@ -131,9 +123,8 @@ class Chooser:
 
     def save(self, out_dir: str) -> None:
         """Keep the calibration in the dataset folder (call while holding it)."""
-        write_json(os.path.join(out_dir, CALIBRATION_NAME),
-                   {"config": _calibration_key(self.cfg), "pool": self.pool.astype(int).tolist(),
-                    "target": list(self.target), "prediction": self.prediction.to_json()})
+        write_calibration(out_dir, {"config": calibration_key(self.cfg), "pool": self.pool.astype(int).tolist(),
+                                    "target": list(self.target), "prediction": self.prediction.to_json()})
 
     def _evaluate(self, jobs: list) -> CandidateMasks:
         result = evaluate_drop(self.cfg, self.libraries, jobs, self.scene)

@@ -93,8 +93,12 @@ def test_depth_sensor_images_are_plausible_where_the_preset_has_a_sensor(dataset
     _assert_clean(checks.check_depth_sensor(dataset_view))
 
 
+def test_a_targeted_dataset_has_the_calibration_its_config_toml_says(dataset_view):
+    _assert_clean(checks.check_occlusion_calibration(dataset_view))
+
+
 def test_every_check_has_a_test():
-    tested = {"depth_sensor", "annotation_keys", "geometry", "reprojection", "shapes", "file_hashes", "record_hashes", "numbers",
+    tested = {"occlusion_calibration", "depth_sensor", "annotation_keys", "geometry", "reprojection", "shapes", "file_hashes", "record_hashes", "numbers",
               "images_decode", "files", "split_files", "masks_decode", "visible_inside_amodal",
               "occluded_is_difference", "area_bbox", "occlusion_rate", "unique_ids", "disjoint_models",
               "disjoint_geometry", "order", "occluded_by"}

@@ -28,6 +28,7 @@ from ..base.fileio import sha256_file
 from ..camera.geometry import DIST_LENGTHS
 from ..folder.dataset import DatasetView, load_dataset, read_dataset_config
 from ..folder.writer import RECORD_DIGEST, record_digest
+from ..targets.occlusion_calibration import calibration_problems
 from .depth_sensor_checks import check_depth_sensor
 from .geometry_checks import check_geometry, check_reprojection
 
@@ -611,6 +612,18 @@ def check_record_hashes(view: DatasetView) -> list[str]:
     return out
 
 
+def check_occlusion_calibration(view: DatasetView) -> list[str]:
+    """A targeted dataset's ``occlusion.json`` (its calibration, written by the run) is there, unedited, and
+    agrees with ``config.toml``'s ``[occlusion]`` (``occlusion_calibration.calibration_problems``): the
+    target the checker judges the dataset by is the one the run rendered it for."""
+    from ..config.config import ConfigError
+    try:
+        cfg, _ = read_dataset_config(view.root, paths_must_exist=False)
+    except ConfigError:
+        return []  # check_files names it
+    return calibration_problems(view.root, cfg)
+
+
 @_per_annotation
 def check_annotation_keys(split: str, im: dict, ann: dict) -> Iterator[str]:
     """Every annotation holds only the keys the writer writes (``annotations.ANNOTATION_KEYS``)."""
@@ -625,6 +638,7 @@ CHECKS = {
     "shapes": check_shapes,
     "file_hashes": check_file_hashes,
     "record_hashes": check_record_hashes,
+    "occlusion_calibration": check_occlusion_calibration,
     "numbers": check_numbers,
     "images_decode": check_images_decode,
     "files": check_files,
