@@ -59,6 +59,19 @@ def test_each_image_records_its_choice_and_the_mask_pass_counts_what_it_annotate
     assert "targeted against untargeted" in check.stdout and "instances per image" in check.stdout
 
 
+def _stricter(folder) -> None:
+    """Make ``folder`` a dataset rendered with tolerance 0 that missed its target (a real run with
+    it is refused before rendering): its config.toml and its run's sealed occlusion.json alike,
+    or the checker names the edit (tests/test_occlusion_calibration_file.py)."""
+    from pipeline.core.targets.occlusion_calibration import CALIBRATION_DIGEST, write_calibration
+
+    config = folder / "config.toml"
+    config.write_text(config.read_text().replace("tolerance = 100.0", "tolerance = 0.0"))
+    data = json.loads((folder / "occlusion.json").read_text())
+    data["config"]["occlusion"]["tolerance"] = 0.0
+    write_calibration(str(folder), {k: v for k, v in data.items() if k != CALIBRATION_DIGEST})
+
+
 @pytest.mark.slow
 def test_shards_merged_equal_the_unsharded_targeted_run(targeted, tmp_path):
     out, _ = targeted
@@ -75,8 +88,7 @@ def test_shards_merged_equal_the_unsharded_targeted_run(targeted, tmp_path):
 
     strict = tmp_path / "strict"
     shutil.copytree(tmp_path / "1", strict)
-    (strict / "config.toml").write_text((strict / "config.toml").read_text().replace("tolerance = 100.0",
-                                                                                  "tolerance = 0.0"))
+    _stricter(strict)
     part = python_module("pipeline.check", str(strict), "--no-pictures", "--reproject-images", "0")
     assert part.returncode == 0, part.stdout[-2000:] + part.stderr[-2000:]
     assert "MISSED" not in part.stdout and "over the 2 of 3 planned images this folder holds" in part.stdout
@@ -133,8 +145,7 @@ def test_the_checker_flags_a_dataset_that_misses_its_target(targeted, tmp_path):
     out, _ = targeted
     copy = tmp_path / "strict"
     shutil.copytree(out, copy)
-    config = copy / "config.toml"
-    config.write_text(config.read_text().replace("tolerance = 100.0", "tolerance = 0.0"))
+    _stricter(copy)
     check = python_module("pipeline.check", str(copy), "--no-pictures", "--reproject-images", "0")
     assert check.returncode == 1, check.stdout[-2000:] + check.stderr[-2000:]
     assert "MISSED: occlusion.target is off by" in check.stdout and "occlusion.tolerance 0" in check.stdout
