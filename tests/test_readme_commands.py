@@ -75,13 +75,13 @@ NOT_RUN = {
         "it renders a default-preset image twice, once with a 1280x1024 IR pair (an hour on a loaded machine)",
     "python benchmarks/stereo_plane.py --profiles realsense_d435,ensenso_n35 --ambient 0,0.5,2,8 --distances 0.8":
         "it renders 8 IR pairs, four of them at 1280x1024 (tens of minutes)",
-    ".venv/bin/python benchmarks/occlusion_target.py measure --seed 2025 --num 120 --candidates 5":
+    ".venv/bin/python benchmarks/occlusion_target.py measure --seed 2025 --num 120 --candidates 6 --first 5":
         "600 candidate drops' physics and mask passes (hours on 2 cores)",
-    ".venv/bin/python benchmarks/occlusion_target.py measure --seed 7 --num 120 --candidates 5":
+    ".venv/bin/python benchmarks/occlusion_target.py measure --seed 7 --num 120 --candidates 6 --first 5":
         "600 candidate drops' physics and mask passes (hours on 2 cores)",
     ".venv/bin/python benchmarks/occlusion_target.py summary --seed 2025 --seed 7 --out docs/occlusion_target.json":
         "it summarises the two measure runs above (out/occlusion_target/)",
-    ".venv/bin/python benchmarks/occlusion_target.py effects --seed 2025 --seed 7 --candidates 5 --targets vita_simdata":
+    ".venv/bin/python benchmarks/occlusion_target.py effects --seed 2025 --seed 7 --candidates 6 --targets vita_simdata":
         "it reads the two measure runs above (out/occlusion_target/)",
     ".venv/bin/python benchmarks/occlusion_cost.py --num 16 --rounds 2":
         "it renders 64 photoreal images, targeted and untargeted (hours on 2 cores)",
@@ -136,7 +136,8 @@ NOT_RUN = {
     ".venv/bin/python -m blender_addon.build": "it builds and validates four extension zips (minutes; fetches wheels)",
     "blender --command extension install-file -r user_default -e dist/amodal_studio-0.1.0-linux_x64.zip":
         "it installs the zip the build writes into Blender's user settings",
-    ".venv/bin/python benchmarks/occlusion_mix.py --mix preset --mix slim --num 60 --seeds 2025,7 --per-family":
+    ".venv/bin/python benchmarks/occlusion_mix.py --mix preset --mix slim --num 60 --seeds 2025,7 --per-family "
+    "--set objects.family_weights=[] --tag _alike":
         "a benchmark: 240 images of 15-20 objects (an hour on 2 cores)",
     ".venv/bin/python benchmarks/occlusion_mix.py --mix mix_50 --mix tubes_50 --num 20 --seeds 2025 --per-family":
         "a benchmark: 40 images of 15-20 objects (minutes)",
