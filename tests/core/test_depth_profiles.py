@@ -71,7 +71,7 @@ def test_bad_user_profiles_name_the_key_and_the_file(tmp_path, profile_text, exp
 
 @pytest.mark.parametrize("section, expected", [
     ({"kind": "tof", "profile": "kinect_v9"}, "depth_sensor.profile: 'kinect_v9' is not a built-in profile"),
-    ({"kind": "tof", "profile": "realsense_d435"}, "is a active_stereo profile, but depth_sensor.kind is 'tof'"),
+    ({"kind": "tof", "profile": "realsense_d435"}, "is a profile of kind 'active_stereo', but depth_sensor.kind is 'tof'"),
     ({"kind": "tof", "profile": "missing.toml"}, "profile file not found"),
     ({"kind": "ideal", "profile": "azure_kinect_nfov_unbinned"}, "depth_sensor.kind is 'ideal'"),
     ({"kind": "tof", "write_ir_pair": True}, "only an active_stereo sensor has an IR pair"),

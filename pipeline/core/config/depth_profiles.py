@@ -209,7 +209,7 @@ def profile_for(depth_cfg, base_dir: str = ".") -> DepthSensorProfile | None:
         return None
     profile = load_profile(depth_cfg.profile or DEFAULT_PROFILE[depth_cfg.kind], base_dir)
     if profile.kind != depth_cfg.kind:
-        raise ConfigError(f"depth_sensor.profile: {profile.name!r} is a {profile.kind} profile, but "
+        raise ConfigError(f"depth_sensor.profile: {profile.name!r} is a profile of kind {profile.kind!r}, but "
                           f"depth_sensor.kind is {depth_cfg.kind!r}")
     return profile
 
