@@ -83,6 +83,7 @@ NOT_RUN = {
         "it summarises the two measure runs above (out/occlusion_target/)",
     ".venv/bin/python benchmarks/occlusion_target.py effects --seed 2025 --seed 7 --candidates 6 --targets vita_simdata":
         "it reads the two measure runs above (out/occlusion_target/)",
+    ".venv/bin/python benchmarks/occlusion_cost.py --num 16 --rounds 1": "a benchmark: 32 images of the vita_simdata preset",
     ".venv/bin/python benchmarks/occlusion_cost.py --num 16 --rounds 2":
         "it renders 64 photoreal images, targeted and untargeted (hours on 2 cores)",
     "make demo": "it renders 4 images at 640x480 (minutes)",
