@@ -213,8 +213,11 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "", profiles: s
                 invalid = mask & (sensor <= 0)
                 wrong = mask & (sensor > 0) & (np.abs(sensor - ideal) > 0.01)
                 c += (mask.sum(), invalid.sum(), wrong.sum())
+            st = result.seconds
             print(f"  {job.split} {job.image_id:06d} {name}: {seconds[name][-1][0]:.1f} s wall, "
-                  f"{seconds[name][-1][1]:.1f} s CPU", flush=True)
+                  f"{seconds[name][-1][1]:.1f} s CPU (physics {st.get('physics', 0.0):.1f}, photoreal "
+                  f"{st.get('photoreal', 0.0):.1f}, sensor {st.get('sensor', 0.0):.1f}, masks {st.get('amodal', 0.0):.1f} s wall)",
+                  flush=True)
     rows = list(counts["ideal"])
     names = [n for n, _ in configs]
     print(f"\n{len(jobs)} images of {preset} ({rounds} rounds); per row: share of the pixels invalid / more than 1 cm wrong, %")

@@ -117,3 +117,8 @@ def image_instances(root, split="val", instance=0):
     image_id = data.instances[instance].image_id
     visible = np.stack([data.masks(i)[1] for i, inst in enumerate(data.instances) if inst.image_id == image_id])
     return image_id, read_rgb(data.images[image_id].path), visible
+
+
+def error_lines(text: str) -> list:
+    """The ``error:`` lines of a process's output (a refused command prints exactly one)."""
+    return [line for line in text.splitlines() if line.startswith("error:")]

@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from support import error_lines
+
 from pipeline.core.annotation.occlusion import dataset_bin
 from pipeline.core.annotation.rle import decode_rle, encode_rle
 from pipeline.core.checks import checks
@@ -327,7 +329,7 @@ def test_unwritable_pictures_folder_exits_2_after_checking(quick_dataset, tmp_pa
     proc = subprocess.run([sys.executable, "-m", "pipeline.check", str(quick_dataset), "--pictures",
                            str(blocker / "pics"), "--reproject-images", "0"], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    errors = error_lines(proc.stderr)
     assert len(errors) == 1 and f"cannot write the pictures to {blocker / 'pics'}" in errors[0]
     assert proc.stdout.rstrip().endswith("no violations in the data, but the pictures were not written (see the error)")
 

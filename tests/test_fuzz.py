@@ -17,7 +17,7 @@ import sys
 
 import pytest
 
-from support import ROOT
+from support import ROOT, error_lines
 
 from pipeline.core.checks import checks
 from pipeline.core.config.config import SceneConfig, config_to_dict
@@ -72,7 +72,7 @@ def test_random_set_values_never_crash_the_renderer_cli(tmp_path):
                 *[f"--set={i}" for i in items]]
         rc, err = run_main(main, argv)  # an exception here is the bug this test is for
         assert rc == 2, (items, rc, err)
-        lines = [line for line in err.splitlines() if line.startswith("error:")]
+        lines = error_lines(err)
         assert len(lines) == 1 or "usage:" in err, (items, err)
         folder_error = "is a file, not a dataset folder" in err
         outcomes[0 if folder_error else 2] += 1
@@ -219,7 +219,7 @@ def one_line_or_clean(rc, err, what):
     assert "Traceback" not in err, (what, err[-3000:])
     assert rc in (0, 2), (what, rc, err[-3000:])
     if rc == 2:
-        assert len([line for line in err.splitlines() if line.startswith("error:")]) == 1, (what, err[-3000:])
+        assert len(error_lines(err)) == 1, (what, err[-3000:])
 
 
 def mutate_toml(rng: random.Random, text: str) -> tuple[str, str]:

@@ -17,7 +17,7 @@ import sys
 
 import pytest
 
-from support import ROOT, dataset_files, render_cli
+from support import ROOT, dataset_files, error_lines, render_cli
 from test_occlusion_target_runs import TARGETED  # their tiny targeted run: three 64x48 images, tolerance 100
 
 pytestmark = [pytest.mark.blender]
@@ -31,7 +31,7 @@ def _check(root) -> subprocess.CompletedProcess:
 
 
 def _errors(proc) -> list:
-    return [line for line in (proc.stdout + proc.stderr).splitlines() if line.startswith("error:")]
+    return error_lines((proc.stdout + proc.stderr))
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from support import ROOT, dataset_files, render_cli, render_killed_after
+from support import ROOT, dataset_files, error_lines, render_cli, render_killed_after
 
 pytestmark = [pytest.mark.blender]
 
@@ -118,7 +118,7 @@ def test_a_target_out_of_reach_is_refused_before_anything_is_written(tmp_path):
         "occlusion.tolerance=100", "occlusion.tolerance=3") for a in TARGETED]
     proc = render_cli(out, *args)
     assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    errors = error_lines(proc.stderr)
     assert len(errors) == 1 and "occlusion.target 0.0 / 0.0 / 100.0 % is out of reach" in errors[0]
     assert "the closest it measured is" in errors[0] and "objects.count" in errors[0]
     assert not out.exists()
@@ -213,14 +213,14 @@ def test_a_whole_run_short_of_its_target_exits_1_and_the_checker_says_missed(tmp
     predicted = next(line for line in proc.stdout.splitlines() if line.startswith("occlusion: target 58.0"))
     shares = [float(x) for x in predicted.split("predicted ")[1].split(" %")[0].split(" / ")]
     assert max(abs(a - b) for a, b in zip(shares, (58, 28, 14))) <= 5  # the calibration let it run
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    errors = error_lines(proc.stderr)
     assert len(errors) == 1 and "occlusion.target 58.0 / 28.0 / 14.0 % missed" in errors[0], proc.stderr
     assert "render more images" in errors[0]
     assert len(_records(out)) == 1 and (out / "annotations" / "train.json").is_file()  # the data is kept
     # Merged from shards (what pipeline.farm and train.experiment --render-jobs N do), it misses alike.
     merged = python_module("pipeline.merge", str(tmp_path / "merged"), str(out))
     assert merged.returncode == 1, merged.stdout[-2000:] + merged.stderr[-2000:]
-    assert [line for line in merged.stderr.splitlines() if line.startswith("error:")] == errors
+    assert error_lines(merged.stderr) == errors
     check = python_module("pipeline.check", str(out), "--no-pictures", "--reproject-images", "0")
     assert check.returncode == 1, check.stdout[-2000:] + check.stderr[-2000:]
     assert "MISSED: occlusion.target is off by" in check.stdout and "over all 1 planned images" in check.stdout

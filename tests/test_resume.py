@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from support import ROOT, TINY, dataset_files, render_cli, render_killed_after
+from support import ROOT, TINY, dataset_files, error_lines, render_cli, render_killed_after
 
 pytestmark = [pytest.mark.blender]
 
@@ -133,7 +133,7 @@ def test_a_resume_refuses_damage_it_cannot_repair_naming_it(tiny_dataset, tmp_pa
     _truncate(out / "images" / "train" / "000002.png")  # image 2 is shard 2/2's
     proc = render_cli(out, *TINY, "--shard", "1/2")
     assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    errors = error_lines(proc.stderr)
     assert len(errors) == 1 and "Traceback" not in proc.stderr
     assert "the resumed dataset fails pipeline.check" in errors[0] and "images/train/000002.png" in errors[0]
     assert "resuming: 3 of 3 images already done" in proc.stdout

@@ -9,6 +9,8 @@ import tomllib
 
 import pytest
 
+from support import error_lines
+
 from pipeline.core.base import runner
 from pipeline.core.config.config import ConfigError
 
@@ -17,7 +19,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 def one_error_line(err: str) -> str:
     assert "Traceback" not in err, err[-3000:]
-    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    lines = error_lines(err)
     assert len(lines) == 1, err[-3000:]
     return lines[0]
 

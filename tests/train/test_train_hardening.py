@@ -13,6 +13,8 @@ import shutil
 import pytest
 import torch
 
+from support import error_lines
+
 from pipeline.core.base.runner import run
 from train import evaluate, export, fit, predict
 from train import experiment
@@ -22,7 +24,7 @@ from train.config import config_from_dict, dump_toml
 
 def one_error_line(err: str) -> str:
     assert "Traceback" not in err, err[-3000:]
-    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    lines = error_lines(err)
     assert len(lines) == 1, err[-3000:]
     return lines[0]
 

@@ -13,6 +13,8 @@ import shutil
 import pytest
 import torch
 
+from support import error_lines
+
 from pipeline.core.base import runner
 from pipeline.core.base.runner import run
 from train import evaluate, experiment, export, fit, predict
@@ -25,7 +27,7 @@ def refused(capsys, main, *args) -> str:
     err = capsys.readouterr().err
     assert code == 2, err[-3000:]
     assert "Traceback" not in err, err[-3000:]
-    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    lines = error_lines(err)
     assert len(lines) == 1, err[-3000:]
     return lines[0]
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from support import error_lines
+
 from pipeline.core.base.runner import run
 from train import evaluate, predict
 from train.data import read_rgb
@@ -27,7 +29,7 @@ def png_header_only(path, width, height):
 
 def one_error_line(err):
     assert "Traceback" not in err, err[-3000:]
-    lines = [x for x in err.splitlines() if x.startswith("error:")]
+    lines = error_lines(err)
     assert len(lines) == 1, err[-3000:]
     return lines[0]
 
