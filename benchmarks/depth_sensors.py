@@ -1,6 +1,6 @@
 """The depth sensors checked against their published figures, on the default bin, and what they cost.
 
-Three parts (issue 34, item 4 and 6), each through the pipeline's own code path:
+Four parts (issue 34, items 4 and 6), each through the pipeline's own code path:
 
 ``plane``: a matte white plane (albedo 0.8, roughness 1) rendered by Cycles straight below the
 camera at 0.4, 0.6, 0.8 and 1.0 m; the sensor depth of each profile from the render's passes,
@@ -17,11 +17,17 @@ depth spans more than 1 cm), the share of pixels the sensor leaves invalid and t
 more than 1 cm wrong, next to the ideal depth's; then the time per image of each run and the
 sensor's extra share (target: ToF at most 5 %).
 
+``cost``: what each sensor adds to an image, on the work that differs (the whole-image ratio of
+``bin`` is a difference of two totals that this machine's drifting speed moves by more than
+ToF's cost): one default-preset drop built once, its photoreal render without and with the
+sensor's data passes in pairs, the order turned each pair, and each profile's sensor stage.
+
 ``picture``: RGB, ideal depth, sensor depth and its error map of one default-preset image for
 each profile (docs/depth_sensors.png).
 
     python benchmarks/depth_sensors.py plane
     python benchmarks/depth_sensors.py bin --images 4 --picture docs/depth_sensors.png
+    python benchmarks/depth_sensors.py cost --pairs 6 --profiles azure_kinect_nfov_unbinned,realsense_d435
     python benchmarks/depth_sensors.py picture --out docs/depth_sensors.png
 """
 
@@ -254,6 +260,79 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "", profiles: s
     return ok
 
 
+def run_cost(preset: str, sets: list, profiles: str = "", pairs: int = 4) -> bool:
+    """What each sensor adds to an image, measured on the work that differs, in one process.
+
+    The whole-image ratio of ``bin`` subtracts two totals that this machine's speed moves by up to
+    a quarter between two renders of the same scene a minute apart, more than ToF's whole cost.
+    Here the first default-preset image is built and dropped once; then, ``pairs`` times with the
+    order turned each time, the photoreal render without the sensor's data passes (what kind ideal
+    and active stereo render) and with them (what ToF renders), each followed by every profile's
+    own sensor stage on that render's passes. A profile's extra work is the median over the pairs
+    of (photoreal with its passes - photoreal without, 0 when it adds none) plus its sensor stage,
+    as a share of the ideal image's physics and photoreal render (its masks and file writing are
+    left out, so the share is an upper bound).
+    """
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+
+    from pipeline.blender.passes import render_photoreal_passes
+    from pipeline.blender.sensor_depth import render_sensor_depth, wants_sensor_passes
+    from pipeline.cli import preset_config
+    from pipeline.core.scene.plan import plan_images
+    from pipeline.generate import load_libraries
+    from pipeline.views import build_and_drop
+
+    base = preset_config(preset, sets)
+    chosen = sensor_profiles(profiles)
+    configs = [(p, base.replace(depth_sensor={"kind": p.kind, "profile": p.name})) for p in chosen]
+    job = plan_images(base)[0]
+    libraries = load_libraries(base)
+
+    def timed(fn, *a, **k):
+        t, c = time.perf_counter(), time.process_time()
+        out = fn(*a, **k)
+        return out, (time.perf_counter() - t, time.process_time() - c)
+
+    (spec, built, _), physics = timed(build_and_drop, base, libraries, job, bpy.context.scene)
+    timed(render_photoreal_passes, built, base.render, sensor=False)  # warm-up, not counted
+    photo = {False: [], True: []}
+    stage = {p.name: [] for p, _ in configs}
+    for k in range(pairs):
+        for with_passes in ((False, True) if k % 2 == 0 else (True, False)):
+            (_, channels), dt = timed(render_photoreal_passes, built, base.render, sensor=with_passes)
+            photo[with_passes].append(dt)
+            for p, cfg in configs:
+                if wants_sensor_passes(cfg) == with_passes:
+                    _, st = timed(render_sensor_depth, built, spec, cfg, job.seed, channels)
+                    stage[p.name].append(st)
+            print(f"  pair {k + 1}/{pairs}: photoreal {'with' if with_passes else 'without'} the data passes "
+                  f"{dt[0]:.1f} s wall, {dt[1]:.1f} s CPU", flush=True)
+    ideal_cpu = physics[1] + np.mean([c for _, c in photo[False]])
+    ideal_wall = physics[0] + np.mean([w for w, _ in photo[False]])
+    diffs = np.array([(w1 - w0, c1 - c0) for (w0, c0), (w1, c1) in zip(photo[False], photo[True])])
+    ratios = [c1 / c0 for (_, c0), (_, c1) in zip(photo[False], photo[True])]
+    print(f"\n{job.split} image {job.image_id:06d} of {preset}, {pairs} pairs (order turned each pair); the ideal "
+          f"image's physics and photoreal render: {ideal_wall:.1f} s wall, {ideal_cpu:.1f} s CPU")
+    print(f"photoreal render with / without the data passes, per pair (CPU): "
+          + ", ".join(f"x{r:.3f}" for r in ratios) + f"; median difference {np.median(diffs[:, 1]):+.2f} s CPU, "
+          f"{np.median(diffs[:, 0]):+.2f} s wall")
+    ok = True
+    for p, cfg in configs:
+        passes = np.median(diffs[:, 1]) if wants_sensor_passes(cfg) else 0.0
+        st_cpu = np.mean([c for _, c in stage[p.name]])
+        st_wall = np.mean([w for w, _ in stage[p.name]])
+        extra = (passes + st_cpu) / ideal_cpu
+        target = TOF_SHARE_TARGET if p.kind == "tof" else 0.5
+        good = extra <= target
+        ok &= good
+        print(f"  {p.name} ({p.kind}): data passes {passes:+.2f} s CPU, sensor stage {st_wall:.2f} s wall / "
+              f"{st_cpu:.2f} s CPU: adds {100 * extra:.1f} % to the ideal image (target <= {100 * target:.0f} %: "
+              f"{'ok' if good else 'FAIL'})")
+    return ok
+
+
 def run_picture(out: str, preset: str, sets: list) -> None:
     import bpy
 
@@ -333,14 +412,19 @@ def main(argv=None) -> int:
                                                          "counts the first round)")
     b.add_argument("--profiles", default="", help="comma-separated profiles (default: every built-in one)")
     b.add_argument("--picture", default="", help="also draw the first image's picture (as `picture` does) here")
+    cost = sub.add_parser("cost", help="what each sensor adds to an image, on the work that differs")
+    cost.add_argument("--pairs", type=int, default=4, help="photoreal renders with and without the data passes")
+    cost.add_argument("--profiles", default="", help="comma-separated profiles (default: every built-in one)")
     pic = sub.add_parser("picture", help="RGB / ideal / sensor / error per profile")
     pic.add_argument("--out", default=os.path.join(ROOT, "docs", "depth_sensors.png"))
-    for q in (b, pic):
+    for q in (b, cost, pic):
         q.add_argument("--preset", default=os.path.join(ROOT, "presets", "default.toml"))
         q.add_argument("--set", action="append", default=[])
     args = p.parse_args(argv)
     if args.what == "plane":
         return 0 if run_plane() else 1
+    if args.what == "cost":
+        return 0 if run_cost(args.preset, args.set, args.profiles, args.pairs) else 1
     if args.what == "bin":
         return 0 if run_bin(args.images, args.preset, args.set, args.picture, args.profiles, args.rounds) else 1
     run_picture(args.out, args.preset, args.set)

@@ -52,25 +52,21 @@ NOT_RUN = {
         "a ViT-B training run from another run's checkpoint",
     "python -m train.experiment --preset presets/experiment_cpu.toml --train-config train/configs/experiment_cpu.toml "
     "--out runs/exp_rgbd --render-jobs 2 --depth-inputs none,ideal,sensor --sensor-profile azure_kinect_nfov_unbinned "
-    "--sensor-profile realsense_d435 --sensor-profile ensenso_n35": "three 150-image renders and five trainings (hours)",
+    "--sensor-profile realsense_d435 --sensor-profile ensenso_n35":
+        "three 150-image renders and five 2000-step trainings (about 2 h 10 min on 2 idle cores)",
     "python -m train.experiment --dataset out/dataset --train-config train/configs/experiment_cpu.toml "
     "--out runs/exp_rgbd_b --depth-inputs none,ideal,sensor": "three 2000-step trainings on a sensor-depth export",
-    "python -m train.experiment --preset presets/experiment_cpu.toml --out runs/exp_a --render-jobs 2 "
-    "--render-set output.num_train=40 --render-set output.num_val=12 --train-config train/configs/experiment_cpu.toml "
-    "--set-train train.max_steps=300 --set-train train.eval_every=-1": "a 52-image render and a training (tens of minutes)",
-    "python -m train.experiment --dataset runs/exp_a/dataset --out runs/exp_a_ideal --depth-inputs ideal "
-    "--train-config train/configs/experiment_cpu.toml --set-train train.max_steps=300 --set-train train.eval_every=-1":
-        "a training on the render above",
-    "python -m train.experiment --preset presets/experiment_cpu.toml --out runs/exp_b --render-jobs 2 "
-    "--render-set output.num_train=40 --render-set output.num_val=12 --train-config train/configs/experiment_cpu.toml "
-    "--set-train train.max_steps=300 --set-train train.eval_every=-1 --depth-inputs sensor "
-    "--sensor-profile azure_kinect_nfov_unbinned": "a 52-image render with ToF depth and a training (tens of minutes)",
+    "python -m train.experiment --preset presets/experiment_cpu.toml --train-config train/configs/experiment_cpu.toml "
+    "--out runs/exp_rgbd_reduced --render-jobs 2 --render-set output.num_train=40 --render-set output.num_val=12 "
+    "--set-train train.max_steps=300 --set-train train.eval_every=-1 --depth-inputs none,ideal,sensor "
+    "--sensor-profile azure_kinect_nfov_unbinned --sensor-profile realsense_d435 --sensor-profile ensenso_n35":
+        "three 52-image renders (one with a 1280x1024 IR pair per image) and five trainings (37 minutes on 2 cores)",
     "python pipeline/render.py --preset presets/default.toml --out out/d435 --set depth_sensor.kind=active_stereo":
         "it renders 4 images at 640x480 with the IR pair (minutes)",
     "python benchmarks/stereo_plane.py": "it renders 8 IR pairs, two of them at 1280x1024 (minutes)",
     "python benchmarks/stereo_cost.py --images 3": "it renders 3 default-preset images and their IR pairs (minutes)",
-    "python benchmarks/depth_sensors.py bin --images 1 --profiles azure_kinect_nfov_unbinned,realsense_d435":
-        "it renders a default-preset image three times, once with its IR pair (an hour on a loaded machine)",
+    "python benchmarks/depth_sensors.py bin --images 1 --rounds 3 --profiles azure_kinect_nfov_unbinned,realsense_d435":
+        "it renders a default-preset image nine times, three with its IR pair (6 minutes on 2 idle cores)",
     "python benchmarks/depth_sensors.py bin --images 1 --profiles ensenso_n35":
         "it renders a default-preset image twice, once with a 1280x1024 IR pair (an hour on a loaded machine)",
     "python benchmarks/stereo_plane.py --profiles realsense_d435,ensenso_n35 --ambient 0,0.5,2,8 --distances 0.8":
