@@ -53,7 +53,11 @@ NOT_RUN = {
     "python -m train.experiment --preset presets/experiment_cpu.toml --train-config train/configs/experiment_cpu.toml "
     "--out runs/exp_rgbd --render-jobs 2 --depth-inputs none,ideal,sensor --sensor-profile azure_kinect_nfov_unbinned "
     "--sensor-profile realsense_d435 --sensor-profile ensenso_n35":
-        "three 150-image renders and five 2000-step trainings (about 2 h 10 min on 2 idle cores)",
+        "three 150-image renders and five 2000-step trainings (about 2 h on 2 idle cores)",
+    "python -m train.experiment --preset presets/experiment_cpu.toml --train-config train/configs/experiment_cpu.toml "
+    "--out runs/exp_rgbd_tof_d435 --render-jobs 2 --depth-inputs none,ideal,sensor "
+    "--sensor-profile azure_kinect_nfov_unbinned --sensor-profile realsense_d435":
+        "two 150-image renders and four 2000-step trainings (54 minutes on 2 idle cores)",
     "python -m train.experiment --dataset out/dataset --train-config train/configs/experiment_cpu.toml "
     "--out runs/exp_rgbd_b --depth-inputs none,ideal,sensor": "three 2000-step trainings on a sensor-depth export",
     "python -m train.experiment --preset presets/experiment_cpu.toml --train-config train/configs/experiment_cpu.toml "
