@@ -46,7 +46,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 DISTANCES = (0.4, 0.6, 0.8, 1.0)
 TOLERANCE = 1.5
-TOF_SHARE_TARGET = 0.05
+SHARE_TARGETS = {"tof": 0.05, "active_stereo": 0.5}  # issue 34 item 6: most a sensor may add to an image
 
 
 def published_rms_m(profile, d: float) -> float | None:
@@ -221,8 +221,8 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "", profiles: s
                 c += (mask.sum(), invalid.sum(), wrong.sum())
             st = result.seconds
             print(f"  {job.split} {job.image_id:06d} {name}: {seconds[name][-1][0]:.1f} s wall, "
-                  f"{seconds[name][-1][1]:.1f} s CPU (physics {st.get('physics', 0.0):.1f}, photoreal "
-                  f"{st.get('photoreal', 0.0):.1f}, sensor {st.get('sensor', 0.0):.1f}, masks {st.get('amodal', 0.0):.1f} s wall)",
+                  f"{seconds[name][-1][1]:.1f} s CPU (physics {st['physics']:.1f}, photoreal "
+                  f"{st['photoreal']:.1f}, sensor {st['sensor']:.1f}, masks {st['amodal']:.1f} s wall)",
                   flush=True)
     rows = list(counts["ideal"])
     names = [n for n, _ in configs]
@@ -249,7 +249,7 @@ def run_bin(images: int, preset: str, sets: list, picture: str = "", profiles: s
             [st["photoreal"] for _, _, st in seconds["ideal"]])
         extra = cpu / cpu_i - 1
         kind = next(p.kind for p in chosen if p.name == n)
-        target = TOF_SHARE_TARGET if kind == "tof" else 0.5
+        target = SHARE_TARGETS[kind]
         good = extra <= target
         ok &= good
         print(f"  {n}: {wall:.1f} s wall ({100 * (wall / wall_i - 1):+.1f} %), {cpu:.1f} s CPU: x{cpu / cpu_i:.3f} "
@@ -324,7 +324,7 @@ def run_cost(preset: str, sets: list, profiles: str = "", pairs: int = 4) -> boo
         st_cpu = np.mean([c for _, c in stage[p.name]])
         st_wall = np.mean([w for w, _ in stage[p.name]])
         extra = (passes + st_cpu) / ideal_cpu
-        target = TOF_SHARE_TARGET if p.kind == "tof" else 0.5
+        target = SHARE_TARGETS[p.kind]
         good = extra <= target
         ok &= good
         print(f"  {p.name} ({p.kind}): data passes {passes:+.2f} s CPU, sensor stage {st_wall:.2f} s wall / "

@@ -122,3 +122,12 @@ def image_instances(root, split="val", instance=0):
 def error_lines(text: str) -> list:
     """The ``error:`` lines of a process's output (a refused command prints exactly one)."""
     return [line for line in text.splitlines() if line.startswith("error:")]
+
+
+def one_error_line(err: str, also: str = "") -> str:
+    """A refused command's one ``error:`` line of ``err``, with no traceback in ``err`` or ``also``
+    (its other stream)."""
+    assert "Traceback" not in err + also, err[-3000:]
+    lines = error_lines(err)
+    assert len(lines) == 1, err[-3000:]
+    return lines[0]

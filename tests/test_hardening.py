@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from support import ROOT, TINY, error_lines, render_cli
+import support
+from support import ROOT, TINY, render_cli
 
 from pipeline.core.checks import checks
 from pipeline.core.config.config import ConfigError, SceneConfig, config_to_dict, load_preset
@@ -28,10 +29,7 @@ QUICK = os.path.join(ROOT, "presets", "quick.toml")
 
 def one_error_line(proc):
     """The process failed with exactly one ``error:`` line and no traceback; returns that line."""
-    assert "Traceback" not in proc.stderr + proc.stdout, proc.stderr[-3000:]
-    errors = error_lines(proc.stderr)
-    assert len(errors) == 1, proc.stderr[-3000:]
-    return errors[0]
+    return support.one_error_line(proc.stderr, proc.stdout)
 
 
 def meshes(folder, *names):

@@ -31,7 +31,7 @@ def _check(root) -> subprocess.CompletedProcess:
 
 
 def _errors(proc) -> list:
-    return error_lines((proc.stdout + proc.stderr))
+    return error_lines(proc.stdout + proc.stderr)
 
 
 @pytest.fixture(scope="module")

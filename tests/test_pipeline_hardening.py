@@ -16,19 +16,12 @@ import pytest
 import trimesh
 from PIL import Image
 
-from support import ROOT, error_lines
+from support import ROOT, one_error_line
 
 from pipeline.core.config.config import DEFAULTS_MARKER, ConfigError, SceneConfig, load_preset
 from pipeline.core.scene.user_meshes import MeshLookWarning, load_user_meshes
 
 QUICK = os.path.join(ROOT, "presets", "quick.toml")
-
-
-def one_error_line(stderr: str, stdout: str = "") -> str:
-    assert "Traceback" not in stderr + stdout, stderr[-3000:]
-    errors = error_lines(stderr)
-    assert len(errors) == 1, stderr[-3000:]
-    return errors[0]
 
 
 def _textured_box(folder):

@@ -9,19 +9,12 @@ import tomllib
 
 import pytest
 
-from support import error_lines
+from support import one_error_line
 
 from pipeline.core.base import runner
 from pipeline.core.config.config import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def one_error_line(err: str) -> str:
-    assert "Traceback" not in err, err[-3000:]
-    lines = error_lines(err)
-    assert len(lines) == 1, err[-3000:]
-    return lines[0]
 
 
 # ---------------------------------------------------------------- the table

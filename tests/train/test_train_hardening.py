@@ -13,20 +13,13 @@ import shutil
 import pytest
 import torch
 
-from support import error_lines
+from support import one_error_line
 
 from pipeline.core.base.runner import run
 from train import evaluate, export, fit, predict
 from train import experiment
 from train.checkpoint import load_checkpoint
 from train.config import config_from_dict, dump_toml
-
-
-def one_error_line(err: str) -> str:
-    assert "Traceback" not in err, err[-3000:]
-    lines = error_lines(err)
-    assert len(lines) == 1, err[-3000:]
-    return lines[0]
 
 
 def command(capsys, main, *args):

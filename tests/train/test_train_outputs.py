@@ -13,7 +13,7 @@ import shutil
 import pytest
 import torch
 
-from support import error_lines
+from support import one_error_line
 
 from pipeline.core.base import runner
 from pipeline.core.base.runner import run
@@ -26,10 +26,7 @@ def refused(capsys, main, *args) -> str:
     code = run(main, [str(a) for a in args])
     err = capsys.readouterr().err
     assert code == 2, err[-3000:]
-    assert "Traceback" not in err, err[-3000:]
-    lines = error_lines(err)
-    assert len(lines) == 1, err[-3000:]
-    return lines[0]
+    return one_error_line(err)
 
 
 def snapshot(*paths) -> dict:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from support import error_lines
+from support import one_error_line
 
 from pipeline.core.base.runner import run
 from train import evaluate, predict
@@ -25,13 +25,6 @@ def png_header_only(path, width, height):
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
     path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
-
-
-def one_error_line(err):
-    assert "Traceback" not in err, err[-3000:]
-    lines = error_lines(err)
-    assert len(lines) == 1, err[-3000:]
-    return lines[0]
 
 
 def test_16_bit_grey_is_scaled_not_clipped(tmp_path):
